@@ -1,0 +1,28 @@
+# The two set-up commands of the README.
+#   make demo   creates .venv, installs, runs the main example
+#   make test   creates .venv if needed, installs, runs pytest
+PYTHON ?= python3
+VENV ?= .venv
+# Override e.g. `make test TORCH_SPEC="torch==2.14.1"`; installed before the rest so that
+# the resolver never pulls a CUDA build of torch on its own.
+TORCH_SPEC ?= torch==2.13.0
+BIN := $(VENV)/bin
+
+.PHONY: demo test install venv
+
+$(BIN)/python:
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --upgrade pip
+
+$(VENV)/.installed: $(BIN)/python pyproject.toml
+	$(BIN)/pip install "$(TORCH_SPEC)"
+	$(BIN)/pip install -e ".[rl,dev]"
+	touch $@
+
+install: $(VENV)/.installed
+
+demo: install
+	$(BIN)/python examples/smppi_offroad.py
+
+test: install
+	$(BIN)/python -m pytest
