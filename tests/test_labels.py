@@ -1,0 +1,181 @@
+"""Wavelet cost (paper eq. 1), BEV grid and label projection, checked against analytic signals."""
+import math
+
+import numpy as np
+import pytest
+
+from traversability.grid import BevGrid, grid_preset
+from traversability.labels import (
+    CostConfig,
+    LabelConfig,
+    OnlineCost,
+    VehicleGeometry,
+    cost_from_imu,
+    frame_label_points,
+    make_label_points,
+    rasterise_labels,
+    traversability_cost,
+    wavelet_power,
+)
+
+FS = 200.0
+G = 9.81
+
+
+def _t(duration: float, fs: float = FS) -> np.ndarray:
+    return np.arange(0.0, duration, 1.0 / fs)
+
+
+def _mid(x: np.ndarray, frac: float = 0.3) -> np.ndarray:
+    k = int(len(x) * frac)
+    return x[..., k:-k]
+
+
+def test_grid_presets_and_cell_index():
+    paper, cpu = grid_preset("paper"), grid_preset("cpu")
+    assert paper.shape == (256, 256) and cpu.shape == (128, 128)
+    i, j, v = paper.cell_index(np.array([[0.1, -25.5], [51.1, 25.5], [51.2, 0.0], [-0.01, 0.0], [np.nan, 0]]))
+    assert v.tolist() == [True, True, False, False, False]
+    assert (i[0], j[0], i[1], j[1]) == (0, 0, 255, 255)
+    with pytest.raises(ValueError, match="resolution"):
+        BevGrid(0, 10, 0, 10, 0.3)
+    with pytest.raises(ValueError, match="x_max"):
+        BevGrid(1, 0, 0, 1, 0.1)
+    with pytest.raises(ValueError):
+        grid_preset("nope")
+
+
+def test_constant_signal_costs_nothing():
+    c = traversability_cost(np.full(_t(40).size, G), FS)
+    assert np.max(np.abs(c)) < 1e-9
+
+
+def test_cost_scales_with_amplitude_squared():
+    t = _t(40)
+    base = np.sin(2 * np.pi * 1.0 * t) + 0.3 * np.sin(2 * np.pi * 3.7 * t)
+    c1 = _mid(traversability_cost(G + base, FS))
+    c3 = _mid(traversability_cost(G + 3 * base, FS))
+    np.testing.assert_allclose(c3, 9 * c1, rtol=1e-6)
+    assert c1.mean() > 0.1
+
+
+@pytest.mark.parametrize("n", range(6))
+def test_sinusoid_power_peaks_at_its_scale(n):
+    cfg = CostConfig()
+    f = cfg.frequencies[n]
+    t = _t(max(40.0, 12 / f))
+    power = _mid(wavelet_power(G + np.sin(2 * np.pi * f * t), FS, cfg)).mean(axis=1)
+    rectified = power / cfg.scales(FS)
+    assert int(np.argmax(rectified)) == n
+    # Liu et al. rectification: a unit sine at its own scale gives ~0.78 whatever the frequency
+    assert 0.6 < rectified[n] < 0.95
+
+
+def _bump_drive(speed: float, duration: float = 30.0) -> np.ndarray:
+    """a_z of a rigid vehicle crossing Gaussian bumps (h 5 cm, sigma 0.25 m, every 6 m)."""
+    t = _t(duration)
+    x = speed * t
+    h, sig, spacing = 0.05, 0.25, 6.0
+    u = (x % spacing) - spacing / 2
+    # z(x) = h exp(-u^2 / 2 sig^2); a_z = v^2 z''(x) for constant speed
+    zpp = h * np.exp(-(u**2) / (2 * sig**2)) * (u**2 / sig**4 - 1 / sig**2)
+    return G + speed**2 * zpp
+
+
+def test_bump_train_costs_more_when_driven_faster():
+    slow = _mid(traversability_cost(_bump_drive(2.0), FS)).mean()
+    fast = _mid(traversability_cost(_bump_drive(4.0), FS)).mean()
+    assert slow > 0
+    assert fast > 3 * slow
+
+
+def test_rectification_options_as_documented():
+    t = _t(60)
+    und, bumps = G + np.sin(2 * np.pi * 0.6 * t), G + np.sin(2 * np.pi * 2.5 * t)
+    ratio = {}
+    for rect in ("scale", "frequency"):
+        cfg = CostConfig(rectification=rect)
+        ratio[rect] = _mid(traversability_cost(und, FS, cfg)).mean() / _mid(traversability_cost(bumps, FS, cfg)).mean()
+    assert 0.7 < ratio["scale"] < 1.4
+    assert ratio["frequency"] > 8
+    # "scale" is independent of the sampling rate, "frequency" grows with it
+    for rect, expect in (("scale", 1.0), ("frequency", 2.0)):
+        cfg = CostConfig(rectification=rect)
+        lo = _mid(traversability_cost(G + np.sin(2 * np.pi * 1.3 * _t(40, 200)), 200, cfg)).mean()
+        hi = _mid(traversability_cost(G + np.sin(2 * np.pi * 1.3 * _t(40, 400)), 400, cfg)).mean()
+        assert hi / lo == pytest.approx(expect, rel=0.05)
+    with pytest.raises(ValueError, match="rectification"):
+        CostConfig(rectification="none")
+
+
+def test_rejects_bad_input():
+    a = np.full(1000, G)
+    a[10] = np.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        traversability_cost(a, FS)
+    with pytest.raises(ValueError, match="rate_hz"):
+        traversability_cost(np.full(1000, G), 50.0)
+    imu = np.zeros((100, 7))
+    imu[:, 0] = np.arange(100) / FS
+    imu[5, 3] = np.inf
+    with pytest.raises(ValueError, match="non-finite"):
+        cost_from_imu(imu)
+
+
+def test_online_cost_matches_batch_away_from_the_edge():
+    t = _t(40)
+    a = _bump_drive(3.0, 40.0)
+    imu = np.zeros((t.size, 7))
+    imu[:, 0], imu[:, 3] = t, a
+    _, batch = cost_from_imu(imu)
+    online = OnlineCost(FS, buffer_s=40.0)
+    for k in range(0, t.size, 500):
+        online.push(imu[k : k + 500])
+    tt, c = online.recent(window_s=5.0, settle_s=15.0)
+    sel = (t > t[-1] - 20.0) & (t <= t[-1] - 15.0)
+    np.testing.assert_allclose(c, batch[sel], rtol=1e-9)
+    assert tt.size == sel.sum() > 0
+    with pytest.raises(ValueError, match="increasing"):
+        online.push(imu[:1])
+
+
+def test_projection_onto_wheel_patches():
+    """Straight drive along +x at 5 m/s with a cost spike at t = 4 s: the frame at t = 0 sees it
+    under the four wheels at x = 20 +- 1.45 m, y = +-0.825 m, and nowhere between the wheels."""
+    grid = BevGrid(0.0, 51.2, -25.6, 25.6, 0.2)
+    traj_t = np.arange(0, 10.0, 0.01)
+    pose = np.zeros((traj_t.size, 6))
+    pose[:, 0] = 5.0 * traj_t
+    cost_t = np.arange(0, 10.0, 1 / FS)
+    cost = np.where(np.abs(cost_t - 4.0) < 0.01, 7.0, 0.0)
+    veh = VehicleGeometry()
+    labels = make_label_points(traj_t, pose, cost_t, cost, veh, LabelConfig())
+    np.testing.assert_allclose(labels.speed, 5.0, rtol=1e-6)
+    pts = frame_label_points(labels, pose[0], 0.0, 10.0)
+    c, m = rasterise_labels(pts, grid)
+    hot = np.argwhere(c > 1.0)
+    xs = grid.x_min + (hot[:, 0] + 0.5) * 0.2
+    ys = grid.y_min + (hot[:, 1] + 0.5) * 0.2
+    assert set(np.round(np.abs(ys[np.abs(ys) > 0]), 1)) <= {0.7, 0.9}
+    for wx in (20 - 1.45, 20 + 1.45):
+        for wy in (-0.825, 0.825):
+            assert np.any((np.abs(xs - wx) < 0.4) & (np.abs(ys - wy) < 0.3))
+    _, jc, _ = grid.cell_index(np.array([[10.0, 0.0]]))
+    assert not m[:, jc[0]].any()  # between the wheels: never driven over
+    assert m.sum() < 0.05 * m.size
+    # a yawed frame: vehicle at (100, 50) facing +y sees a point 3 m ahead at x = 3
+    from traversability.labels import world_to_vehicle
+
+    v = world_to_vehicle(np.array([[100.0, 53.0]]), np.array([100.0, 50.0, 0, 0, 0, math.pi / 2]))
+    np.testing.assert_allclose(v, [[3.0, 0.0]], atol=1e-12)
+
+
+def test_rasterise_mean_and_mask():
+    grid = BevGrid(0.0, 2.0, -1.0, 1.0, 0.5)
+    pts = np.array([[0.1, -0.9, 1.0], [0.2, -0.8, 3.0], [1.9, 0.9, 5.0], [3.0, 0.0, 9.0]], np.float32)
+    c, m = rasterise_labels(pts, grid)
+    assert c.dtype == np.float32 and m.dtype == bool and c.shape == (4, 4)
+    assert c[0, 0] == pytest.approx(2.0) and c[3, 3] == pytest.approx(5.0)
+    assert m.sum() == 2
+    with pytest.raises(ValueError):
+        rasterise_labels(np.array([[np.nan, 0, 1]]), grid)
