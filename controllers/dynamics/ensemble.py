@@ -1,0 +1,187 @@
+"""Probabilistic ensemble dynamics (PETS, Chua et al. 2018; Kim et al., RSS 2023).
+
+``E`` members, each an MLP of ``n_layers`` linear layers (``n_layers - 1`` hidden layers of
+``hidden`` units, SiLU), stored as batched weight tensors ``W_l (E, d_in, d_out)`` so that all
+members run in one ``torch.baddbmm`` per layer.  Each member outputs a Gaussian over the
+normalised one-step increment: mean ``mu`` and a log-variance bounded softly (PETS eq. A.1):
+
+    lv = max_lv - softplus(max_lv - raw);  lv = min_lv + softplus(lv - min_lv)
+
+with learned ``max_lv``/``min_lv`` per member and output dim.
+
+Input (rotation / translation invariant): the ``H`` most recent pairs ``j = t-H+1 .. t`` of
+``[v_j m/s, omega_j rad/s, a_j0, a_j1]`` (``omega_j`` = yaw rate over the step into ``j``,
+``a_t`` the action being evaluated), i.e. ``4 H`` numbers.  Output: the increment of step
+``t -> t+1`` in the body frame at ``t``: ``[dx_b m, dy_b m, dyaw rad, dv m/s]``.  Input and
+output normalisers are buffers, so they live in the ``state_dict`` with the weights.
+
+Propagation of particles (PETS sec. 4):
+  * ``ts_inf``: the member is fixed per particle for the whole rollout (particle ``k`` uses
+    member ``k // ceil(B / E)``; particles are i.i.d., so a contiguous split is a random one),
+  * ``ts1``: the member is re-drawn for every particle at every step (a random balanced
+    permutation of the particles over the members, drawn from the passed generator).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Optional
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from controllers.dynamics.base import PastContext
+
+FEAT_DIM = 4  # [v, omega, a0, a1] per history entry
+OUT_DIM = 4  # [dx_b, dy_b, dyaw, dv]
+
+
+@dataclass(frozen=True)
+class EnsembleConfig:
+    n_members: int = 5  # E, ensemble size
+    hidden: int = 64  # units per hidden layer
+    n_layers: int = 4  # linear layers per member (n_layers - 1 hidden layers)
+    history: int = 4  # H, (state, action) pairs fed to the network, current one included
+    dt: float = 0.1  # s, step of the data and of the rollouts (10 Hz)
+    propagation: str = "ts_inf"  # "ts_inf" (member fixed per particle) or "ts1" (re-drawn per step)
+    sample_outputs: bool = False  # rollouts draw from N(mu, var) instead of using mu
+    init_max_logvar: float = 0.5  # initial upper log-variance bound (normalised units)
+    init_min_logvar: float = -10.0  # initial lower log-variance bound (normalised units)
+
+    def __post_init__(self) -> None:
+        for name in ("n_members", "hidden", "history"):
+            if not (isinstance(getattr(self, name), int) and getattr(self, name) >= 1):
+                raise ValueError(f"EnsembleConfig.{name} must be an int >= 1, got {getattr(self, name)!r}")
+        if not (isinstance(self.n_layers, int) and self.n_layers >= 2):
+            raise ValueError(f"EnsembleConfig.n_layers must be an int >= 2, got {self.n_layers!r}")
+        if not (math.isfinite(self.dt) and self.dt > 0):
+            raise ValueError(f"EnsembleConfig.dt must be > 0 s, got {self.dt!r}")
+        if self.propagation not in ("ts_inf", "ts1"):
+            raise ValueError(f"EnsembleConfig.propagation must be 'ts_inf' or 'ts1', got {self.propagation!r}")
+        if not self.init_min_logvar < self.init_max_logvar:
+            raise ValueError("EnsembleConfig.init_min_logvar must be < init_max_logvar")
+
+    @property
+    def in_dim(self) -> int:
+        return FEAT_DIM * self.history
+
+
+@dataclass
+class EnsembleHistory:
+    """Per-particle rollout context: ``past (B, H-1, 4)`` older pairs, ``omega (B,)`` current yaw rate."""
+
+    past: torch.Tensor
+    omega: torch.Tensor
+    generator: Optional[torch.Generator]
+
+
+class ProbabilisticEnsemble(nn.Module):
+    """``E`` Gaussian MLPs run as one batched network; implements ``RolloutDynamics``."""
+
+    def __init__(self, config: EnsembleConfig = EnsembleConfig(),
+                 generator: Optional[torch.Generator] = None) -> None:
+        """Weights ~ N(0, (1 / (2 sqrt(d_in)))^2) truncated at 2 sigma, drawn from ``generator``."""
+        super().__init__()
+        self.config = config
+        self.dt = config.dt
+        E, h = config.n_members, config.hidden
+        dims = [config.in_dim] + [h] * (config.n_layers - 1) + [2 * OUT_DIM]
+        self.weights = nn.ParameterList()
+        self.biases = nn.ParameterList()
+        for d_in, d_out in zip(dims[:-1], dims[1:]):
+            w = torch.randn(E, d_in, d_out, generator=generator).clamp_(-2.0, 2.0) / (2.0 * math.sqrt(d_in))
+            self.weights.append(nn.Parameter(w))
+            self.biases.append(nn.Parameter(torch.zeros(E, 1, d_out)))
+        self.max_logvar = nn.Parameter(torch.full((E, 1, OUT_DIM), config.init_max_logvar))
+        self.min_logvar = nn.Parameter(torch.full((E, 1, OUT_DIM), config.init_min_logvar))
+        self.register_buffer("in_mean", torch.zeros(config.in_dim))
+        self.register_buffer("in_std", torch.ones(config.in_dim))
+        self.register_buffer("out_mean", torch.zeros(OUT_DIM))
+        self.register_buffer("out_std", torch.ones(OUT_DIM))
+
+    # ----------------------------------------------------------------------------- network
+    def forward(self, x_norm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """x_norm (E, N, in_dim) normalised inputs -> (mu, logvar), each (E, N, 4), normalised."""
+        n = len(self.weights)
+        h = x_norm
+        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
+            h = torch.baddbmm(b, h, w)
+            if i < n - 1:
+                h = F.silu(h)
+        mu, raw = h.split(OUT_DIM, dim=-1)
+        lv = self.max_logvar - F.softplus(self.max_logvar - raw)
+        lv = self.min_logvar + F.softplus(lv - self.min_logvar)
+        return mu, lv
+
+    def set_normalisers(self, in_mean, in_std, out_mean, out_std) -> None:
+        for name, val in (("in_mean", in_mean), ("in_std", in_std), ("out_mean", out_mean), ("out_std", out_std)):
+            t = torch.as_tensor(val, dtype=torch.float32)
+            if not torch.isfinite(t).all():
+                raise ValueError(f"normaliser {name} is not finite")
+            if name.endswith("std"):
+                t = t.clamp_min(1e-6)
+            getattr(self, name).copy_(t)
+
+    def normalise_inputs(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.in_mean) / self.in_std
+
+    # ----------------------------------------------------------------------------- rollouts
+    def init_history(self, batch: int, past: Optional[PastContext], device: torch.device,
+                     generator: Optional[torch.Generator] = None) -> EnsembleHistory:
+        """Context for ``batch`` particles sharing one past (``None``: standstill, zero actions)."""
+        H = self.config.history
+        if past is None:
+            feats = torch.zeros(H, FEAT_DIM, device=device)
+        else:
+            feats = torch.cat((past.speeds.reshape(-1, 1), past.yaw_rates.reshape(-1, 1),
+                               past.actions.reshape(-1, 2)), dim=1).to(device=device, dtype=torch.float32)
+            if not torch.isfinite(feats).all():
+                raise ValueError("PastContext contains non-finite values")
+            if feats.shape[0] < H:  # pad by repeating the oldest entry
+                feats = torch.cat((feats[:1].expand(H - feats.shape[0], -1), feats), dim=0)
+            feats = feats[-H:]
+        # entry -1 is the current time step; its action is replaced by the evaluated action
+        past_t = feats[:-1].unsqueeze(0).expand(batch, -1, -1).contiguous()
+        omega = feats[-1, 1].expand(batch).contiguous()
+        return EnsembleHistory(past_t, omega, generator)
+
+    def step(self, state: torch.Tensor, action: torch.Tensor,
+             history: EnsembleHistory) -> tuple[torch.Tensor, EnsembleHistory]:
+        """state (B, 4), action (B, 2) -> next state (B, 4) (same frame), updated history."""
+        return self.step_with(state, action, history, self.config.propagation == "ts1", self.config.sample_outputs)
+
+    def step_with(self, state: torch.Tensor, action: torch.Tensor, history: EnsembleHistory,
+                  ts1: bool, sample: bool) -> tuple[torch.Tensor, EnsembleHistory]:
+        """``step`` with the propagation scheme given explicitly (``ts1`` / ``sample``)."""
+        cfg = self.config
+        B = state.shape[0]
+        E = cfg.n_members
+        x, y, yaw, v = state.unbind(-1)
+        now = torch.stack((v, history.omega, action[:, 0], action[:, 1]), dim=-1)
+        inp = torch.cat((history.past.reshape(B, -1), now), dim=1)
+        xn = self.normalise_inputs(inp)
+        per = -(-B // E)
+        Bp = per * E
+        if Bp != B:
+            xn = torch.cat((xn, xn[: Bp - B]), dim=0)
+        perm = None
+        if ts1:
+            perm = torch.randperm(Bp, generator=history.generator, device=xn.device)
+            xn = xn[perm]
+        mu, lv = self(xn.view(E, per, -1))
+        if sample:
+            noise = torch.randn(mu.shape, generator=history.generator, device=mu.device)
+            mu = mu + torch.exp(0.5 * lv) * noise
+        d = mu.reshape(Bp, OUT_DIM)
+        if perm is not None:
+            d = torch.empty_like(d).index_copy_(0, perm, d)
+        d = (d[:B] * self.out_std + self.out_mean)
+        dxb, dyb, dyaw, dv = d.unbind(-1)
+        c, s = torch.cos(yaw), torch.sin(yaw)
+        nxt = torch.stack((x + c * dxb - s * dyb, y + s * dxb + c * dyb, yaw + dyaw, (v + dv).clamp_min(0.0)), -1)
+        new_past = torch.cat((history.past[:, 1:], now.unsqueeze(1)), dim=1) if cfg.history > 1 else history.past
+        return nxt, EnsembleHistory(new_past, dyaw / cfg.dt, history.generator)
+
+    def config_dict(self) -> dict:
+        return asdict(self.config)
