@@ -1,0 +1,28 @@
+"""Traversability cost maps for the ``cost_map`` observation (docs/INTERFACES.md).
+
+Importing this package registers the rule-based baselines of the paper's Sec. IV-B:
+``"elevation"`` (:mod:`.elevation`) and ``"slope"`` (:mod:`.slope`). Other modules add theirs with
+:func:`register_provider`.
+"""
+from .base import (
+    CostMap,
+    CostMapProvider,
+    CostMapSpec,
+    available_providers,
+    cell_centres,
+    decode,
+    encode,
+    make_provider,
+    register_provider,
+    world_to_cell,
+)
+from .elevation import ElevationCostConfig, ElevationProvider
+from .elevation_grid import ElevationGrid, ElevationGridConfig, GridCostProvider
+from .slope import SlopeCostConfig, SlopeProvider
+
+__all__ = [
+    "CostMap", "CostMapProvider", "CostMapSpec", "available_providers", "cell_centres", "decode",
+    "encode", "make_provider", "register_provider", "world_to_cell", "ElevationCostConfig",
+    "ElevationProvider", "ElevationGrid", "ElevationGridConfig", "GridCostProvider",
+    "SlopeCostConfig", "SlopeProvider",
+]

@@ -1,0 +1,209 @@
+"""Cost-map data types, the observation encoding and the provider registry.
+
+The cost map is the observation channel ``cost_map`` of docs/INTERFACES.md: a vehicle-frame,
+heading-aligned square grid centred on the vehicle. Cell ``(i, j)`` has centre
+
+    x = (H/2 - i - 0.5) * res   (forward, metres)
+    y = (W/2 - j - 0.5) * res   (left, metres)
+
+so row 0 is farthest forward and column 0 farthest left. Channels: 0 mean cost, 1 std, 2 known
+mask. The mean cost is the traversability cost of the paper (Sec. III-A, eq. 1 for the learned
+map; the rule-based baselines of Sec. IV-B normalise their geometric cost to [0, 1]).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, Protocol, runtime_checkable
+
+import numpy as np
+
+__all__ = [
+    "CostMapSpec",
+    "CostMap",
+    "CostMapProvider",
+    "cell_centres",
+    "encode",
+    "decode",
+    "world_to_cell",
+    "register_provider",
+    "make_provider",
+    "available_providers",
+]
+
+
+@dataclass(frozen=True)
+class CostMapSpec:
+    """Geometry and encoding scales of the observation cost map.
+
+    Defaults give a 64 x 64 grid of 0.5 m cells: a 32 m square centred on the vehicle.
+    """
+
+    size: int = 64  # cells per side, H = W (even, so the vehicle sits on a cell corner)
+    resolution: float = 0.5  # metres per cell
+    cost_scale: float = 1.0  # cost value (dimensionless) that encodes to 255
+    std_scale: float = 1.0  # cost std (same unit as the cost) that encodes to 255
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.size, (int, np.integer)) or isinstance(self.size, bool):
+            raise ValueError(f"size must be an int, got {self.size!r}")
+        if self.size < 2 or self.size % 2:
+            raise ValueError(f"size must be an even int >= 2, got {self.size}")
+        for name in ("resolution", "cost_scale", "std_scale"):
+            v = getattr(self, name)
+            if not isinstance(v, (int, float, np.floating)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+
+    @property
+    def extent(self) -> float:
+        """Side length of the square map in metres."""
+        return self.size * self.resolution
+
+
+@dataclass
+class CostMap:
+    """A decoded cost map in the observation's cell convention (see module docstring).
+
+    mean:  (H, W) float32, traversability cost (dimensionless, 0 = free); 0 where unknown.
+    std:   (H, W) float32, std of the cost (same unit); ``spec.std_scale`` where unknown.
+    known: (H, W) bool, True where the cell has been observed.
+    """
+
+    mean: np.ndarray
+    std: np.ndarray
+    known: np.ndarray
+
+    def __post_init__(self) -> None:
+        self.mean = np.asarray(self.mean, dtype=np.float32)
+        self.std = np.asarray(self.std, dtype=np.float32)
+        self.known = np.asarray(self.known, dtype=bool)
+        if self.mean.ndim != 2:
+            raise ValueError(f"mean must be 2-D (H, W), got shape {self.mean.shape}")
+        for name in ("std", "known"):
+            if getattr(self, name).shape != self.mean.shape:
+                raise ValueError(
+                    f"{name} shape {getattr(self, name).shape} != mean shape {self.mean.shape}"
+                )
+        if not np.all(np.isfinite(self.mean)):
+            raise ValueError("mean has non-finite values")
+        if not np.all(np.isfinite(self.std)) or np.any(self.std < 0):
+            raise ValueError("std must be finite and >= 0")
+
+
+def cell_centres(spec: CostMapSpec) -> np.ndarray:
+    """(H, W, 2) float64 vehicle-frame centres ``[x, y]`` in metres of every cell."""
+    n, res = spec.size, spec.resolution
+    k = np.arange(n, dtype=np.float64)
+    xs = (n / 2 - k - 0.5) * res  # row i -> x
+    ys = (n / 2 - k - 0.5) * res  # col j -> y
+    out = np.empty((n, n, 2), dtype=np.float64)
+    out[..., 0] = xs[:, None]
+    out[..., 1] = ys[None, :]
+    return out
+
+
+def world_to_cell(xy: np.ndarray, spec: CostMapSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Vehicle-frame points ``(..., 2)`` [m] -> (row, col, inside) integer cell indices.
+
+    Inverse of :func:`cell_centres`: ``i = floor(H/2 - x/res)``, ``j = floor(W/2 - y/res)``.
+    """
+    xy = np.asarray(xy, dtype=np.float64)
+    n, res = spec.size, spec.resolution
+    i = np.floor(n / 2 - xy[..., 0] / res).astype(np.int64)
+    j = np.floor(n / 2 - xy[..., 1] / res).astype(np.int64)
+    inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+    return i, j, inside
+
+
+def encode(cost_map: CostMap, spec: CostMapSpec, dtype: Any = np.uint8) -> np.ndarray:
+    """Encode to the ``(3, H, W)`` observation array of docs/INTERFACES.md.
+
+    uint8: ``round(255 * clip(mean / cost_scale, 0, 1))``, ``round(255 * clip(std / std_scale,
+    0, 1))``, mask 255 / 0. Unknown cells are forced to mean 0 and std ``std_scale`` (255).
+    float32: the same values divided by 255 (in [0, 1]).
+    """
+    dt = np.dtype(dtype)
+    if dt not in (np.dtype(np.uint8), np.dtype(np.float32)):
+        raise ValueError(f"dtype must be uint8 or float32, got {dt}")
+    shape = (spec.size, spec.size)
+    if cost_map.mean.shape != shape:
+        raise ValueError(f"cost map shape {cost_map.mean.shape} != spec shape {shape}")
+    known = cost_map.known
+    m = np.where(known, np.clip(cost_map.mean / spec.cost_scale, 0.0, 1.0), 0.0)
+    s = np.where(known, np.clip(cost_map.std / spec.std_scale, 0.0, 1.0), 1.0)
+    out = np.empty((3,) + shape, dtype=np.uint8)
+    out[0] = np.rint(255.0 * m)
+    out[1] = np.rint(255.0 * s)
+    out[2] = np.where(known, 255, 0)
+    if dt == np.dtype(np.float32):
+        return out.astype(np.float32) / np.float32(255.0)
+    return out
+
+
+def decode(obs: np.ndarray, spec: CostMapSpec) -> CostMap:
+    """Inverse of :func:`encode` (up to the 1/255 quantisation of the uint8 form)."""
+    obs = np.asarray(obs)
+    shape = (3, spec.size, spec.size)
+    if obs.shape != shape:
+        raise ValueError(f"observation shape {obs.shape} != {shape}")
+    if obs.dtype == np.uint8:
+        f = obs.astype(np.float32) / np.float32(255.0)
+    elif obs.dtype == np.float32:
+        if not np.all(np.isfinite(obs)):
+            raise ValueError("observation has non-finite values")
+        f = obs
+    else:
+        raise ValueError(f"observation dtype must be uint8 or float32, got {obs.dtype}")
+    return CostMap(mean=f[0] * spec.cost_scale, std=f[1] * spec.std_scale, known=f[2] > 0.5)
+
+
+@runtime_checkable
+class CostMapProvider(Protocol):
+    """Anything that turns a LiDAR sweep into a :class:`CostMap`."""
+
+    spec: CostMapSpec
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Forget all map state at the start of an episode (all randomness from ``rng``)."""
+
+    def update(self, cloud: np.ndarray, pose: Any, speed: float) -> CostMap:
+        """Integrate one sweep and return the current cost map.
+
+        cloud: (N, 3) float32 points in the vehicle frame [m].
+        pose: estimated world pose ``(x, y, yaw)`` [m, m, rad] (providers here also accept the
+            6-vector ``[x, y, z, roll, pitch, yaw]`` of docs/INTERFACES.md).
+        speed: estimated speed [m/s].
+        """
+        ...
+
+
+ProviderFactory = Callable[..., CostMapProvider]
+_REGISTRY: dict[str, ProviderFactory] = {}
+
+
+def register_provider(name: str, factory: ProviderFactory, *, overwrite: bool = False) -> None:
+    """Register ``factory(spec, **kwargs) -> CostMapProvider`` under ``name``.
+
+    Re-registering an existing name raises ``ValueError`` unless ``overwrite=True``.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"name must be a non-empty str, got {name!r}")
+    if not callable(factory):
+        raise ValueError(f"factory for {name!r} must be callable")
+    if name in _REGISTRY and not overwrite and _REGISTRY[name] is not factory:
+        raise ValueError(f"cost-map provider {name!r} is already registered")
+    _REGISTRY[name] = factory
+
+
+def available_providers() -> tuple[str, ...]:
+    """Sorted names accepted by :func:`make_provider`."""
+    return tuple(sorted(_REGISTRY))
+
+
+def make_provider(name: str, spec: CostMapSpec | None = None, **kwargs: Any) -> CostMapProvider:
+    """Build the provider registered as ``name`` for ``spec`` (default :class:`CostMapSpec`)."""
+    if name not in _REGISTRY:
+        raise ValueError(
+            f"unknown cost-map provider {name!r}; known: {', '.join(available_providers())}"
+        )
+    return _REGISTRY[name](spec if spec is not None else CostMapSpec(), **kwargs)
