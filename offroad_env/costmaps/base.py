@@ -105,12 +105,14 @@ def cell_centres(spec: CostMapSpec) -> np.ndarray:
 def world_to_cell(xy: np.ndarray, spec: CostMapSpec) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Vehicle-frame points ``(..., 2)`` [m] -> (row, col, inside) integer cell indices.
 
-    Inverse of :func:`cell_centres`: ``i = floor(H/2 - x/res)``, ``j = floor(W/2 - y/res)``.
+    Inverse of :func:`cell_centres`: ``i = ceil(H/2 - x/res) - 1``, ``j = ceil(W/2 - y/res) - 1``,
+    so cell ``i`` holds ``x in [(H/2 - i - 1) res, (H/2 - i) res)`` (the same half-open side as a
+    world grid's ``floor`` at zero yaw).
     """
     xy = np.asarray(xy, dtype=np.float64)
     n, res = spec.size, spec.resolution
-    i = np.floor(n / 2 - xy[..., 0] / res).astype(np.int64)
-    j = np.floor(n / 2 - xy[..., 1] / res).astype(np.int64)
+    i = np.ceil(n / 2 - xy[..., 0] / res).astype(np.int64) - 1
+    j = np.ceil(n / 2 - xy[..., 1] / res).astype(np.int64) - 1
     inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
     return i, j, inside
 
