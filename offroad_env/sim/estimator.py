@@ -1,0 +1,76 @@
+"""Planar state estimator: an EKF (filterpy) fusing IMU yaw rate, wheel odometry and GNSS.
+
+State ``x = [px, py, yaw, v, r]`` (m, m, rad, m/s, rad/s). Process model: constant speed and
+yaw rate over ``dt``: ``px += v cos(yaw) dt``, ``py += v sin(yaw) dt``, ``yaw += r dt``, with
+white acceleration / yaw-acceleration noise. Measurements: GNSS ``[px, py]``, odometry ``v``,
+gyro ``r`` (the IMU's body z rate, which on gentle slopes approximates the yaw rate).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from filterpy.kalman import ExtendedKalmanFilter
+
+
+def _wrap(a: float) -> float:
+    return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+class PlanarEkf:
+    """EKF over ``[px, py, yaw, v, r]``; call :meth:`predict` then any of the ``update_*``."""
+
+    def __init__(self, accel_noise: float = 2.0, yaw_accel_noise: float = 1.0,
+                 gnss_noise: float = 0.3, speed_noise: float = 0.05, gyro_noise: float = 0.01) -> None:
+        self.q_acc, self.q_yaw = accel_noise, yaw_accel_noise  # m/s^2, rad/s^2 (white noise std)
+        self.r_gnss = np.eye(2) * gnss_noise**2
+        self.r_speed = np.array([[speed_noise**2]])
+        self.r_gyro = np.array([[gyro_noise**2]])
+        self.ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2)
+        self.reset(np.zeros(5))
+
+    def reset(self, state: np.ndarray, position_std: float = 0.5, yaw_std: float = 0.05) -> None:
+        self.ekf.x = np.asarray(state, dtype=float).reshape(5, 1).copy()
+        self.ekf.P = np.diag([position_std**2, position_std**2, yaw_std**2, 0.25, 0.05])
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current estimate ``[px, py, yaw, v, r]``."""
+        return self.ekf.x.ravel().copy()
+
+    def predict(self, dt: float) -> None:
+        x = self.ekf.x.ravel()
+        yaw, v = x[2], x[3]
+        c, s = np.cos(yaw), np.sin(yaw)
+        F = np.eye(5)
+        F[0, 2], F[0, 3] = -v * s * dt, c * dt
+        F[1, 2], F[1, 3] = v * c * dt, s * dt
+        F[2, 4] = dt
+        x_new = x + np.array([v * c * dt, v * s * dt, x[4] * dt, 0.0, 0.0])
+        x_new[2] = _wrap(x_new[2])
+        g = np.zeros((5, 2))
+        g[0, 0], g[1, 0], g[3, 0] = 0.5 * c * dt**2, 0.5 * s * dt**2, dt
+        g[2, 1], g[4, 1] = 0.5 * dt**2, dt
+        Q = g @ np.diag([self.q_acc**2, self.q_yaw**2]) @ g.T
+        self.ekf.x = x_new.reshape(5, 1)
+        self.ekf.P = F @ self.ekf.P @ F.T + Q
+
+    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
+        if not np.all(np.isfinite(z)):
+            raise ValueError(f"PlanarEkf: non-finite measurement {z!r}")
+        self.ekf.update(np.asarray(z, dtype=float).reshape(-1, 1), lambda _x: H, lambda x: H @ x, R=R)
+        self.ekf.x[2, 0] = _wrap(self.ekf.x[2, 0])
+
+    def update_gnss(self, xy: np.ndarray) -> None:
+        H = np.zeros((2, 5))
+        H[0, 0] = H[1, 1] = 1.0
+        self._update(np.asarray(xy), H, self.r_gnss)
+
+    def update_speed(self, v: float) -> None:
+        H = np.zeros((1, 5))
+        H[0, 3] = 1.0
+        self._update(np.array([v]), H, self.r_speed)
+
+    def update_gyro(self, r: float) -> None:
+        H = np.zeros((1, 5))
+        H[0, 4] = 1.0
+        self._update(np.array([r]), H, self.r_gyro)

@@ -1,0 +1,139 @@
+"""Simulated sensors: LiDAR (ray casting), IMU (specific force and rate), GNSS and odometry.
+
+All noise is drawn from the ``np.random.Generator`` passed at each call, so one seed
+reproduces every reading.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pybullet as pb
+
+from .config import GnssConfig, ImuConfig, LidarConfig, OdometryConfig
+
+MAX_RAYS_PER_CALL = 16383  # rayTestBatch returns nothing for 16,384 rays passed as numpy
+GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2, world frame
+
+
+def rotation_matrix(quat: tuple[float, ...]) -> np.ndarray:
+    """3x3 body-to-world rotation matrix of a pybullet quaternion (x, y, z, w)."""
+    return np.asarray(pb.getMatrixFromQuaternion(quat)).reshape(3, 3)
+
+
+class Lidar:
+    """A multi-beam LiDAR: ``beams`` elevations × ``azimuth_steps`` azimuths, one sweep per call.
+
+    Returns an ``(N, 3) float32`` cloud in the vehicle frame (rays that hit nothing, and dropped
+    returns, are left out), ranges with Gaussian noise of ``range_noise`` m.
+    """
+
+    def __init__(self, client: int, cfg: LidarConfig, ray_mask: int = -1, num_threads: int = 0) -> None:
+        self.client, self.cfg, self.ray_mask, self.num_threads = client, cfg, ray_mask, num_threads
+        elev = np.radians(np.linspace(cfg.vertical_fov[0], cfg.vertical_fov[1], cfg.beams))
+        half = math.radians(cfg.horizontal_fov) / 2
+        if cfg.horizontal_fov >= 360:
+            azim = np.linspace(-np.pi, np.pi, cfg.azimuth_steps, endpoint=False)
+        else:
+            azim = np.linspace(-half, half, cfg.azimuth_steps)
+        ee, aa = np.meshgrid(elev, azim, indexing="ij")
+        self.directions = np.stack(
+            [np.cos(ee) * np.cos(aa), np.cos(ee) * np.sin(aa), np.sin(ee)], axis=-1
+        ).reshape(-1, 3)  # (R, 3) unit vectors, vehicle frame
+        self.mount = np.asarray(cfg.mount_xyz, dtype=float)
+
+    def cast(self, origins: np.ndarray, ends: np.ndarray, mask: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """Hit fraction ``(R,)`` (1 = no hit) and hit body id of world-frame rays, chunked.
+
+        ``mask`` selects the collision groups a ray can hit (default: the LiDAR's)."""
+        mask = self.ray_mask if mask is None else mask
+        frac = np.ones(len(origins))
+        body = np.full(len(origins), -1, dtype=int)
+        for start in range(0, len(origins), MAX_RAYS_PER_CALL):
+            stop = min(start + MAX_RAYS_PER_CALL, len(origins))
+            hits = pb.rayTestBatch(origins[start:stop], ends[start:stop], collisionFilterMask=mask,
+                                   numThreads=self.num_threads, physicsClientId=self.client)
+            body[start:stop] = [h[0] for h in hits]
+            frac[start:stop] = [h[2] for h in hits]
+        frac[body < 0] = 1.0
+        return frac, body
+
+    def scan(self, position: np.ndarray, rotation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """One sweep from the vehicle at ``position`` (world) with body-to-world ``rotation``."""
+        cfg = self.cfg
+        origin = position + rotation @ self.mount
+        dirs_world = self.directions @ rotation.T
+        ends = origin + dirs_world * cfg.max_range
+        origins = np.broadcast_to(origin, ends.shape)
+        frac, _ = self.cast(np.ascontiguousarray(origins), ends)
+        hit = frac < 1.0
+        if cfg.dropout > 0:
+            hit &= rng.random(len(hit)) >= cfg.dropout
+        ranges = frac[hit] * cfg.max_range
+        if cfg.range_noise > 0:
+            ranges = ranges + rng.normal(0.0, cfg.range_noise, ranges.shape)
+        return (self.mount + self.directions[hit] * ranges[:, None]).astype(np.float32)
+
+
+class Imu:
+    """Strapdown IMU: specific force ``R^T (a - g)`` [m/s^2] and angular rate ``R^T ω`` [rad/s].
+
+    pybullet gives velocities, not accelerations: the linear acceleration is the finite
+    difference of the chassis velocity over each physics step, averaged over the IMU period
+    (``physics_rate / rate`` steps). At rest it reads about +9.81 m/s^2 on z.
+    """
+
+    def __init__(self, cfg: ImuConfig, physics_rate: float, rng: np.random.Generator) -> None:
+        self.cfg = cfg
+        self.decimation = int(round(physics_rate / cfg.rate))
+        self.dt = 1.0 / physics_rate
+        self.accel_bias = rng.normal(0.0, cfg.accel_bias, 3)
+        self.gyro_bias = rng.normal(0.0, cfg.gyro_bias, 3)
+        self.reset()
+
+    def reset(self, velocity: np.ndarray | None = None) -> None:
+        self._prev_vel = None if velocity is None else np.asarray(velocity, dtype=float)
+        self._acc_sum = np.zeros(3)
+        self._gyro_sum = np.zeros(3)
+        self._count = 0
+        self.last_accel_world = np.zeros(3)
+
+    def physics_step(self, velocity: np.ndarray, omega: np.ndarray, rotation: np.ndarray, t: float,
+                     rng: np.random.Generator) -> np.ndarray | None:
+        """Feed one physics step; returns ``[t, fx, fy, fz, wx, wy, wz]`` every IMU period."""
+        velocity = np.asarray(velocity, dtype=float)
+        accel = np.zeros(3) if self._prev_vel is None else (velocity - self._prev_vel) / self.dt
+        self._prev_vel = velocity
+        self.last_accel_world = accel
+        self._acc_sum += rotation.T @ (accel - GRAVITY)
+        self._gyro_sum += rotation.T @ np.asarray(omega, dtype=float)
+        self._count += 1
+        if self._count < self.decimation:
+            return None
+        f = self._acc_sum / self._count + self.accel_bias + rng.normal(0, self.cfg.accel_noise, 3)
+        w = self._gyro_sum / self._count + self.gyro_bias + rng.normal(0, self.cfg.gyro_noise, 3)
+        self._acc_sum[:] = 0.0
+        self._gyro_sum[:] = 0.0
+        self._count = 0
+        return np.concatenate([[t], f, w])
+
+
+class Gnss:
+    """Horizontal position with Gaussian noise of ``position_noise`` m, at ``rate`` Hz."""
+
+    def __init__(self, cfg: GnssConfig) -> None:
+        self.cfg = cfg
+
+    def read(self, position: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        return np.asarray(position[:2], dtype=float) + rng.normal(0.0, self.cfg.position_noise, 2)
+
+
+class WheelOdometry:
+    """Forward speed [m/s] from the mean wheel spin rate times the radius, plus noise."""
+
+    def __init__(self, cfg: OdometryConfig, wheel_radius: float) -> None:
+        self.cfg, self.radius = cfg, wheel_radius
+
+    def read(self, wheel_rates: np.ndarray, rng: np.random.Generator) -> float:
+        return float(np.mean(wheel_rates) * self.radius + rng.normal(0.0, self.cfg.speed_noise))
