@@ -75,6 +75,11 @@ class MotionStats:
         self._step = _Acc()
         self._prev_rates: tuple[float, float] | None = None
 
+    def start_run(self) -> None:
+        """Begin another trial that pools into the same statistics (Table III is over all
+        trials): keeps the sums, cuts the finite-difference history."""
+        self._prev_rates = None
+
     def add(self, vertical_vel: float, vertical_acc: float, roll_rate: float, pitch_rate: float,
             roll_acc: float | None = None, pitch_acc: float | None = None) -> None:
         """Add one sample: world-z velocity [m/s] and acceleration [m/s^2], body roll and pitch

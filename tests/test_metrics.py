@@ -105,3 +105,15 @@ def test_format_row_table3_order():
     del summary["pitch_acc_max"]
     with pytest.raises(ValueError, match="pitch_acc_max"):
         format_row(summary, 0.5)
+
+
+def test_start_run_pools_trials_without_cross_trial_difference():
+    ms = MotionStats(0.1)
+    ms.add(1.0, 0.0, 0.0, 0.0)
+    ms.add(1.0, 0.0, 0.1, 0.0)
+    ms.start_run()
+    ms.add(3.0, 0.0, 9.0, 0.0)  # no (9.0 - 0.1) / 0.1 spike across the trials
+    ms.add(3.0, 0.0, 9.2, 0.0)
+    s = ms.episode_summary()
+    assert s["n_samples"] == 4 and s["vertical_vel_mean"] == pytest.approx(2.0)
+    assert s["roll_acc_max"] == pytest.approx(2.0) and s["roll_acc_mean"] == pytest.approx(1.5)
