@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import pybullet as pb
 
-from .terrain import FeatureSpec, TerrainPlan
+from .terrain import FeatureSpec, HiddenParams, TerrainPlan
 
 # Bullet gives static bodies the group StaticFilter (2) by default; every body here gets its
 # group and mask set explicitly, with bits clear of Bullet's defaults.
@@ -104,13 +104,13 @@ def _ground_orientation(plan: TerrainPlan, f: FeatureSpec) -> tuple[float, ...]:
     return pb.multiplyTransforms([0, 0, 0], q_tilt, [0, 0, 0], q_yaw)[1]
 
 
-def build_feature(client: int, plan: TerrainPlan, f: FeatureSpec) -> int:
-    """Create one static feature body with its region's hidden contact parameters."""
+def build_feature(client: int, plan: TerrainPlan, f: FeatureSpec, params: HiddenParams | None = None) -> int:
+    """Create one static feature body with hidden contact parameters (default: its region's)."""
     shape, dz = feature_shape(client, f)
     quat = _ground_orientation(plan, f)
     body = pb.createMultiBody(0, shape, basePosition=[f.x, f.y, f.z + dz], baseOrientation=quat,
                               physicsClientId=client)
-    params = plan.regions[f.region].params
+    params = plan.regions[f.region].params if params is None else params
     if f.role == "vegetation":
         pb.setCollisionFilterGroupMask(body, -1, GROUP_VEGETATION, VEGETATION_MASK, physicsClientId=client)
         return body

@@ -140,7 +140,7 @@ class VehicleConfig:
     max_steer: float = 0.6  # rad, maximum bicycle-model front steering angle
     max_steer_rate: float = 1.2  # rad/s, steering actuator rate limit
     max_speed: float = 15.0  # m/s, target speed at action[1] = +1
-    max_drive_torque: float = 1400.0  # N m per wheel (four-wheel drive)
+    max_drive_torque: float = 700.0  # N m per wheel (four-wheel drive)
     max_brake_torque: float = 3000.0  # N m per wheel
     speed_gain: float = 2500.0  # N m per (m/s) of speed error, proportional speed controller
     speed_integral_gain: float = 600.0  # N m per (m), integral term of the speed controller

@@ -67,7 +67,7 @@ def vehicle_urdf(cfg: VehicleConfig) -> str:
         parts.append(
             f'<link name="{name}_wheel"><inertial><mass value="{mw}"/>'
             f'<inertia ixx="{wi[0]}" iyy="{wi[1]}" izz="{wi[0]}" ixy="0" ixz="0" iyz="0"/></inertial>'
-            f'<collision><origin xyz="0 0 0" rpy="1.5707963 0 0"/><geometry><cylinder radius="{r}" length="{w}"/>'
+            f'<collision><origin xyz="0 0 0"/><geometry><sphere radius="{r}"/>'
             f'</geometry></collision></link>'
         )
         parts.append(

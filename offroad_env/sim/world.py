@@ -9,15 +9,15 @@ proprioceptive sensors saw (IMU stream, motion samples, ground-truth poses at IM
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pybullet as pb
 
-from .bodies import GROUND_RAY_MASK, GROUP_SOLID, GROUP_VEHICLE, LIDAR_RAY_MASK, build_world_bodies
+from .bodies import GROUND_RAY_MASK, GROUP_SOLID, GROUP_VEHICLE, LIDAR_RAY_MASK, build_feature, build_world_bodies
 from .config import SimConfig
 from .sensors import Gnss, Imu, Lidar, WheelOdometry, rotation_matrix
-from .terrain import HiddenParams, TerrainPlan, plan_terrain
+from .terrain import FeatureSpec, HiddenParams, TerrainPlan, plan_terrain
 from .track import Course
 from .vehicle import Vehicle, VehicleCommand
 
@@ -81,6 +81,17 @@ class World:
         self.odometry = WheelOdometry(cfg.odometry, cfg.vehicle.wheel_radius)
         self.time = 0.0
         self.place_vehicle(0.0)
+
+    def add_feature(self, spec: FeatureSpec, params: HiddenParams | None = None) -> int:
+        """Add one feature body (e.g. for a custom scene or a test); ``spec.z`` is ignored and
+        taken from the base ground. Returns the pybullet body id."""
+        spec = replace(spec, z=float(self.plan.base_height(spec.x, spec.y)))
+        body = build_feature(self.client, self.plan, spec, params)
+        self.feature_bodies.append(body)
+        self.plan.features.append(spec)
+        if spec.role == "obstacle":
+            self.obstacle_bodies.add(body)
+        return body
 
     # ------------------------------------------------------------------------- queries
     def height_at(self, xy: np.ndarray) -> np.ndarray:
