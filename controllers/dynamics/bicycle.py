@@ -80,3 +80,27 @@ class KinematicBicycle:
         ds = v_m * c.dt
         nxt = torch.stack((x + ds * torch.cos(heading), y + ds * torch.sin(heading), yaw + dyaw, v_next), dim=-1)
         return nxt, None
+
+    def rollout(self, state0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """Vectorised rollout, identical to repeated ``step``: state0 (4,) or (K, 4),
+        actions (T, K, 2) -> states x_1..x_T (T, K, 4).  Only the speed lag is a loop."""
+        c = self.config
+        T, K = actions.shape[:2]
+        s0 = state0.reshape(-1, 4).expand(K, 4)
+        a = actions.clamp(-1.0, 1.0)
+        vts = (a[..., 1] + 1.0) * (self._half_vmax * self._inv_tau)  # v* / tau
+        v = torch.empty(T + 1, K, device=actions.device, dtype=actions.dtype)
+        v[0] = s0[:, 3]
+        for t in range(T):
+            d = torch.sub(vts[t], v[t], alpha=self._inv_tau).clamp_(-c.brake_max, c.accel_max)
+            torch.add(v[t], d, alpha=c.dt, out=v[t + 1]).clamp_min_(0.0)
+        v_m = 0.5 * (v[:-1] + v[1:])
+        tan_d = torch.tan(a[..., 0] * c.delta_max)
+        tan_b = 0.5 * tan_d
+        dyaw = v_m * torch.rsqrt(1.0 + tan_b * tan_b) * tan_d * (self._inv_L * c.dt)
+        yaw = torch.cumsum(dyaw, 0).add_(s0[:, 2])
+        heading = (yaw - 0.5 * dyaw).add_(torch.atan(tan_b))
+        ds = v_m * c.dt
+        x = torch.cumsum(ds * torch.cos(heading), 0).add_(s0[:, 0])
+        y = torch.cumsum(ds * torch.sin(heading), 0).add_(s0[:, 1])
+        return torch.stack((x, y, yaw, v[1:]), dim=-1)

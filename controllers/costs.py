@@ -1,0 +1,130 @@
+"""Running cost of the controller (METAVerse sec. IV-C, eq. 4; Kim et al. 2022):
+
+    q(x_t) = alpha1 * Track(x_t) + alpha2 * Stable(x_t) + alpha3 * Speed(x_t),
+    alpha = (10000, 10, 1), every term in [0, 1]:
+
+* Track = 1 if the rollout position is off the course (distance to the path polyline >
+  course half-width; the last path segment is extended as a ray), on a cell whose
+  uncertainty (std channel, physical units) >= ``uncertainty_threshold`` (unknown cells carry
+  std = std_scale), on an obstacle (mean cost >= ``obstacle_threshold``), or off the map;
+  else 0.
+* Stable = mean-cost channel / cost_scale at the position (bilinear, in [0, 1]).
+* Speed = min(((v - v_target) / v_target)^2, 1).
+
+Map lookups are bilinear (``grid_sample``, ``align_corners=False``) with the cell convention
+of docs/INTERFACES.md: cell (i, j) centre ``x = (H/2 - i - 0.5) res, y = (W/2 - j - 0.5) res``,
+hence the normalised grid coordinates ``gx = -2 y / (W res)`` (columns), ``gy = -2 x / (H res)``
+(rows).  The distance to the path is rasterised once per call on a coarser grid covering the
+same extent (``path_raster_resolution``), upsampled bilinearly to the map grid and looked up
+in the same ``grid_sample`` call as the map channels.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch.nn import functional as F
+
+
+@dataclass(frozen=True)
+class CostConfig:
+    alpha_track: float = 10000.0  # alpha1
+    alpha_stable: float = 10.0  # alpha2
+    alpha_speed: float = 1.0  # alpha3
+    map_resolution: float = 0.2  # m per cost-map cell
+    cost_scale: float = 1.0  # mean cost at uint8 255 (docs/INTERFACES.md)
+    std_scale: float = 1.0  # std at uint8 255
+    uncertainty_threshold: float = 0.5  # std (same units as std_scale) at or above which Track = 1
+    obstacle_threshold: float = 1.0  # mean cost at or above which Track = 1 (> cost_scale disables)
+    path_raster_resolution: float = 0.5  # m, cell of the distance-to-path raster
+    off_map_is_track: bool = True  # Track = 1 outside the map (needs map half-extent > v T dt)
+    default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
+
+    def __post_init__(self) -> None:
+        for name in ("alpha_track", "alpha_stable", "alpha_speed"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"CostConfig.{name} must be finite and >= 0, got {v!r}")
+        for name in ("map_resolution", "cost_scale", "std_scale", "uncertainty_threshold",
+                     "obstacle_threshold", "path_raster_resolution", "default_target_speed"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"CostConfig.{name} must be a finite number > 0, got {v!r}")
+
+
+def path_distance(points: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
+    """Distance (m) from points (N, 2) to the polyline path (P, 2); last segment is a ray."""
+    if path.shape[0] == 1:
+        return (points - path[0]).norm(dim=-1)
+    a, b = path[:-1], path[1:]  # (S, 2)
+    ab = b - a
+    L2 = (ab * ab).sum(-1).clamp_min(1e-12)
+    ap = points[:, None, :] - a[None]  # (N, S, 2)
+    s = (ap * ab).sum(-1) / L2
+    hi = torch.ones_like(L2)
+    hi[-1] = math.inf
+    s = torch.minimum(s.clamp_min(0.0), hi)
+    d = ap - s[..., None] * ab
+    return (d * d).sum(-1).min(dim=1).values.sqrt()
+
+
+class RunningCost:
+    """Cost bound to one observation; call on states (..., 4) -> per-state cost q (...).
+
+    ``cost_map`` (C >= 2, H, W) float in [0, 1] (uint8 / 255), vehicle frame; ``path`` (P, 2) m.
+    """
+
+    def __init__(self, config: CostConfig, cost_map: torch.Tensor, path: torch.Tensor,
+                 half_width: float, target_speed: float) -> None:
+        c = config
+        if cost_map.ndim != 3 or cost_map.shape[0] < 2:
+            raise ValueError(f"cost_map must be (C>=2, H, W), got {tuple(cost_map.shape)}")
+        if path.ndim != 2 or path.shape[1] != 2 or path.shape[0] < 1:
+            raise ValueError(f"path must be (P>=1, 2), got {tuple(path.shape)}")
+        if not (math.isfinite(half_width) and half_width > 0):
+            raise ValueError(f"course half-width must be > 0 m, got {half_width!r}")
+        self.config = c
+        dev, dt = cost_map.device, cost_map.dtype
+        _, H, W = cost_map.shape
+        self.half_x, self.half_y = 0.5 * H * c.map_resolution, 0.5 * W * c.map_resolution
+        mean = cost_map[0]  # already / cost_scale, in [0, 1]
+        std = cost_map[1] * c.std_scale
+        lethal = (std >= c.uncertainty_threshold) | (mean * c.cost_scale >= c.obstacle_threshold - 1e-6)
+        # distance-to-path raster over the same extent, cell convention as the cost map
+        Hd = max(2, round(2 * self.half_x / c.path_raster_resolution))
+        Wd = max(2, round(2 * self.half_y / c.path_raster_resolution))
+        rx, ry = 2 * self.half_x / Hd, 2 * self.half_y / Wd
+        xs = (Hd / 2 - torch.arange(Hd, device=dev, dtype=dt) - 0.5) * rx
+        ys = (Wd / 2 - torch.arange(Wd, device=dev, dtype=dt) - 0.5) * ry
+        pts = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), dim=-1).reshape(-1, 2)
+        dist = path_distance(pts, path.to(dev, dt)).reshape(1, 1, Hd, Wd)
+        off = (dist - half_width).clamp(-1.0, 1.0)  # > 0 where off course
+        off = F.interpolate(off, size=(H, W), mode="bilinear", align_corners=False)[0, 0]
+        # signed "safe" field: > 0 where traversable and on course; zero padding makes it 0 off the map
+        safe = torch.minimum(1.0 - 2.0 * lethal.to(dt), -off)
+        self.maps = torch.stack((mean, safe), dim=0).unsqueeze(0)  # (1, 2, H, W)
+        self._pad = "zeros" if c.off_map_is_track else "border"
+        self._gscale = torch.tensor([-1.0 / self.half_y, -1.0 / self.half_x], device=dev, dtype=dt)
+        self.half_width = half_width
+        self.v_target = target_speed if (math.isfinite(target_speed) and target_speed > 0) else c.default_target_speed
+
+    def __call__(self, states: torch.Tensor) -> torch.Tensor:
+        """q(x) for states (..., 4) -> (...); non-finite states give a non-finite cost."""
+        c = self.config
+        shape = states.shape[:-1]
+        s = states.reshape(-1, states.shape[-1])
+        grid = (s[:, :2].flip(-1) * self._gscale).view(1, -1, 1, 2)  # (gx, gy) = (-y / hy, -x / hx)
+        m = F.grid_sample(self.maps, grid, mode="bilinear", padding_mode=self._pad, align_corners=False)
+        m = m.view(2, -1)
+        # Track: the safe field is <= 0 off course, on lethal cells and (zero padding) off the map
+        q = torch.mul(m[0], c.alpha_stable)
+        q.add_((m[1] <= 0).to(q.dtype), alpha=c.alpha_track)
+        speed = s[:, 3].mul(1.0 / self.v_target).sub_(1.0).square_().clamp_max_(1.0)
+        q.add_(speed, alpha=c.alpha_speed)
+        q.add_((s[:, 0] + s[:, 1]).mul_(0.0))  # propagates NaN / inf positions into the cost
+        return q.view(shape)
+
+    def total(self, states: torch.Tensor) -> torch.Tensor:
+        """Summed running cost over time: states (T, K, 4) -> (K,)."""
+        return self(states).sum(0)

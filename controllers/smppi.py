@@ -1,0 +1,243 @@
+"""Smooth MPPI (Kim et al., "Smooth Model Predictive Path Integral Control Without Smoothing",
+RA-L 2022) and plain MPPI (Williams et al. 2017) on one code path; batched torch, CPU or CUDA.
+
+Lifted control (SMPPI).  The optimised variable is the *derivative* of the action,
+``U = (u_0 .. u_{T-1})`` (units: action units per second).  With ``a_{-1}`` the previously
+applied action, noise ``eps^k_t ~ N(0, Sigma)`` (``Sigma = diag(noise_sigma)``, variances of
+the action derivative, (1/s)^2) and ``dt`` the control period:
+
+    v^k_t = clip(u_t + eps^k_t, du_min, du_max)                        (derivative bounds)
+    a^k_t = clip(a^k_{t-1} + dt * v^k_t, a_min, a_max),  a^k_{-1} = a_{-1}   (A = integral of U)
+    e^k_t = (a^k_t - a^k_{t-1}) / dt - u_t                             (noise after clipping)
+    x^k_{t+1} = f(x^k_t, a^k_t)
+    S^k = sum_t q(x^k_{t+1})                                           (state running cost)
+        + lambda * sum_t u_t^T Sigma^-1 e^k_t                          (MPPI control cost)
+        + omega  * sum_t ||a^k_t - a^k_{t-1}||^2                       (action-sequence smoothness)
+    w^k = softmax_k(-(S^k - min_j S^j) / lambda)
+    U  <- U + sum_k w^k e^k,   A <- integral of U from a_{-1} (same clipping as above)
+
+The command is ``A_0``; then ``U`` and ``A`` shift by one step (``u_{T-1} <- 0``, i.e. hold
+the last action; ``a_{T-1} <- a_{T-2}``).  Plain MPPI (``lifted=False``) perturbs ``A``
+directly: ``a^k_t = clip(a_t + eps^k_t)``, ``e^k = a^k - A``, control cost
+``lambda sum a_t^T Sigma^-1 e^k_t``, ``A <- A + sum_k w^k e^k`` (here ``noise_sigma`` is the
+variance of the action itself).  Non-finite sample costs count as ``+inf`` (weight 0); if no
+sample is finite the nominal is kept (or brakes, ``fallback="brake"``), the call is counted
+in ``fallback_count`` and no NaN is ever returned.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Callable, Optional
+
+import torch
+
+from controllers.dynamics.base import PastContext, RolloutDynamics
+
+
+def _pair(name: str, v) -> tuple[float, float]:
+    if not (isinstance(v, (tuple, list)) and len(v) == 2 and all(math.isfinite(float(x)) for x in v)):
+        raise ValueError(f"SMPPIConfig.{name} must be a pair of finite numbers, got {v!r}")
+    return (float(v[0]), float(v[1]))
+
+
+@dataclass(frozen=True)
+class SMPPIConfig:
+    """Defaults = METAVerse Table I preset: 10 Hz, K = 5000, 4 s horizon, Diag(1.6, 0.4)."""
+
+    num_samples: int = 5000  # K, sampled sequences per call
+    horizon: int = 40  # T, steps (4 s at 10 Hz)
+    dt: float = 0.1  # s, control period and rollout step
+    noise_sigma: tuple[float, float] = (1.6, 0.4)  # variances of the sampled perturbation
+    # (SMPPI: of the action derivative, (1/s)^2 in normalised action units; MPPI: of the action)
+    lambda_: float = 10.0  # temperature of the softmax and weight of the control cost (cost units)
+    smoothness_weight: float = 10.0  # omega, weight of sum ||a_t - a_{t-1}||^2
+    derivative_min: tuple[float, float] = (-3.0, -2.0)  # 1/s, lower bound of the action derivative
+    derivative_max: tuple[float, float] = (3.0, 2.0)  # 1/s, upper bound of the action derivative
+    action_min: tuple[float, float] = (-1.0, -1.0)  # bounds of the action (docs/INTERFACES.md)
+    action_max: tuple[float, float] = (1.0, 1.0)
+    lifted: bool = True  # True: SMPPI (noise on the derivative); False: plain MPPI
+    fallback: str = "nominal"  # all-non-finite costs: "nominal" keeps the shifted plan, "brake" stops
+
+    def __post_init__(self) -> None:
+        for name in ("num_samples", "horizon"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= (2 if name == "horizon" else 1)):
+                raise ValueError(f"SMPPIConfig.{name} must be an int >= {2 if name == 'horizon' else 1}, got {v!r}")
+        for name in ("dt", "lambda_"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"SMPPIConfig.{name} must be a finite number > 0, got {v!r}")
+        if not (math.isfinite(self.smoothness_weight) and self.smoothness_weight >= 0):
+            raise ValueError(f"SMPPIConfig.smoothness_weight must be >= 0, got {self.smoothness_weight!r}")
+        sig = _pair("noise_sigma", self.noise_sigma)
+        if min(sig) <= 0:
+            raise ValueError(f"SMPPIConfig.noise_sigma must be > 0, got {self.noise_sigma!r}")
+        dmin, dmax = _pair("derivative_min", self.derivative_min), _pair("derivative_max", self.derivative_max)
+        if any(lo >= hi for lo, hi in zip(dmin, dmax)):
+            raise ValueError("SMPPIConfig.derivative_min must be < derivative_max")
+        amin, amax = _pair("action_min", self.action_min), _pair("action_max", self.action_max)
+        if any(lo >= hi for lo, hi in zip(amin, amax)) or min(amin) < -1 or max(amax) > 1:
+            raise ValueError("SMPPIConfig.action_min/action_max must satisfy -1 <= min < max <= 1")
+        if self.fallback not in ("nominal", "brake"):
+            raise ValueError(f"SMPPIConfig.fallback must be 'nominal' or 'brake', got {self.fallback!r}")
+
+    @staticmethod
+    def fast(**kw) -> "SMPPIConfig":
+        """Small preset for tests: K = 256, T = 25."""
+        return replace(SMPPIConfig(num_samples=256, horizon=25), **kw)
+
+
+CostFn = Callable[[torch.Tensor], torch.Tensor]  # states (T, K, 4) -> summed running cost (K,)
+
+
+class SMPPI:
+    """Sampling optimiser over action sequences (SMPPI, or MPPI with ``config.lifted=False``)."""
+
+    def __init__(self, config: SMPPIConfig, dynamics: RolloutDynamics, device: str | torch.device = "cpu",
+                 generator: Optional[torch.Generator] = None, dtype: torch.dtype = torch.float32) -> None:
+        if abs(getattr(dynamics, "dt", config.dt) - config.dt) > 1e-9:
+            raise ValueError(f"SMPPIConfig.dt ({config.dt}) differs from the dynamics dt ({dynamics.dt})")
+        self.config = config
+        self.dynamics = dynamics
+        self.device = torch.device(device)
+        self.dtype = dtype
+        self.generator = generator if generator is not None else torch.Generator(device=self.device).manual_seed(0)
+        t = lambda v: torch.tensor(v, device=self.device, dtype=dtype)  # noqa: E731
+        self.sigma_sqrt = t(config.noise_sigma).sqrt()
+        self.sigma_inv = 1.0 / t(config.noise_sigma)
+        self.dmin, self.dmax = t(config.derivative_min), t(config.derivative_max)
+        self.amin, self.amax = t(config.action_min), t(config.action_max)
+        # scalar clamps are ~4x faster than tensor clamps on CPU: use them where the bounds allow
+        self._a_same = config.action_min[0] == config.action_min[1] and config.action_max[0] == config.action_max[1]
+        self.fallback_count = 0
+        self.last_costs: Optional[torch.Tensor] = None
+        self.last_weights: Optional[torch.Tensor] = None
+        self.last_states: Optional[torch.Tensor] = None
+        self.reset()
+
+    def reset(self, a_prev: Optional[torch.Tensor] = None) -> None:
+        """Zero derivative plan; action plan holds ``a_prev`` (default 0)."""
+        T = self.config.horizon
+        self.U = torch.zeros(T, 2, device=self.device, dtype=self.dtype)
+        a0 = torch.zeros(2, device=self.device, dtype=self.dtype) if a_prev is None else \
+            torch.as_tensor(a_prev, device=self.device, dtype=self.dtype).reshape(2)
+        self.a_prev = a0.clamp(self.amin, self.amax)
+        self.A = self.a_prev.expand(T, 2).clone()
+
+    # ------------------------------------------------------------------ pieces of one call
+    def _integrate_nominal(self, a0: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
+        """a_t = clip(a_{t-1} + dt v_t) for the nominal V (T, 2) -> A (T, 2) (host-side loop)."""
+        dt = self.config.dt
+        lo, hi = self.config.action_min, self.config.action_max
+        a = a0.tolist()
+        out = []
+        for v in V.tolist():
+            a = [min(max(a[i] + dt * v[i], lo[i]), hi[i]) for i in range(2)]
+            out.append(a)
+        return torch.tensor(out, device=self.device, dtype=self.dtype)
+
+    def _sample(self, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Perturbed actions A (T, K, 2), effective noise (T, K, 2), increments a_t - a_{t-1}."""
+        c = self.config
+        eps = torch.randn(c.horizon, c.num_samples, 2, generator=self.generator, device=self.device,
+                          dtype=self.dtype).mul_(self.sigma_sqrt)
+        if c.lifted:
+            A = eps.add_(self.U.unsqueeze(1))
+            for i in range(2):
+                A[..., i].clamp_(c.derivative_min[i], c.derivative_max[i])
+            # in-place saturated integration: A_t = clip(A_{t-1} + dt v_t)
+            torch.add(a0, A[0], alpha=c.dt, out=A[0])
+            A[0] = torch.maximum(torch.minimum(A[0], self.amax), self.amin)
+            lo, hi = c.action_min[0], c.action_max[0]
+            for t in range(1, c.horizon):
+                At = torch.add(A[t - 1], A[t], alpha=c.dt, out=A[t])
+                if self._a_same:
+                    At.clamp_(lo, hi)
+                else:
+                    torch.maximum(torch.minimum(At, self.amax, out=At), self.amin, out=At)
+            dA = torch.empty_like(A)
+            torch.sub(A[0], a0, out=dA[0])
+            torch.sub(A[1:], A[:-1], out=dA[1:])
+            noise = dA / c.dt - self.U.unsqueeze(1)
+        else:
+            A = torch.clamp(eps.add_(self.A.unsqueeze(1)), self.amin, self.amax)
+            noise = A - self.A.unsqueeze(1)
+            dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
+        return A, noise, dA
+
+    def rollout(self, state0: torch.Tensor, actions: torch.Tensor, past: Optional[PastContext]) -> torch.Tensor:
+        """states (T, K, 4) of x_1..x_T under actions (T, K, 2) from state0 (4,).
+
+        Uses ``dynamics.rollout`` when the model offers a vectorised one, else steps.
+        """
+        T, K = actions.shape[:2]
+        state0 = state0.to(self.device, self.dtype)
+        fast = getattr(self.dynamics, "rollout", None)
+        if fast is not None:
+            return fast(state0, actions)
+        x = state0.reshape(1, -1).expand(K, -1).contiguous()
+        h = self.dynamics.init_history(K, past, self.device, self.generator)
+        states = torch.empty(T, K, x.shape[-1], device=self.device, dtype=self.dtype)
+        for t in range(T):
+            x, h = self.dynamics.step(x, actions[t], h)
+            states[t] = x
+        return states
+
+    def sample_costs(self, noise: torch.Tensor, dA: torch.Tensor, state_cost: torch.Tensor) -> torch.Tensor:
+        """S^k (see module docstring); non-finite -> +inf."""
+        c = self.config
+        nominal = self.U if c.lifted else self.A
+        S = state_cost + c.lambda_ * torch.einsum("tn,tkn->k", nominal * self.sigma_inv, noise)
+        if c.smoothness_weight > 0:
+            S = S + c.smoothness_weight * torch.einsum("tkn,tkn->k", dA, dA)
+        return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
+
+    def command(self, state0: torch.Tensor, cost_fn: CostFn, past: Optional[PastContext] = None,
+                a_prev: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """One control step: optimise, return the action (2,) in bounds, shift the plans."""
+        c = self.config
+        if a_prev is not None:
+            a_prev = torch.as_tensor(a_prev, device=self.device, dtype=self.dtype).reshape(2)
+            if not torch.isfinite(a_prev).all():
+                raise ValueError("a_prev is not finite")
+            self.a_prev = a_prev.clamp(self.amin, self.amax)
+        a0 = self.a_prev
+        if c.lifted:  # the nominal action plan is the integral of U from the applied action
+            self.A = self._integrate_nominal(a0, torch.clamp(self.U, self.dmin, self.dmax))
+        A, noise, dA = self._sample(a0)
+        states = self.rollout(state0, A, past)
+        S = self.sample_costs(noise, dA, cost_fn(states))
+        self.last_costs, self.last_states = S, states
+        s_min = S.min()
+        if torch.isfinite(s_min):
+            w = torch.softmax(-(S - s_min) / c.lambda_, dim=0)
+            self.last_weights = w
+            dU = torch.einsum("k,tkn->tn", w, noise)
+            if c.lifted:
+                self.U = torch.clamp(self.U + dU, self.dmin, self.dmax)
+                self.A = self._integrate_nominal(a0, self.U)
+            else:
+                self.A = torch.clamp(self.A + dU, self.amin, self.amax)
+            action = self.A[0].clone()
+        else:
+            self.fallback_count += 1
+            self.last_weights = None
+            action = self.A[0].clone()
+            if c.fallback == "brake":
+                action[1] = self.amin[1]
+        action = torch.nan_to_num(action, nan=0.0).clamp(self.amin, self.amax)
+        self._shift(action)
+        return action
+
+    def _shift(self, applied: torch.Tensor) -> None:
+        self.U = torch.cat((self.U[1:], torch.zeros_like(self.U[:1])), dim=0)
+        self.A = torch.cat((self.A[1:], self.A[-1:]), dim=0)
+        self.a_prev = applied
+
+
+class MPPI(SMPPI):
+    """Plain MPPI on the same code path (``lifted=False``)."""
+
+    def __init__(self, config: SMPPIConfig, dynamics: RolloutDynamics, **kw: Any) -> None:
+        super().__init__(replace(config, lifted=False), dynamics, **kw)
