@@ -189,6 +189,20 @@ def test_truncated_and_foreign_files_name_the_file(tmp_path, episode_dir):
     assert isinstance(DatasetFormatError("x"), ValueError)
 
 
+def test_compressed_episode_round_trips(tmp_path):
+    data = synthetic_episode(duration=12.0)
+    with EpisodeWriter(tmp_path / "z.h5", META, compression="lzf") as w:
+        for k in range(data.frame_t.size):
+            w.add_frame(float(data.frame_t[k]), data.frame_pose[k], data.frame_velocity[k], data.points[k],
+                        int(data.frame_class[k]))
+        w.add_imu(data.imu[:1000])
+        w.add_imu(data.imu[1000:])
+    ep = Episode(tmp_path / "z.h5")
+    np.testing.assert_array_equal(ep.points(5), data.points[5])
+    np.testing.assert_array_equal(ep.imu, data.imu)
+    assert ep.labels.t.size > 0  # labels fall back to the frame poses without add_pose
+
+
 def test_writer_rejects_bad_input(tmp_path):
     data = synthetic_episode(duration=2.0)
     with EpisodeWriter(tmp_path / "a.h5", META) as w:
@@ -230,5 +244,11 @@ def test_summary_and_frames_and_torch(episode_dir):
     a, b = td[2], td[2]
     assert a[0]["cost"].shape == (8, *GRID.shape) and len(a[1]["points"]) == 8
     assert bool((a[0]["cost"] == b[0]["cost"]).all())
+    import torch
+
+    batch = next(iter(torch.utils.data.DataLoader(td, batch_size=2, collate_fn=list)))
+    assert len(batch) == 2 and batch[0][0]["mask"].dtype == torch.bool
+    with pytest.raises(FileNotFoundError):
+        open_dataset(episode_dir / "missing")
     td.set_epoch(1)
     assert math.isfinite(float(td[2][1]["speed"][0]))

@@ -73,14 +73,16 @@ class EpisodeWriter:
     then ``close()`` computes the cost and labels from the whole episode and publishes atomically.
     As a context manager, an exception aborts (the ``.tmp`` is removed, nothing is published)."""
 
-    def __init__(self, path: str | os.PathLike, meta: EpisodeMeta):
+    def __init__(self, path: str | os.PathLike, meta: EpisodeMeta, compression: str | None = None):
+        """``compression``: None (fastest reads) or an h5py filter such as ``"lzf"`` for the clouds."""
         self.path = Path(path)
         if self.path.suffix != ".h5":
             raise ValueError(f"episode path must end in .h5, got {self.path}")
         self.meta, self.tmp = meta, self.path.with_name(self.path.name + ".tmp")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = h5py.File(self.tmp, "w")
-        self._pts = self._f.create_dataset("lidar/points", (0, 3), np.float32, maxshape=(None, 3), chunks=(16384, 3))
+        self._pts = self._f.create_dataset("lidar/points", (0, 3), np.float32, maxshape=(None, 3), chunks=(16384, 3),
+                                          compression=compression)
         self._offsets, self._frames = [0], {k: [] for k in ("t", "pose", "speed", "velocity", "terrain_class")}
         self._imu: list[np.ndarray] = []
         self._traj_t: list[np.ndarray] = []
@@ -294,6 +296,8 @@ class OpenedDataset:
 def open_dataset(directory: str | os.PathLike) -> OpenedDataset:
     """Load every ``*.h5`` episode under ``directory`` (``*.h5.tmp`` ignored); bad files are
     reported in ``.bad`` and by ``warnings.warn``, never raised."""
+    if not Path(directory).is_dir():
+        raise FileNotFoundError(f"dataset directory {directory} does not exist")
     episodes, bad = [], []
     for p in sorted(Path(directory).glob("*.h5")):
         try:
@@ -428,7 +432,8 @@ class FrameDataset:
 
 def torch_dataset(ds: WindowDataset | FrameDataset, seed: int):
     """Thin ``torch.utils.data.Dataset`` over ``ds``; item ``i`` of epoch ``e`` (``set_epoch``) draws
-    from ``np.random.default_rng([seed, e, i])``, so it is reproducible across workers."""
+    from ``np.random.default_rng([seed, e, i])``, so it is reproducible across workers. Clouds are
+    ragged: use ``DataLoader(..., collate_fn=list)`` and stack ``cost``/``mask`` per item."""
     import torch
 
     def conv(fs: FrameSet) -> dict:
