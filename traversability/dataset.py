@@ -480,7 +480,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     sp = sub.add_parser("summary", help="Table I analogue: length and cost std per category")
     sp.add_argument("dir")
     a = ap.parse_args(argv)
-    ds = open_dataset(a.dir)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # reported below instead
+        ds = open_dataset(a.dir)
     for msg in ds.bad:
         print(f"skipped: {msg}", file=sys.stderr)
     s = summarise(ds.episodes)
