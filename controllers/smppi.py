@@ -50,7 +50,7 @@ class SMPPIConfig:
     dt: float = 0.1  # s, control period and rollout step
     noise_sigma: tuple[float, float] = (1.6, 0.4)  # variances of the sampled perturbation
     # (SMPPI: of the action derivative, (1/s)^2 in normalised action units; MPPI: of the action)
-    lambda_: float = 10.0  # temperature of the softmax and weight of the control cost (cost units)
+    lambda_: float = 1.0  # temperature of the softmax and weight of the control cost (cost units)
     smoothness_weight: float = 10.0  # omega, weight of sum ||a_t - a_{t-1}||^2
     derivative_min: tuple[float, float] = (-3.0, -2.0)  # 1/s, lower bound of the action derivative
     derivative_max: tuple[float, float] = (3.0, 2.0)  # 1/s, upper bound of the action derivative

@@ -1,0 +1,119 @@
+"""SMPPI controller driven by the env observation (docs/INTERFACES.md).
+
+``act(observation)`` converts the observation to tensors once, binds the METAVerse running
+cost (controllers/costs.py) to its cost map / path / course half-width / target speed, runs
+one SMPPI step over the dynamics from ``[0, 0, 0, speed]`` (the vehicle frame of the
+observation) and returns the first action, ``float32 (2,)`` in [-1, 1].  The previous action
+that SMPPI integrates from is ``state[6:8]`` of the observation (the action the env applied).
+Models with memory (the ensemble) get the last ``H`` (speed, yaw rate, action) triples the
+controller has seen since ``reset``.
+"""
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Mapping, Optional
+
+import numpy as np
+import torch
+
+from controllers.costs import CostConfig, RunningCost
+from controllers.dynamics.base import PastContext, RolloutDynamics
+from controllers.smppi import MPPI, SMPPI, SMPPIConfig
+
+STATE_LEN = 10  # docs/INTERFACES.md observation "state"
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    smppi: SMPPIConfig = field(default_factory=SMPPIConfig)
+    cost: CostConfig = field(default_factory=CostConfig)
+    history: int = 4  # (speed, yaw rate, action) triples kept for models with memory
+    use_observed_prev_action: bool = True  # integrate from state[6:8] rather than the last output
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.history, int) and self.history >= 1):
+            raise ValueError(f"ControllerConfig.history must be an int >= 1, got {self.history!r}")
+
+
+def _as_tensor(name: str, v, device: torch.device) -> torch.Tensor:
+    if isinstance(v, torch.Tensor):
+        t = v.detach()
+    else:
+        t = torch.from_numpy(np.ascontiguousarray(v))
+    if t.dtype == torch.uint8:
+        t = t.to(device).float().div_(255.0)
+    else:
+        t = t.to(device=device, dtype=torch.float32)
+        if not torch.isfinite(t).all():
+            raise ValueError(f"observation[{name!r}] contains non-finite values")
+    return t
+
+
+class SMPPIController:
+    """``SMPPIController(config, dynamics)``; ``reset()``; ``act(observation) -> (2,) float32``."""
+
+    def __init__(self, config: ControllerConfig = ControllerConfig(), dynamics: Optional[RolloutDynamics] = None,
+                 device: str | torch.device = "cpu", generator: Optional[torch.Generator] = None) -> None:
+        if dynamics is None:
+            from controllers.dynamics.bicycle import KinematicBicycle
+            dynamics = KinematicBicycle()
+        self.config = config
+        self.device = torch.device(device)
+        cls = SMPPI if config.smppi.lifted else MPPI
+        self.optimizer = cls(config.smppi, dynamics, device=self.device, generator=generator)
+        self.dynamics = dynamics
+        self.last_cost: Optional[RunningCost] = None
+        self.reset()
+
+    @property
+    def fallback_count(self) -> int:
+        return self.optimizer.fallback_count
+
+    def reset(self) -> None:
+        self.optimizer.reset()
+        self._speeds: deque[float] = deque(maxlen=self.config.history)
+        self._yaw_rates: deque[float] = deque(maxlen=self.config.history)
+        self._actions: deque[tuple[float, float]] = deque(maxlen=self.config.history)
+        self._last_action = np.zeros(2, dtype=np.float32)
+
+    def parse(self, observation: Mapping) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Validate and convert: cost_map (C, H, W) in [0, 1], state (10,), path (P, 2)."""
+        for key in ("cost_map", "state", "path"):
+            if key not in observation:
+                raise ValueError(f"observation lacks {key!r}")
+        cm = _as_tensor("cost_map", observation["cost_map"], self.device)
+        st = _as_tensor("state", observation["state"], self.device)
+        path = _as_tensor("path", observation["path"], self.device)
+        if cm.ndim != 3 or cm.shape[0] < 2:
+            raise ValueError(f"observation['cost_map'] must be (C>=2, H, W), got {tuple(cm.shape)}")
+        if st.shape != (STATE_LEN,):
+            raise ValueError(f"observation['state'] must be ({STATE_LEN},), got {tuple(st.shape)}")
+        if path.ndim != 2 or path.shape[1] != 2 or path.shape[0] < 1:
+            raise ValueError(f"observation['path'] must be (P>=1, 2), got {tuple(path.shape)}")
+        return cm, st, path
+
+    def act(self, observation: Mapping) -> np.ndarray:
+        """One control step from the env observation Dict (numpy) or a dict of torch tensors."""
+        cm, st, path = self.parse(observation)
+        s = st.tolist()
+        speed, yaw_rate, prev_a, half_width, v_target = s[0], s[1], s[6:8], s[8], s[9]
+        cost = RunningCost(self.config.cost, cm, path, half_width, v_target)
+        self.last_cost = cost
+        # history for models with memory: entry -1 is now (its action slot is a placeholder)
+        self._actions.append((prev_a[0], prev_a[1]))
+        self._speeds.append(speed)
+        self._yaw_rates.append(yaw_rate)
+        # the action of past entry j is the prev_action observed one call later
+        acts = list(self._actions)[1:] + [tuple(prev_a)]
+        past = PastContext(torch.tensor(list(self._speeds)), torch.tensor(list(self._yaw_rates)),
+                           torch.tensor(acts, dtype=torch.float32))
+        state0 = torch.tensor([0.0, 0.0, 0.0, speed], device=self.device)
+        a_prev = torch.tensor(prev_a) if self.config.use_observed_prev_action else None
+        action = self.optimizer.command(state0, cost.total, past=past, a_prev=a_prev)
+        out = action.detach().cpu().numpy().astype(np.float32)
+        if not np.isfinite(out).all():  # defensive: the optimiser never returns NaN
+            out = np.zeros(2, dtype=np.float32)
+        self._last_action = out
+        return out

@@ -1,0 +1,126 @@
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.dynamics.base import PastContext, RolloutDynamics
+from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
+from controllers.dynamics.ensemble import EnsembleConfig, ProbabilisticEnsemble
+from controllers.dynamics.synthetic import synthetic_sequences
+from controllers.dynamics.train import TrainConfig, load_ensemble, save_ensemble, train_ensemble
+
+
+def _rollout_steps(model, s0, A):
+    x = s0.expand(A.shape[1], 4)
+    out = []
+    for t in range(A.shape[0]):
+        x, _ = model.step(x, A[t])
+        out.append(x)
+    return torch.stack(out)
+
+
+def test_bicycle_straight_turn_and_speed_lag():
+    m = KinematicBicycle()
+    assert isinstance(m, RolloutDynamics)
+    T = 60
+    A = torch.zeros(T, 3, 2)
+    A[:, 1, 0] = 0.5  # left turn
+    A[:, 2, 0] = -0.5  # right turn
+    A[:, :, 1] = (2 * 6.0 / 15.0) - 1.0  # v* = 6 m/s
+    traj = _rollout_steps(m, torch.tensor([0.0, 0.0, 0.0, 2.0]), A)
+    assert torch.allclose(traj[:, 0, 1], torch.zeros(T), atol=1e-5)
+    assert traj[-1, 1, 2] > 0.5 and traj[-1, 2, 2] < -0.5
+    assert abs(float(traj[-1, 0, 3]) - 6.0) < 0.05
+    # accel limit: speed rises by at most accel_max * dt per step
+    assert float((traj[1:, 0, 3] - traj[:-1, 0, 3]).max()) <= m.config.accel_max * m.config.dt + 1e-5
+
+
+def test_bicycle_vectorised_rollout_matches_steps():
+    m = KinematicBicycle()
+    g = torch.Generator().manual_seed(0)
+    A = torch.rand(40, 64, 2, generator=g) * 2 - 1
+    s0 = torch.tensor([0.0, 0.0, 0.0, 7.0])
+    assert torch.allclose(m.rollout(s0, A), _rollout_steps(m, s0, A), atol=1e-4)
+
+
+@pytest.mark.parametrize("field,kw", [("wheelbase", {"wheelbase": 0.0}), ("delta_max", {"delta_max": 2.0}),
+                                      ("dt", {"dt": float("nan")})])
+def test_bicycle_bad_config(field, kw):
+    with pytest.raises(ValueError, match=field):
+        BicycleConfig(**kw)
+
+
+@pytest.mark.parametrize("field,kw", [("n_members", {"n_members": 0}), ("hidden", {"hidden": 0}),
+                                      ("propagation", {"propagation": "ts2"}), ("n_layers", {"n_layers": 1})])
+def test_ensemble_bad_config(field, kw):
+    with pytest.raises(ValueError, match=field):
+        EnsembleConfig(**kw)
+
+
+def test_train_config_bad_field():
+    with pytest.raises(ValueError, match="val_fraction"):
+        TrainConfig(val_fraction=1.5)
+
+
+def test_ts_inf_and_ts1_propagation():
+    cfg = EnsembleConfig(hidden=16, n_members=5)
+    m = ProbabilisticEnsemble(cfg, generator=torch.Generator().manual_seed(1))
+    B = 50
+    s = torch.tensor([0.0, 0.0, 0.0, 5.0]).expand(B, 4)
+    a = torch.tensor([0.2, 0.1]).expand(B, 2)
+    past = PastContext(torch.full((4,), 5.0), torch.zeros(4), torch.zeros(4, 2))
+    h = m.init_history(B, past, torch.device("cpu"), torch.Generator().manual_seed(2))
+    nxt, _ = m.step_with(s, a, h, ts1=False, sample=False)
+    groups = nxt.view(5, 10, 4)
+    assert torch.allclose(groups, groups[:, :1].expand_as(groups))  # one member per group
+    assert (groups[:, 0] - groups[0, 0]).abs().sum() > 0  # members differ
+    n1, _ = m.step_with(s, a, h, ts1=True, sample=False)
+    n2, _ = m.step_with(s, a, h, ts1=True, sample=False)
+    member_out = groups[:, 0]
+    # TS1: every particle gets some member's output, re-drawn each step
+    assert all(((member_out - p).abs().sum(-1) < 1e-5).any() for p in n1)
+    assert not torch.allclose(n1, n2)
+    ns, h2 = m.step_with(s, a, h, ts1=False, sample=True)
+    assert torch.isfinite(ns).all() and h2.past.shape == (B, 3, 4)
+    # batch not divisible by E
+    n3, _ = m.step(s[:7], a[:7], m.init_history(7, past, torch.device("cpu")))
+    assert n3.shape == (7, 4) and torch.isfinite(n3).all()
+
+
+@pytest.fixture(scope="module")
+def trained():
+    torch.set_num_threads(2)
+    seqs = synthetic_sequences(30, 100, np.random.default_rng(0))
+    cfg = TrainConfig(ensemble=EnsembleConfig(hidden=32), epochs=60, batch_size=128, progress=False)
+    return train_ensemble(seqs, cfg, torch.Generator().manual_seed(0))
+
+
+def test_training_lowers_nll_and_beats_kinematic(trained):
+    model, rep = trained
+    assert rep.n_val_sequences == 6 and rep.n_train_sequences == 24
+    assert rep.val_nll < rep.val_nll_init - 1.0
+    # the synthetic vehicle has understeer, drag and a slower speed lag: the kinematic model drifts
+    assert rep.one_step_pos_err_ensemble < 0.5 * rep.one_step_pos_err_bicycle
+    assert rep.open_loop_final_pos_err_ensemble < 0.5 * rep.open_loop_final_pos_err_bicycle
+
+
+def test_save_load_round_trip(trained, tmp_path):
+    model, _ = trained
+    pt, js = save_ensemble(model, tmp_path / "ens")
+    assert pt.exists() and js.exists() and not list(tmp_path.glob("*.tmp"))
+    assert json.loads(js.read_text())["config"]["hidden"] == 32
+    m2 = load_ensemble(tmp_path / "ens")
+    x = torch.randn(5, 7, model.config.in_dim, generator=torch.Generator().manual_seed(3))
+    with torch.no_grad():
+        for u, v in zip(model(x), m2(x)):
+            assert torch.equal(u, v)
+    assert torch.equal(m2.in_std, model.in_std) and torch.equal(m2.out_mean, model.out_mean)
+
+
+def test_training_rejects_bad_sequences():
+    seqs = synthetic_sequences(3, 20, np.random.default_rng(0))
+    seqs[1][0][5, 0] = math.nan
+    with pytest.raises(ValueError, match="non-finite"):
+        train_ensemble(seqs, TrainConfig(epochs=1, progress=False))
