@@ -129,7 +129,8 @@ class VehicleConfig:
     chassis_length: float = 4.8  # m
     chassis_width: float = 1.9  # m
     chassis_height: float = 0.7  # m, height of the collision box
-    cg_height: float = 0.55  # m, chassis box centre above the wheel centres
+    cg_height: float = 0.3  # m, centre of mass (= vehicle frame origin) above the wheel centres
+    body_offset: float = 0.25  # m, chassis collision box centre above the centre of mass
     wheel_radius: float = 0.38  # m
     wheel_width: float = 0.25  # m
     wheel_mass: float = 25.0  # kg, per wheel (unsprung)
@@ -168,7 +169,7 @@ class LidarConfig:
     vertical_fov: tuple[float, float] = (-30.0, 4.0)  # deg, lowest and highest beam elevation
     horizontal_fov: float = 180.0  # deg, centred on the vehicle's x axis
     max_range: float = 60.0  # m
-    mount_xyz: tuple[float, float, float] = (0.6, 0.0, 1.35)  # m, sensor origin in vehicle frame
+    mount_xyz: tuple[float, float, float] = (0.6, 0.0, 1.2)  # m, sensor origin in vehicle frame
     rate: float = 10.0  # Hz, scan rate
     range_noise: float = 0.02  # m, standard deviation of the Gaussian range noise
     dropout: float = 0.02  # probability that a return is dropped
@@ -228,7 +229,7 @@ class SimConfig:
     """Everything that builds one simulated world."""
 
     physics_rate: float = 200.0  # Hz, pybullet fixed time step = 1 / physics_rate
-    solver_iterations: int = 20  # pybullet constraint solver iterations per step
+    solver_iterations: int = 10  # pybullet constraint solver iterations per step
     num_threads: int = 0  # pybullet ray-cast threads (0 = all cores)
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     course: CourseConfig = field(default_factory=CourseConfig)
@@ -255,3 +256,16 @@ class SimConfig:
             "course",
             f"course reaches {reach:.1f} m from the centre; the world half-size is {self.terrain.size / 2}",
         )
+
+
+def sim_preset(name: str) -> SimConfig:
+    """Named simulator presets: ``"default"`` (160 m world, ~320 m course) and ``"tiny"``
+    (a 60 m world with a ~90 m course, for tests and quick demos)."""
+    if name == "default":
+        return SimConfig()
+    if name == "tiny":
+        return SimConfig(
+            terrain=TerrainConfig(size=60.0, base_resolution=0.5, region_length=20.0, obstacle_count=2),
+            course=CourseConfig(mean_radius=13.0, radius_variation=0.15, n_harmonics=2),
+        )
+    raise ValueError(f"sim_preset: unknown preset {name!r}; known: 'default', 'tiny'")

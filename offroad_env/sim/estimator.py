@@ -1,8 +1,10 @@
 """Planar state estimator: an EKF (filterpy) fusing IMU yaw rate, wheel odometry and GNSS.
 
-State ``x = [px, py, yaw, v, r]`` (m, m, rad, m/s, rad/s). Process model: constant speed and
-yaw rate over ``dt``: ``px += v cos(yaw) dt``, ``py += v sin(yaw) dt``, ``yaw += r dt``, with
-white acceleration / yaw-acceleration noise. Measurements: GNSS ``[px, py]``, odometry ``v``,
+State ``x = [px, py, yaw, v, r]`` (m, m, rad, m/s, rad/s) of a reference point ``lever_arm`` m
+ahead of the rear axle (a kinematic vehicle slides sideways there at ``r · lever_arm``). Process
+model: constant speed and yaw rate over ``dt``:
+``px += (v cos(yaw) - r l sin(yaw)) dt``, ``py += (v sin(yaw) + r l cos(yaw)) dt``,
+``yaw += r dt``, with white acceleration / yaw-acceleration noise. Measurements: GNSS ``[px, py]``, odometry ``v``,
 gyro ``r`` (the IMU's body z rate, which on gentle slopes approximates the yaw rate).
 """
 
@@ -20,7 +22,8 @@ class PlanarEkf:
     """EKF over ``[px, py, yaw, v, r]``; call :meth:`predict` then any of the ``update_*``."""
 
     def __init__(self, accel_noise: float = 2.0, yaw_accel_noise: float = 1.0,
-                 gnss_noise: float = 0.3, speed_noise: float = 0.05, gyro_noise: float = 0.01) -> None:
+                 gnss_noise: float = 0.3, speed_noise: float = 0.05, gyro_noise: float = 0.01, lever_arm: float = 1.45) -> None:
+        self.lever_arm = lever_arm  # m, reference point ahead of the rear axle
         self.q_acc, self.q_yaw = accel_noise, yaw_accel_noise  # m/s^2, rad/s^2 (white noise std)
         self.r_gnss = np.eye(2) * gnss_noise**2
         self.r_speed = np.array([[speed_noise**2]])
@@ -39,13 +42,13 @@ class PlanarEkf:
 
     def predict(self, dt: float) -> None:
         x = self.ekf.x.ravel()
-        yaw, v = x[2], x[3]
+        yaw, v, r, lv = x[2], x[3], x[4], self.lever_arm
         c, s = np.cos(yaw), np.sin(yaw)
         F = np.eye(5)
-        F[0, 2], F[0, 3] = -v * s * dt, c * dt
-        F[1, 2], F[1, 3] = v * c * dt, s * dt
+        F[0, 2], F[0, 3], F[0, 4] = (-v * s - r * lv * c) * dt, c * dt, -lv * s * dt
+        F[1, 2], F[1, 3], F[1, 4] = (v * c - r * lv * s) * dt, s * dt, lv * c * dt
         F[2, 4] = dt
-        x_new = x + np.array([v * c * dt, v * s * dt, x[4] * dt, 0.0, 0.0])
+        x_new = x + np.array([(v * c - r * lv * s) * dt, (v * s + r * lv * c) * dt, r * dt, 0.0, 0.0])
         x_new[2] = _wrap(x_new[2])
         g = np.zeros((5, 2))
         g[0, 0], g[1, 0], g[3, 0] = 0.5 * c * dt**2, 0.5 * s * dt**2, dt

@@ -204,7 +204,10 @@ def profiled_road_features(rng: np.random.Generator, course: Course, region: Reg
     Potholes are carved into the base heightfield by :func:`carve_potholes`.
     """
     place, out = _placer(course), []
+    if density <= 0:
+        return out
     width = 2 * course.half_width + 1.0
+    gap = (4.0 / density, 8.0 / density)  # m, free road between profiles
     s = region.arc_start + 4.0
     kinds = ["sinusoid", "trapezoid", "washboard", "step"]
     while s < region.arc_end - 6.0:
@@ -212,21 +215,21 @@ def profiled_road_features(rng: np.random.Generator, course: Course, region: Reg
         if kind == "sinusoid":
             length, h = rng.uniform(2.0, 5.0), rng.uniform(0.06, 0.2)
             out.append(_feature(place, "hump", s, 0.0, (length, width, h), region.index, "bump"))
-            s += length + rng.uniform(4.0, 8.0)
+            s += length + rng.uniform(*gap)
         elif kind == "trapezoid":
             base, h = rng.uniform(1.2, 3.0), rng.uniform(0.05, 0.15)
             out.append(_feature(place, "prism", s, 0.0, (base, base * rng.uniform(0.3, 0.6), width, h),
                                 region.index, "bump"))
-            s += base + rng.uniform(4.0, 8.0)
+            s += base + rng.uniform(*gap)
         elif kind == "washboard":
             pitch, h = rng.uniform(0.5, 0.9), rng.uniform(0.02, 0.05)
             for k in range(int(rng.integers(6, 12))):
                 out.append(_feature(place, "hump", s + k * pitch, 0.0, (pitch, width, h), region.index, "bump"))
-            s += 12 * pitch + rng.uniform(4.0, 8.0)
+            s += 12 * pitch + rng.uniform(*gap)
         else:  # a raised slab: a step up, a plateau, a step down
             length, h = rng.uniform(2.0, 4.0), rng.uniform(0.04, 0.1)
             out.append(_feature(place, "box", s, 0.0, (length, width, h), region.index, "bump"))
-            s += length + rng.uniform(4.0, 8.0)
+            s += length + rng.uniform(*gap)
     return out
 
 
@@ -265,12 +268,14 @@ ADAPTATION_BUMP_PARAMS: tuple[HiddenParams, ...] = (
 def adaptation_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
     """Bump fields of one footprint and look; the hidden severity is the region's (bump #1..#3)."""
     place, hw, out = _placer(course), course.half_width, []
+    if density <= 0:
+        return out
     s = region.arc_start + 6.0
     side = 1.0 if rng.random() < 0.5 else -1.0
     while s < region.arc_end - 6.0:
         for d in np.linspace(-hw * 0.1, hw * 0.9, 3) * side:
             out.append(_feature(place, "cap", s, float(d), (0.9, 0.9, 0.18), region.index, "bump"))
-        s += 3.0
+        s += 3.0 / density
         side = -side
     return out
 
@@ -310,7 +315,7 @@ def _obstacles(rng: np.random.Generator, course: Course, regions: list[Region], 
         region = int(np.searchsorted([r.arc_end for r in regions], s % course.length, side="right"))
         region = min(region, len(regions) - 1)
         if k % 2 == 0:  # on course, leaving one side free
-            d = rng.choice([-1.0, 1.0]) * rng.uniform(0.2, hw - 2.8 - config.obstacle_clearance)
+            d = rng.choice([-1.0, 1.0]) * rng.uniform(0.0, max(hw - 2.8 - config.obstacle_clearance, 0.0))
         else:  # off the edge
             d = rng.choice([-1.0, 1.0]) * (hw + rng.uniform(1.0, 4.0))
         if rng.random() < 0.5:

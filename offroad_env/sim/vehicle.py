@@ -33,15 +33,19 @@ def _box_inertia(m: float, x: float, y: float, z: float) -> tuple[float, float, 
 
 
 def vehicle_urdf(cfg: VehicleConfig) -> str:
-    """URDF text of the vehicle described by ``cfg`` (chassis origin = vehicle frame)."""
+    """URDF text of the vehicle described by ``cfg``.
+
+    The chassis link origin is its centre of mass and the vehicle frame: mid-wheelbase, on the
+    centreline, ``cg_height`` m above the wheel centres (pybullet reports a base's position at
+    its inertial frame, so the two must coincide)."""
     ixx, iyy, izz = _box_inertia(cfg.mass, cfg.chassis_length, cfg.chassis_width, cfg.chassis_height)
     r, w, mw = cfg.wheel_radius, cfg.wheel_width, cfg.wheel_mass
     wi = (mw * (3 * r * r + w * w) / 12, mw * r * r / 2)
     parts = [
         '<?xml version="1.0"?>\n<robot name="offroad_vehicle">',
-        f'<link name="chassis"><inertial><origin xyz="0 0 {cfg.cg_height}"/><mass value="{cfg.mass}"/>'
+        f'<link name="chassis"><inertial><origin xyz="0 0 0"/><mass value="{cfg.mass}"/>'
         f'<inertia ixx="{ixx}" iyy="{iyy}" izz="{izz}" ixy="0" ixz="0" iyz="0"/></inertial>'
-        f'<collision><origin xyz="0 0 {cfg.cg_height}"/><geometry><box size="{cfg.chassis_length} '
+        f'<collision><origin xyz="0 0 {cfg.body_offset}"/><geometry><box size="{cfg.chassis_length} '
         f'{cfg.chassis_width} {cfg.chassis_height}"/></geometry></collision></link>',
     ]
     small = 'ixx="0.05" iyy="0.05" izz="0.05" ixy="0" ixz="0" iyz="0"'
@@ -52,7 +56,7 @@ def vehicle_urdf(cfg: VehicleConfig) -> str:
         parts.append(f'<link name="{name}_strut"><inertial><mass value="5"/><inertia {small}/></inertial></link>')
         parts.append(
             f'<joint name="{name}_suspension" type="prismatic"><parent link="chassis"/><child link="{name}_strut"/>'
-            f'<origin xyz="{x} {y} 0"/><axis xyz="0 0 1"/>'
+            f'<origin xyz="{x} {y} {-cfg.cg_height}"/><axis xyz="0 0 1"/>'
             f'<limit lower="{-travel}" upper="{travel}" effort="1e6" velocity="100"/></joint>'
         )
         parent = f"{name}_strut"
@@ -119,7 +123,8 @@ class Vehicle:
         for j in self.wheels:
             pb.changeDynamics(self.body, j, lateralFriction=cfg.tyre_friction, rollingFriction=0.0,
                               spinningFriction=0.0, physicsClientId=client)
-        pb.changeDynamics(self.body, -1, linearDamping=0.0, angularDamping=0.0, physicsClientId=client)
+        pb.changeDynamics(self.body, -1, linearDamping=0.0, angularDamping=0.0,
+                          activationState=pb.ACTIVATION_STATE_DISABLE_SLEEPING, physicsClientId=client)
         self.corner_load = (cfg.mass * 9.81) / 4  # N, static spring preload per corner
         self.command = VehicleCommand()
         self._steer = 0.0
@@ -162,16 +167,16 @@ class Vehicle:
         pb.setJointMotorControlArray(self.body, self.suspension, pb.TORQUE_CONTROL,
                                      forces=[-f for f in forces], physicsClientId=cid)
         step = cfg.max_steer_rate * dt
-        target = float(np.clip(self.command.steer, -cfg.max_steer, cfg.max_steer))
-        self._steer += float(np.clip(target - self._steer, -step, step))
+        target = min(max(self.command.steer, -cfg.max_steer), cfg.max_steer)
+        self._steer += min(max(target - self._steer, -step), step)
         left, right = ackermann_angles(self._steer, cfg.wheelbase, cfg.track)
         pb.setJointMotorControlArray(self.body, self.steer_joints, pb.POSITION_CONTROL,
                                      targetPositions=[left, right], forces=[2e4, 2e4],
                                      positionGains=[0.6, 0.6], physicsClientId=cid)
         err = self.command.target_speed - speed
-        self._speed_integral = float(np.clip(self._speed_integral + err * dt, -2.0, 2.0))
+        self._speed_integral = min(max(self._speed_integral + err * dt, -2.0), 2.0)
         torque = cfg.speed_gain * err + cfg.speed_integral_gain * self._speed_integral
-        torque = float(np.clip(torque, -cfg.max_brake_torque, cfg.max_drive_torque))
+        torque = min(max(torque, -cfg.max_brake_torque), cfg.max_drive_torque)
         if self.command.target_speed < 0.05 and abs(speed) < 0.3:
             torque = -cfg.speed_gain * speed  # hold still
         pb.setJointMotorControlArray(self.body, self.wheels, pb.TORQUE_CONTROL, forces=[torque] * 4,

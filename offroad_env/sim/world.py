@@ -123,16 +123,16 @@ class World:
 
     # ---------------------------------------------------------------------- simulation
     def place_vehicle(self, arc_length: float, lateral: float = 0.0) -> None:
-        """Put the vehicle at rest on the course, facing along it, and let it settle (0.5 s)."""
+        """Put the vehicle at rest on the course, facing along it, and let it settle (1 s)."""
         x, y, yaw = self.course.pose_at(arc_length)
         x, y = x - math.sin(yaw) * lateral, y + math.cos(yaw) * lateral
         cfg = self.config.vehicle
         probe = np.array([[x + dx * math.cos(yaw) - dy * math.sin(yaw), y + dx * math.sin(yaw) + dy * math.cos(yaw)]
                           for dx in (-cfg.wheelbase / 2, cfg.wheelbase / 2) for dy in (-cfg.track / 2, cfg.track / 2)])
-        z = float(np.max(self.height_at(probe))) + cfg.wheel_radius + 0.2
+        z = float(np.max(self.height_at(probe))) + cfg.wheel_radius + cfg.cg_height + 0.02  # springs at rest
         self.vehicle.reset_pose(x, y, z, yaw)
         self.imu.reset()
-        for _ in range(int(0.5 * self.config.physics_rate)):
+        for _ in range(int(1.0 * self.config.physics_rate)):
             self.vehicle.apply(1.0 / self.config.physics_rate, 0.0)
             pb.stepSimulation(physicsClientId=self.client)
         self.imu.reset(self.vehicle_state().velocity)

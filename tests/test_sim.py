@@ -1,0 +1,214 @@
+"""Simulation core: determinism, geometry, hidden physics, vehicle, sensors, lifetime, configs."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pybullet as pb
+import pytest
+
+from offroad_env.sim.config import (
+    CourseConfig,
+    ImuConfig,
+    LidarConfig,
+    SimConfig,
+    TerrainConfig,
+    VehicleConfig,
+    sim_preset,
+)
+from offroad_env.sim.estimator import PlanarEkf
+from offroad_env.sim.terrain import FeatureSpec, HiddenParams
+from offroad_env.sim.vehicle import VehicleCommand, ackermann_angles
+from offroad_env.sim.world import World
+
+FLAT = TerrainConfig(size=60.0, base_resolution=0.5, undulation_amplitude=0.0, feature_density=0.0,
+                     obstacle_count=0, region_length=20.0)
+TINY = sim_preset("tiny")
+FLAT_CFG = replace(TINY, terrain=FLAT)
+
+
+def ahead(world: World, distance: float, lateral: float = 0.0) -> tuple[float, float, float]:
+    """World (x, y, yaw) ``distance`` m straight ahead of the start pose (not along the course)."""
+    x, y, yaw = world.course.pose_at(0.0)
+    return (x + distance * math.cos(yaw) - lateral * math.sin(yaw),
+            y + distance * math.sin(yaw) + lateral * math.cos(yaw), yaw)
+
+
+def drive(world: World, steps: int, steer: float, speed: float, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    poses = []
+    for _ in range(steps):
+        rec = world.advance(VehicleCommand(steer, speed), 0.1, rng)
+        poses.append(rec.poses[-1])
+    return np.asarray(poses)
+
+
+def test_same_seed_same_world_and_trajectory() -> None:
+    a, b = World(TINY, seed=7), World(TINY, seed=7)
+    try:
+        np.testing.assert_array_equal(a.plan.base_heights, b.plan.base_heights)
+        assert [r.params for r in a.plan.regions] == [r.params for r in b.plan.regions]
+        assert a.plan.features == b.plan.features
+        pa, pb_ = drive(a, 20, 0.1, 5.0), drive(b, 20, 0.1, 5.0)  # 20 x 20 physics steps
+        np.testing.assert_array_equal(pa, pb_)
+        c = World(TINY, seed=8)
+        assert not np.array_equal(c.plan.base_heights, a.plan.base_heights)
+        c.close()
+    finally:
+        a.close()
+        b.close()
+
+
+def test_heights_match_generator_after_recentring() -> None:
+    cfg = replace(TINY, terrain=replace(TINY.terrain, feature_density=0.0, obstacle_count=0,
+                                        undulation_amplitude=0.8))
+    with World(cfg, seed=3) as world:
+        axis = world.plan.base_axis()
+        rng = np.random.default_rng(0)
+        i, j = rng.integers(5, len(axis) - 5, 200), rng.integers(5, len(axis) - 5, 200)
+        xy = np.stack([axis[j], axis[i]], axis=1)  # column index -> x, row index -> y
+        got = world.height_at(xy)
+        np.testing.assert_allclose(got, world.plan.base_heights[i, j], atol=2e-3)
+        assert np.ptp(world.plan.base_heights) > 0.5  # the test is not on a flat plane
+
+
+def test_vegetation_is_seen_by_lidar_but_not_collided() -> None:
+    with World(FLAT_CFG, seed=1) as world:
+        x, y, yaw = ahead(world, 8.0)
+        world.add_feature(FeatureSpec("cylinder", x, y, 0.0, 0.0, (0.4, 1.5), 0, "vegetation"))
+        cloud = world.scan(np.random.default_rng(0))
+        near = np.linalg.norm(cloud[:, :2] - np.array([8.0, 0.0]), axis=1) < 0.6
+        assert near.sum() > 5 and cloud[near, 2].max() > 0.3  # rays hit the plant above the ground
+        start = world.vehicle_state().position
+        contacts = 0
+        for _ in range(30):
+            world.advance(VehicleCommand(0.0, 5.0), 0.1, np.random.default_rng(0))
+            contacts += len(pb.getContactPoints(bodyA=world.vehicle.body, bodyB=world.feature_bodies[-1],
+                                                physicsClientId=world.client))
+        travelled = np.linalg.norm(world.vehicle_state().position[:2] - start[:2])
+        assert contacts == 0 and travelled > 10.0
+
+
+def test_obstacle_is_collided() -> None:
+    with World(FLAT_CFG, seed=1) as world:
+        x, y, _ = ahead(world, 8.0)
+        world.add_feature(FeatureSpec("cylinder", x, y, 0.0, 0.0, (0.4, 3.0), 0, "obstacle"))
+        collided = False
+        for _ in range(30):
+            collided |= world.advance(VehicleCommand(0.0, 5.0), 0.1, np.random.default_rng(0)).collided
+        assert collided
+        x_v = world.vehicle_state().position[:2]
+        assert np.linalg.norm(x_v - np.array([x, y])) < 5.0  # stopped at the tree
+
+
+def _peak_vertical_accel(params: HiddenParams) -> float:
+    with World(FLAT_CFG, seed=2) as world:
+        for lateral in (-0.8, 0.8):
+            x, y, yaw = ahead(world, 10.0, lateral)
+            world.add_feature(FeatureSpec("cap", x, y, 0.0, yaw, (0.9, 0.9, 0.15), 0, "bump"), params)
+        rng = np.random.default_rng(0)
+        for _ in range(10):  # reach speed first
+            world.advance(VehicleCommand(0.0, 6.0), 0.1, rng)
+        acc = [world.advance(VehicleCommand(0.0, 6.0), 0.1, rng).motion[:, 2] for _ in range(25)]
+        return float(np.abs(np.concatenate(acc)).max())
+
+
+def test_soft_and_hard_regions_of_equal_geometry_ride_differently() -> None:
+    hard = _peak_vertical_accel(HiddenParams(8e6, 2e4, 1.0, 0.0))
+    soft = _peak_vertical_accel(HiddenParams(6e4, 1.5e4, 1.0, 0.0))
+    assert hard > 1.3 * soft, (hard, soft)  # measured here: 15.0 vs 10.3 m/s^2
+
+
+@pytest.mark.parametrize("delta", [0.15, 0.3])
+def test_turning_radius_matches_kinematic_bicycle(delta: float) -> None:
+    with World(FLAT_CFG, seed=4) as world:
+        poses = drive(world, 140, delta, 3.0)[60:, 1:3]
+    a = np.c_[2 * poses, np.ones(len(poses))]
+    c = np.linalg.lstsq(a, (poses**2).sum(1), rcond=None)[0]
+    radius = math.sqrt(c[2] + c[0] ** 2 + c[1] ** 2)
+    wb = FLAT_CFG.vehicle.wheelbase
+    expected = math.hypot(wb / math.tan(delta), wb / 2)  # chassis origin is mid-wheelbase
+    assert abs(radius / expected - 1) < 0.10, (radius, expected)
+
+
+def test_ackermann_inner_wheel_turns_more() -> None:
+    left, right = ackermann_angles(0.3, 2.9, 1.65)
+    assert left > 0.3 > right > 0
+    assert ackermann_angles(0.0, 2.9, 1.65) == (0.0, 0.0)
+
+
+def test_imu_reads_gravity_at_rest() -> None:
+    with World(FLAT_CFG, seed=5) as world:
+        rec = world.advance(VehicleCommand(0.0, 0.0), 1.0, np.random.default_rng(0))
+    assert rec.imu.shape[1] == 7 and len(rec.imu) == 100  # 100 Hz
+    f = rec.imu[:, 1:4].mean(axis=0)
+    assert abs(f[2] - 9.81) < 0.1 and np.all(np.abs(f[:2]) < 0.15)
+    assert np.all(np.abs(rec.imu[:, 4:].mean(axis=0)) < 0.02)
+
+
+def test_lidar_chunks_more_rays_than_one_batch() -> None:
+    cfg = replace(FLAT_CFG, lidar=LidarConfig(beams=64, azimuth_steps=300, vertical_fov=(-30.0, -5.0),
+                                              dropout=0.0))
+    with World(cfg, seed=1) as world:
+        assert world.lidar.directions.shape[0] > 16383
+        cloud = world.scan(np.random.default_rng(0))
+    assert cloud.dtype == np.float32 and cloud.shape[1] == 3
+    assert len(cloud) > 0.95 * cfg.lidar.n_rays  # every downward ray hits the ground
+
+
+def test_lidar_noise_is_seeded() -> None:
+    with World(TINY, seed=1) as world:
+        a = world.scan(np.random.default_rng(3))
+        b = world.scan(np.random.default_rng(3))
+    np.testing.assert_array_equal(a, b)
+
+
+def test_estimator_tracks_ground_truth() -> None:
+    with World(FLAT_CFG, seed=6) as world:
+        rng = np.random.default_rng(0)
+        s = world.vehicle_state()
+        ekf = PlanarEkf()
+        ekf.reset(np.array([s.position[0], s.position[1], s.yaw, 0.0, 0.0]))
+        for k in range(80):
+            rec = world.advance(VehicleCommand(0.15, 5.0), 0.1, rng)
+            for row in rec.imu:
+                ekf.predict(0.01)
+                ekf.update_gyro(row[6])
+            ekf.update_speed(rec.wheel_speed)
+            ekf.update_gnss(world.read_gnss(rng))
+        s = world.vehicle_state()
+        est = ekf.state
+    assert np.linalg.norm(est[:2] - s.position[:2]) < 0.5
+    assert abs((est[2] - s.yaw + np.pi) % (2 * np.pi) - np.pi) < 0.05
+    assert abs(est[3] - s.forward_speed) < 0.2
+
+
+def test_create_close_cycles_leave_no_client() -> None:
+    cfg = replace(TINY, terrain=replace(TINY.terrain, size=44.0, feature_density=0.2, region_length=10.0),
+                  course=CourseConfig(mean_radius=6.0, radius_variation=0.1, n_harmonics=1))
+    ids = set()
+    for seed in range(100):
+        world = World(cfg, seed=seed)
+        ids.add(world.client)
+        world.close()
+        assert not world.connected
+    assert not any(pb.isConnected(i) for i in range(max(ids) + 2))
+
+
+@pytest.mark.parametrize(
+    "make, field",
+    [
+        (lambda: VehicleConfig(mass=-1.0), "mass"),
+        (lambda: TerrainConfig(base_resolution=0.0), "base_resolution"),
+        (lambda: LidarConfig(beams=0), "beams"),
+        (lambda: ImuConfig(rate=float("nan")), "rate"),
+        (lambda: TerrainConfig(classes=("swamp",)), "classes"),
+        (lambda: SimConfig(physics_rate=250.0), "imu"),
+        (lambda: CourseConfig(half_width=0.0), "half_width"),
+    ],
+)
+def test_invalid_config_names_the_field(make, field: str) -> None:
+    with pytest.raises(ValueError, match=field):
+        make()
