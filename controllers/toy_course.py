@@ -34,7 +34,7 @@ class ToyCourse:
 
     @staticmethod
     def straight_with_blob(length: float = 200.0, blob_x: float = 25.0, blob_radius: float = 2.5,
-                           blob_cost: float = 1.0, **kw) -> "ToyCourse":
+                           blob_cost: float = 0.9, **kw) -> "ToyCourse":
         xs = np.arange(0.0, length, 1.0)
         return ToyCourse(np.stack((xs, np.zeros_like(xs)), 1), blobs=((blob_x, 0.0, blob_radius, blob_cost),), **kw)
 

@@ -1,0 +1,155 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from controllers.costs import CostConfig, RunningCost
+from controllers.dynamics.bicycle import KinematicBicycle
+from controllers.smppi import MPPI, SMPPI, SMPPIConfig
+from controllers.smppi_controller import ControllerConfig, SMPPIController
+from controllers.toy_course import ToyCourse, run_closed_loop
+
+torch.set_num_threads(2)
+SMALL_MAP = dict(map_shape=(100, 100), map_resolution=0.8)
+
+
+def _controller(seed: int, lifted: bool = True, **kw) -> SMPPIController:
+    sc = SMPPIConfig.fast(lifted=lifted, noise_sigma=(1.6, 0.4) if lifted else (0.1, 0.05), **kw)
+    cfg = ControllerConfig(smppi=sc, cost=CostConfig(map_resolution=SMALL_MAP["map_resolution"]))
+    return SMPPIController(cfg, KinematicBicycle(), generator=torch.Generator().manual_seed(seed))
+
+
+def test_smppi_steers_kinematic_model_to_goal():
+    model = KinematicBicycle()
+    ctl = SMPPI(SMPPIConfig.fast(), model, generator=torch.Generator().manual_seed(0))
+    goal = torch.tensor([20.0, 8.0])
+    x = torch.tensor([0.0, 0.0, 0.0, 0.0])
+    best = math.inf
+    for _ in range(60):
+        # costs are computed in the vehicle frame of the current state
+        c, s = math.cos(float(x[2])), math.sin(float(x[2]))
+        d = goal - x[:2]
+        g_local = torch.tensor([c * d[0] + s * d[1], -s * d[0] + c * d[1]])
+        cost = lambda st: (st[..., :2] - g_local).norm(dim=-1).sum(0)  # noqa: E731
+        a = ctl.command(torch.tensor([0.0, 0.0, 0.0, float(x[3])]), cost)
+        x, _ = model.step(x.unsqueeze(0), a.unsqueeze(0))
+        x = x[0]
+        best = min(best, float((x[:2] - goal).norm()))
+    assert best < 1.5
+
+
+def test_bounds_respected_in_closed_loop():
+    ctl = _controller(0)
+    res = run_closed_loop(ctl, ToyCourse.s_curve(**SMALL_MAP), 30)
+    c = ctl.config.smppi
+    assert np.all(np.abs(res.actions) <= 1.0 + 1e-6)
+    da = np.diff(np.vstack([np.zeros((1, 2)), res.actions]), axis=0)
+    assert np.all(da <= np.array(c.derivative_max) * c.dt + 1e-5)
+    assert np.all(da >= np.array(c.derivative_min) * c.dt - 1e-5)
+    A = ctl.optimizer.last_states
+    assert A is not None and torch.isfinite(A).all()
+
+
+def test_smppi_smoother_than_mppi_at_comparable_cost():
+    course = ToyCourse.straight_with_blob(**SMALL_MAP)
+    stats = {True: [], False: []}
+    for seed in range(3):
+        for lifted in (True, False):
+            res = run_closed_loop(_controller(seed, lifted), course, 45)
+            stats[lifted].append((np.abs(np.diff(res.actions, axis=0)).mean(), res.stage_costs.mean(),
+                                  res.max_blob_cost))
+    s, m = np.array(stats[True]), np.array(stats[False])
+    assert s[:, 0].mean() < 0.5 * m[:, 0].mean()  # smoother
+    assert s[:, 1].mean() < m[:, 1].mean() + 0.1  # comparable running cost per step
+    assert s[:, 2].max() < 0.5  # and it still avoids the blob
+
+
+@pytest.mark.parametrize("bad", [math.inf, math.nan])
+def test_non_finite_costs_fall_back_without_nan(bad):
+    model = KinematicBicycle()
+    for lifted in (True, False):
+        ctl = (SMPPI if lifted else MPPI)(SMPPIConfig.fast(), model, generator=torch.Generator().manual_seed(0))
+        good = lambda st: st[..., 3].sub(8.0).square().sum(0)  # noqa: E731
+        s0 = torch.tensor([0.0, 0.0, 0.0, 5.0])
+        for _ in range(3):
+            ctl.command(s0, good)
+        expected = ctl.A[0].clone()  # the shifted nominal
+        a = ctl.command(s0, lambda st: torch.full(st.shape[1:2], bad))
+        assert torch.isfinite(a).all() and ctl.fallback_count == 1
+        assert torch.allclose(a, expected.clamp(-1, 1), atol=1e-6) or lifted  # lifted re-integrates
+        a = ctl.command(s0, lambda st: torch.full(st.shape[1:2], bad))
+        assert torch.isfinite(a).all() and ctl.fallback_count == 2
+
+
+def test_partially_nan_costs_are_ignored():
+    ctl = SMPPI(SMPPIConfig.fast(), KinematicBicycle(), generator=torch.Generator().manual_seed(0))
+
+    def cost(st):
+        c = st[..., 3].sub(8.0).square().sum(0)
+        c[::2] = math.nan
+        return c
+    a = ctl.command(torch.tensor([0.0, 0.0, 0.0, 5.0]), cost)
+    assert torch.isfinite(a).all() and ctl.fallback_count == 0
+    assert float(ctl.last_weights[::2].sum()) == 0.0
+
+
+@pytest.mark.parametrize("cls,field,kw", [
+    (SMPPIConfig, "num_samples", {"num_samples": 0}), (SMPPIConfig, "lambda_", {"lambda_": -1.0}),
+    (SMPPIConfig, "noise_sigma", {"noise_sigma": (1.6, -0.4)}), (SMPPIConfig, "fallback", {"fallback": "x"}),
+    (SMPPIConfig, "derivative_min", {"derivative_min": (5.0, -2.0)}),
+    (CostConfig, "map_resolution", {"map_resolution": 0.0}), (CostConfig, "alpha_track", {"alpha_track": -1.0}),
+    (ControllerConfig, "history", {"history": 0})])
+def test_bad_config_names_field(cls, field, kw):
+    with pytest.raises(ValueError, match=field):
+        cls(**kw)
+
+
+def test_cost_cell_convention_and_terms():
+    H, W, res = 20, 30, 0.5
+    cm = torch.zeros(3, H, W)
+    cm[0, 3, 20] = 0.8  # cell (3, 20): x = (10 - 3.5) 0.5 = 3.25, y = (15 - 20.5) 0.5 = -2.75
+    path = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+    rc = RunningCost(CostConfig(map_resolution=res), cm, path, half_width=4.0, target_speed=5.0)
+    q = rc(torch.tensor([[3.25, -2.75, 0.0, 5.0], [3.25, 2.75, 0.0, 5.0], [3.25, -2.75, 0.0, 0.0],
+                         [2.0, 4.5, 0.0, 5.0], [6.0, 0.0, 0.0, 5.0], [math.nan, 0.0, 0.0, 5.0]]))
+    assert q[0] == pytest.approx(8.0, abs=1e-4)  # Stable = 0.8 -> 0.8 alpha2
+    assert q[1] == pytest.approx(0.0, abs=1e-4)
+    assert q[2] == pytest.approx(9.0, abs=1e-4)  # + Speed = 1
+    assert q[3] >= 10000.0  # off course (|y| > half-width)
+    assert q[4] >= 10000.0  # off the map (x > H/2 res = 5 m)
+    assert not torch.isfinite(q[5])
+    cm[1, 10, 15] = 1.0  # uncertain cell at x = -0.25, y = -0.25
+    rc = RunningCost(CostConfig(map_resolution=res), cm, path, half_width=4.0, target_speed=5.0)
+    assert rc(torch.tensor([-0.25, -0.25, 0.0, 5.0])) >= 10000.0
+    cm[0, 3, 20] = 1.0  # saturated mean cost = obstacle (obstacle_threshold = cost_scale)
+    rc = RunningCost(CostConfig(map_resolution=res), cm, path, half_width=4.0, target_speed=5.0)
+    assert rc(torch.tensor([3.25, -2.75, 0.0, 5.0])) >= 10000.0
+
+
+def test_act_steers_around_blob_and_not_without_it():
+    for seed in range(1):
+        blob = run_closed_loop(_controller(seed), ToyCourse.straight_with_blob(**SMALL_MAP), 45)
+        free = run_closed_loop(_controller(seed), ToyCourse.straight_with_blob(blob_cost=0.0, **SMALL_MAP), 45)
+        assert blob.max_blob_cost < 0.3  # drove around the high-cost blob on the path
+        assert np.abs(blob.poses[:, 1]).max() > 2.5  # by leaving the centreline
+        assert np.abs(blob.poses[:, 1]).max() < 6.0  # but stayed on the course
+        # the paper's cost has no centreline term: without the blob it only has to stay on course
+        assert np.abs(free.poses[:, 1]).max() < 6.0 and free.poses[-1, 0] > 25.0
+        # at the blob (x = 25 m, radius 2.5 m) the vehicle is beside it, not on it
+        at = np.argmin(np.abs(blob.poses[:, 0] - 25.0))
+        assert abs(blob.poses[at, 1]) > 2.5
+
+
+def test_act_accepts_torch_dict_and_rejects_bad_observation():
+    course = ToyCourse.straight_with_blob(**SMALL_MAP)
+    obs = course.observe(np.zeros(3), 8.0, 0.0, np.zeros(2))
+    ctl = _controller(0)
+    a = ctl.act({k: torch.from_numpy(v) for k, v in obs.items()})
+    assert a.dtype == np.float32 and a.shape == (2,)
+    bad = dict(obs, state=obs["state"].copy())
+    bad["state"][0] = np.nan
+    with pytest.raises(ValueError, match="state"):
+        ctl.act(bad)
+    with pytest.raises(ValueError, match="path"):
+        ctl.act({"cost_map": obs["cost_map"], "state": obs["state"]})
