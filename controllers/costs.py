@@ -37,7 +37,7 @@ class CostConfig:
     std_scale: float = 1.0  # std at uint8 255
     uncertainty_threshold: float = 0.5  # std (same units as std_scale) at or above which Track = 1
     obstacle_threshold: float = 1.0  # mean cost at or above which Track = 1 (> cost_scale disables)
-    path_raster_resolution: float = 0.5  # m, cell of the distance-to-path raster
+    path_raster_resolution: float = 1.0  # m, cell of the distance-to-path raster
     off_map_is_track: bool = True  # Track = 1 outside the map (needs map half-extent > v T dt)
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
 

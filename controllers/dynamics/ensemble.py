@@ -101,14 +101,22 @@ class ProbabilisticEnsemble(nn.Module):
         self.register_buffer("out_std", torch.ones(OUT_DIM))
 
     # ----------------------------------------------------------------------------- network
+    def hidden_features(self, x_norm: torch.Tensor) -> torch.Tensor:
+        """Output of the last hidden layer (E, N, hidden)."""
+        h = x_norm
+        for w, b in zip(self.weights[:-1], self.biases[:-1]):
+            h = torch.baddbmm(b, h, w)
+            h = F.silu(h, inplace=not torch.is_grad_enabled())
+        return h
+
+    def mean(self, x_norm: torch.Tensor) -> torch.Tensor:
+        """Mean only (E, N, 4): skips the log-variance head (used by deterministic rollouts)."""
+        return torch.baddbmm(self.biases[-1][..., :OUT_DIM], self.hidden_features(x_norm),
+                             self.weights[-1][..., :OUT_DIM])
+
     def forward(self, x_norm: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """x_norm (E, N, in_dim) normalised inputs -> (mu, logvar), each (E, N, 4), normalised."""
-        n = len(self.weights)
-        h = x_norm
-        for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            h = torch.baddbmm(b, h, w)
-            if i < n - 1:
-                h = F.silu(h)
+        h = torch.baddbmm(self.biases[-1], self.hidden_features(x_norm), self.weights[-1])
         mu, raw = h.split(OUT_DIM, dim=-1)
         lv = self.max_logvar - F.softplus(self.max_logvar - raw)
         lv = self.min_logvar + F.softplus(lv - self.min_logvar)
@@ -169,10 +177,12 @@ class ProbabilisticEnsemble(nn.Module):
         if ts1:
             perm = torch.randperm(Bp, generator=history.generator, device=xn.device)
             xn = xn[perm]
-        mu, lv = self(xn.view(E, per, -1))
         if sample:
+            mu, lv = self(xn.view(E, per, -1))
             noise = torch.randn(mu.shape, generator=history.generator, device=mu.device)
             mu = mu + torch.exp(0.5 * lv) * noise
+        else:
+            mu = self.mean(xn.view(E, per, -1))
         d = mu.reshape(Bp, OUT_DIM)
         if perm is not None:
             d = torch.empty_like(d).index_copy_(0, perm, d)
