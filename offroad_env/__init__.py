@@ -1,0 +1,35 @@
+"""offroad_env: the OffRoad Gymnasium environments (pybullet vehicle, LiDAR, IMU, cost maps).
+
+Importing the package registers the environment ids (idempotently):
+
+- ``OffRoad-v0``: mixed terrain classes along the course, cost map from the LiDAR
+  (``elevation`` provider until the METAVerse provider lands).
+- ``OffRoad-fast-v0``: for RL; the cost map comes from a privileged raster cast once per world
+  (no per-step ray casting), 100 Hz physics, cheap reward cost.
+- ``OffRoad-adaptation-v0``: the adaptation scene (three bump types of one look, different
+  hidden severity; paper Sec. IV-B3).
+"""
+
+from __future__ import annotations
+
+import gymnasium as gym
+
+from .config import EnvConfig, RewardConfig, env_preset
+
+ENV_IDS = {
+    "OffRoad-v0": "default",
+    "OffRoad-fast-v0": "fast",
+    "OffRoad-adaptation-v0": "adaptation",
+}
+
+
+def register_envs() -> None:
+    """Register every id in :data:`ENV_IDS`; safe to call any number of times."""
+    for env_id, preset in ENV_IDS.items():
+        if env_id not in gym.registry:
+            gym.register(id=env_id, entry_point="offroad_env.env:OffRoadEnv", kwargs={"preset": preset})
+
+
+register_envs()
+
+__all__ = ["ENV_IDS", "EnvConfig", "RewardConfig", "env_preset", "register_envs"]

@@ -19,6 +19,7 @@ from .base import (
 from .elevation import ElevationCostConfig, ElevationProvider
 from .elevation_grid import ElevationGrid, ElevationGridConfig, GridCostProvider
 from .slope import SlopeCostConfig, SlopeProvider
+from . import privileged  # noqa: F401  registers "privileged" and "fast"
 
 __all__ = [
     "CostMap", "CostMapProvider", "CostMapSpec", "available_providers", "cell_centres", "decode",

@@ -1,0 +1,107 @@
+"""Frozen configuration of the OffRoad environments, and named presets.
+
+``EnvConfig`` holds a :class:`~offroad_env.sim.config.SimConfig` (the world) and everything the
+environment adds on top: the cost-map provider and its grid, the observation layout, the reward
+weights and the termination thresholds. Units are in the field comments.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+from .costmaps.base import CostMapSpec
+from .sim.config import SimConfig, with_overrides
+
+WORLD_MODES = ("reuse", "new", "pool")
+REWARD_COSTS = ("wavelet", "rms")
+
+
+@dataclass(frozen=True)
+class RewardConfig:
+    """Per-step reward ``r = w_p·progress - w_c·cost - penalties + lap bonus``."""
+
+    progress_weight: float = 1.0  # per metre of course progress in the step
+    cost_weight: float = 0.5  # per unit of experienced traversability cost (mean over the step)
+    off_course_penalty: float = 50.0  # once, when the vehicle leaves the course
+    rollover_penalty: float = 100.0  # once, when roll or pitch passes the threshold
+    collision_penalty: float = 50.0  # once, on touching an obstacle
+    lap_bonus: float = 100.0  # once, on completing the lap
+
+    def __post_init__(self) -> None:
+        for name in ("progress_weight", "cost_weight", "off_course_penalty", "rollover_penalty",
+                     "collision_penalty", "lap_bonus"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"RewardConfig.{name}: must be a finite number >= 0, got {v!r}")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    sim: SimConfig = field(default_factory=SimConfig)
+    provider: str = "elevation"  # cost-map provider by name (offroad_env.costmaps)
+    provider_options: dict[str, Any] = field(default_factory=dict)  # keyword arguments of the provider
+    cost_map: CostMapSpec = field(default_factory=lambda: CostMapSpec(size=64, resolution=0.5))
+    observation_dtype: str = "uint8"  # "uint8" or "float32" cost maps (docs/INTERFACES.md)
+    control_rate: float = 10.0  # Hz, env steps per simulated second
+    max_episode_steps: int = 1500  # steps before truncation (150 s at 10 Hz)
+    path_points: int = 16  # course waypoints in the observation
+    path_spacing: float = 2.0  # m, arc-length spacing of those waypoints
+    target_speed: float = 30 / 3.6  # m/s, the paper's 30 km/h, reported in the state vector
+    rollover_angle: float = 1.0  # rad, |roll| or |pitch| beyond which the episode ends
+    off_course_margin: float = 0.5  # m beyond the half-width before "off course"
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    reward_cost: str = "wavelet"  # "wavelet" (paper eq. 1 on the IMU) or "rms" (cheap proxy)
+    world_mode: str = "reuse"  # "reuse" the built world, a "new" world each reset, or a "pool"
+    pool_size: int = 4  # worlds in the pool for world_mode="pool"
+    use_lidar: bool = True  # cast the LiDAR each step (off for providers that do not need it)
+
+    def __post_init__(self) -> None:
+        def bad(name: str, msg: str) -> None:
+            raise ValueError(f"EnvConfig.{name}: {msg}")
+
+        if self.observation_dtype not in ("uint8", "float32"):
+            bad("observation_dtype", f"must be 'uint8' or 'float32', got {self.observation_dtype!r}")
+        if self.world_mode not in WORLD_MODES:
+            bad("world_mode", f"must be one of {WORLD_MODES}, got {self.world_mode!r}")
+        if self.reward_cost not in REWARD_COSTS:
+            bad("reward_cost", f"must be one of {REWARD_COSTS}, got {self.reward_cost!r}")
+        for name in ("control_rate", "path_spacing", "target_speed", "rollover_angle"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                bad(name, f"must be a finite number > 0, got {v!r}")
+        for name in ("max_episode_steps", "path_points", "pool_size"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and v >= 1):
+                bad(name, f"must be an int >= 1, got {v!r}")
+        if self.off_course_margin < 0:
+            bad("off_course_margin", "must be >= 0")
+        ratio = self.sim.physics_rate / self.control_rate
+        if abs(ratio - round(ratio)) > 1e-9:
+            bad("control_rate", f"must divide sim.physics_rate ({self.sim.physics_rate} Hz)")
+        if self.cost_map.size < 64:
+            bad("cost_map", "size must be >= 64 cells")
+
+    def with_overrides(self, **overrides: Any) -> "EnvConfig":
+        """Replace fields by name (``sim`` fields too, as ``sim=...``); unknown names raise."""
+        return with_overrides(self, overrides)
+
+
+def env_preset(name: str) -> EnvConfig:
+    """Named presets: ``default`` (OffRoad-v0), ``fast`` (RL: privileged raster map, no LiDAR,
+    100 Hz physics, cheap reward cost), ``adaptation`` (the adaptation scene), ``tiny`` (tests)."""
+    base = EnvConfig()
+    if name == "default":
+        return base
+    if name == "fast":
+        sim = replace(base.sim, physics_rate=100.0, solver_iterations=8)
+        return replace(base, sim=sim, provider="fast", use_lidar=False, reward_cost="rms")
+    if name == "adaptation":
+        sim = replace(base.sim, terrain=replace(base.sim.terrain, scene="adaptation"))
+        return replace(base, sim=sim)
+    if name == "tiny":
+        from .sim.config import sim_preset
+
+        return replace(base, sim=sim_preset("tiny"), max_episode_steps=300)
+    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, tiny")

@@ -1,0 +1,107 @@
+"""Top-down ``rgb_array`` frames: terrain, course, cost-map overlay, vehicle and trail.
+
+The background is the world's privileged raster (height shading tinted by terrain class,
+obstacles dark), drawn once per world; each frame adds the cost map (red = costly, blended where
+known), the trail and the vehicle. Pure numpy, so it works headless and under RecordVideo.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .costmaps.base import CostMap, CostMapSpec, cell_centres
+from .costmaps.privileged import cast_terrain_raster
+from .sim.config import TERRAIN_CLASSES
+
+CLASS_TINT = {  # RGB in [0, 1]
+    "unpaved": (0.72, 0.58, 0.42), "grassland": (0.45, 0.68, 0.38),
+    "profiled_road": (0.62, 0.62, 0.66), "rough": (0.60, 0.48, 0.40),
+}
+
+
+class TopDownRenderer:
+    """Draws frames of one world; ``pixels`` per side (the whole world)."""
+
+    def __init__(self, world: Any, spec: CostMapSpec, pixels: int = 480) -> None:
+        self.world, self.spec, self.pixels = world, spec, pixels
+        cache = getattr(world, "_privileged_rasters", None)
+        if cache is None:
+            cache = world._privileged_rasters = {}
+        raster = cache.get(0.5) or cache.setdefault(0.5, cast_terrain_raster(world, 0.5))
+        size = world.config.terrain.size
+        self.m_per_px = size / pixels
+        axis = (np.arange(pixels) + 0.5) * self.m_per_px - size / 2
+        xx, yy = np.meshgrid(axis, axis[::-1])  # image row 0 = north
+        xy = np.stack([xx, yy], axis=-1)
+        h = raster.sample(raster.height, xy)
+        gy, gx = np.gradient(h, self.m_per_px)
+        shade = np.clip(0.8 + 2.0 * (gx - gy), 0.35, 1.15)[..., None]
+        region = world.plan.region_raster[world.plan._raster_index(xx, yy)]
+        tints = np.array([CLASS_TINT[r.terrain_class] for r in world.plan.regions])
+        img = tints[region] * shade
+        img[raster.sample(raster.obstacle.astype(float), xy, order=0) > 0.5] = (0.15, 0.12, 0.1)
+        self.background = (np.clip(img, 0, 1) * 255).astype(np.uint8)
+        self._draw_polyline(self.background, world.course.points, (250, 250, 250), closed=True)
+        off = world.course.half_width
+        for sign in (-1, 1):
+            yaw = world.course.tangent_yaw
+            edge = world.course.points + sign * off * np.stack([-np.sin(yaw), np.cos(yaw)], axis=1)
+            self._draw_polyline(self.background, edge, (40, 40, 40), closed=True)
+
+    def to_px(self, xy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        size = self.world.config.terrain.size
+        col = ((xy[..., 0] + size / 2) / self.m_per_px).astype(int)
+        row = ((size / 2 - xy[..., 1]) / self.m_per_px).astype(int)
+        return np.clip(row, 0, self.pixels - 1), np.clip(col, 0, self.pixels - 1)
+
+    def _draw_polyline(self, img: np.ndarray, pts: np.ndarray, color: tuple[int, int, int], closed: bool = False) -> None:
+        if len(pts) < 2:
+            return
+        pts = np.vstack([pts, pts[:1]]) if closed else pts
+        seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+        n = max(int(seg.sum() / (0.5 * self.m_per_px)), 2)
+        s = np.concatenate([[0], np.cumsum(seg)])
+        u = np.linspace(0, s[-1], n)
+        dense = np.stack([np.interp(u, s, pts[:, 0]), np.interp(u, s, pts[:, 1])], axis=1)
+        r, c = self.to_px(dense)
+        img[r, c] = color
+
+    def draw(self, state: Any, trail: np.ndarray, cost_map: CostMap | None) -> np.ndarray:
+        img = self.background.copy()
+        x, y, yaw = state.position[0], state.position[1], state.yaw
+        c, s = np.cos(yaw), np.sin(yaw)
+        if cost_map is not None:
+            local = cell_centres(self.spec).reshape(-1, 2)
+            world_xy = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
+            r, col = self.to_px(world_xy)
+            known = cost_map.known.ravel()
+            mean = np.clip(cost_map.mean.ravel() / self.spec.cost_scale, 0, 1)
+            red = np.stack([255 * np.ones_like(mean), 255 * (1 - mean), 255 * (1 - mean)], 1)
+            blend = 0.55 * img[r, col] + 0.45 * red
+            img[r[known], col[known]] = blend[known].astype(np.uint8)
+        self._draw_polyline(img, trail, (30, 90, 220))
+        cfg = self.world.config.vehicle
+        body = np.array([[dx, dy] for dx in np.linspace(-cfg.chassis_length / 2, cfg.chassis_length / 2, 12)
+                         for dy in np.linspace(-cfg.chassis_width / 2, cfg.chassis_width / 2, 5)])
+        pts = np.stack([x + c * body[:, 0] - s * body[:, 1], y + s * body[:, 0] + c * body[:, 1]], 1)
+        r, col = self.to_px(pts)
+        img[r, col] = (20, 20, 200)
+        return img
+
+    def show(self, frame: np.ndarray) -> None:
+        """Display a frame in a matplotlib window (render_mode="human")."""
+        import matplotlib.pyplot as plt
+
+        if not hasattr(self, "_fig"):
+            plt.ion()
+            self._fig, ax = plt.subplots(figsize=(6, 6))
+            self._im = ax.imshow(frame)
+            ax.set_axis_off()
+        self._im.set_data(frame)
+        self._fig.canvas.draw_idle()
+        plt.pause(0.001)
+
+
+__all__ = ["TopDownRenderer", "TERRAIN_CLASSES"]
