@@ -1,0 +1,415 @@
+"""Multi-environment driving dataset: drive the simulator and write episodes (Sec. III-A, IV-A).
+
+``collect(out_dir, n_episodes, episode_seconds, seed, workers)`` (CLI ``python -m
+traversability.collect`` / ``offroad-collect``) drives :class:`~traversability.driver.CollectionDriver`
+over worlds of the four terrain classes with vehicles drawn from a family, and writes one HDF5 episode
+per world through :class:`~traversability.dataset.EpisodeWriter` (which computes the eq. 1 cost and
+the wheel-patch labels when it closes). This module and ``driver.py`` are the only glue between
+``offroad_env.sim`` (pybullet) and ``traversability``. Layout and measured throughput:
+docs/DATASET.md, section "Collection".
+
+Episode ``i`` of a collection with seed ``S``: ``SeedSequence([S, i])`` spawns the generators of the
+episode plan (world seed, vehicle, class mix), the driver and the sensor noise, so an episode can be
+regenerated alone. Files are ``ep{i:05d}.h5``; a rerun skips complete files, so an interrupted
+collection resumes where it stopped (``collection.json`` pins the settings a resume must share).
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+from concurrent.futures.process import BrokenProcessPool
+import dataclasses
+import fcntl
+import json
+import math
+import multiprocessing as mp
+import os
+import sys
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from offroad_env.sim.config import TERRAIN_CLASSES, SimConfig, VehicleConfig, sim_preset, with_overrides
+from offroad_env.sim.world import World
+
+from .dataset import FORMAT_NAME, EpisodeMeta, EpisodeWriter
+from .driver import CollectionDriver, DriverConfig
+from .labels import VehicleGeometry
+
+MANIFEST = "collection.json"
+LOG = "collect_log.jsonl"
+DEFAULT_EPISODES = 100  # sized in docs/DATASET.md "Collection": ~2.8 h of driving, ~40 min on 2 cores
+DEFAULT_SECONDS = 90.0
+
+
+@dataclass(frozen=True)
+class VehicleFamily:
+    """Ranges the per-episode vehicle is drawn from (uniform); other fields stay at the preset's."""
+
+    mass: tuple[float, float] = (1500.0, 2600.0)  # kg
+    stiffness_scale: tuple[float, float] = (0.7, 1.3)  # x preset suspension_stiffness (N/m)
+    damping_scale: tuple[float, float] = (0.7, 1.3)  # x preset suspension_damping (N s/m)
+    tyre_friction: tuple[float, float] = (0.8, 1.1)  # friction coefficient
+    wheelbase: tuple[float, float] = (2.6, 3.1)  # m
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            lo, hi = getattr(self, f.name)
+            if not (0 < lo <= hi and math.isfinite(hi)):
+                raise ValueError(f"VehicleFamily.{f.name} must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}")
+
+    def draw(self, rng: np.random.Generator, base: VehicleConfig) -> VehicleConfig:
+        u = lambda r: float(rng.uniform(*r))  # noqa: E731
+        return with_overrides(base, {
+            "mass": u(self.mass), "suspension_stiffness": base.suspension_stiffness * u(self.stiffness_scale),
+            "suspension_damping": base.suspension_damping * u(self.damping_scale),
+            "tyre_friction": u(self.tyre_friction), "wheelbase": u(self.wheelbase)})
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """Settings shared by every episode of a collection (pinned in ``collection.json``)."""
+
+    preset: str = "default"  # simulator preset (offroad_env.sim.config.sim_preset)
+    episode_seconds: float = DEFAULT_SECONDS  # s of LiDAR frames per episode (between lead-in and lead-out)
+    frame_rate: float = 2.0  # Hz, LiDAR frames stored (the paper's windows: 8 frames over 8 s)
+    lead_in: float = 3.0  # s driven (IMU and poses recorded, no frames) before the first frame
+    lead_out: float = 3.0  # s driven (IMU and poses recorded, no frames) after the last frame
+    control_dt: float = 0.1  # s, driver period (world.advance duration)
+    seed: int = 0  # collection seed; episode i uses SeedSequence([seed, i])
+    compression: str | None = None  # h5py filter for the clouds (None or "lzf")
+    driver: DriverConfig = field(default_factory=DriverConfig)
+    family: VehicleFamily = field(default_factory=VehicleFamily)
+
+    def __post_init__(self) -> None:
+        sim_preset(self.preset)  # raises ValueError naming the preset
+        for name in ("episode_seconds", "frame_rate", "control_dt"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"CollectConfig.{name} must be a finite number > 0, got {v!r}")
+        for name in ("lead_in", "lead_out"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"CollectConfig.{name} must be a finite number >= 0, got {v!r}")
+        ratio = 1.0 / (self.frame_rate * self.control_dt)
+        if abs(ratio - round(ratio)) > 1e-6 or round(ratio) < 1:
+            raise ValueError(f"CollectConfig.frame_rate: 1/frame_rate ({1 / self.frame_rate} s) must be a "
+                             f"multiple of control_dt ({self.control_dt} s)")
+        if not (isinstance(self.seed, (int, np.integer)) and self.seed >= 0):
+            raise ValueError(f"CollectConfig.seed must be an int >= 0, got {self.seed!r}")
+        if self.compression not in (None, "lzf", "gzip"):
+            raise ValueError(f"CollectConfig.compression must be None, 'lzf' or 'gzip', got {self.compression!r}")
+
+    @property
+    def total_seconds(self) -> float:
+        """s simulated per full-length episode."""
+        return self.lead_in + self.episode_seconds + self.lead_out
+
+    def pinned(self) -> dict:
+        """The settings a resumed collection must share (JSON-able)."""
+        return json.loads(json.dumps(dataclasses.asdict(self)))
+
+
+@dataclass(frozen=True)
+class EpisodePlan:
+    """Everything an episode is built from, derived from (collection seed, index)."""
+
+    index: int
+    world_seed: int
+    classes: tuple[str, ...]  # terrain classes laid along the course
+    sim: SimConfig
+    driver_seed: np.random.SeedSequence
+    sensor_seed: np.random.SeedSequence
+
+
+def episode_classes(index: int, rng: np.random.Generator) -> tuple[str, ...]:
+    """Class mix of episode ``index``: even episodes one class, cycling through the four (so any
+    8 consecutive episodes cover each class alone); odd episodes a random 2-4 class mix."""
+    if index % 2 == 0:
+        return (TERRAIN_CLASSES[(index // 2) % len(TERRAIN_CLASSES)],)
+    k = int(rng.integers(2, len(TERRAIN_CLASSES) + 1))
+    pick = sorted(rng.choice(len(TERRAIN_CLASSES), size=k, replace=False))
+    return tuple(TERRAIN_CLASSES[i] for i in pick)
+
+
+def plan_episode(cfg: CollectConfig, index: int, workers: int = 1) -> EpisodePlan:
+    """Episode ``index``'s world seed, class mix and vehicle, from ``SeedSequence([cfg.seed, index])``."""
+    plan_ss, driver_ss, sensor_ss = np.random.SeedSequence([int(cfg.seed), int(index)]).spawn(3)
+    rng = np.random.default_rng(plan_ss)
+    world_seed = int(rng.integers(0, 2**31 - 1))
+    classes = episode_classes(index, rng)
+    base = sim_preset(cfg.preset)
+    vehicle = cfg.family.draw(rng, base.vehicle)
+    sim = dataclasses.replace(base, vehicle=vehicle, num_threads=1 if workers > 1 else base.num_threads,
+                              terrain=dataclasses.replace(base.terrain, classes=classes, scene="mixed"))
+    return EpisodePlan(index, world_seed, classes, sim, driver_ss, sensor_ss)
+
+
+def episode_path(out_dir: str | os.PathLike, index: int) -> Path:
+    return Path(out_dir) / f"ep{index:05d}.h5"
+
+
+def is_complete(path: str | os.PathLike) -> bool:
+    """True for an ``.h5`` this format flagged complete (cheap: attributes only)."""
+    try:
+        with h5py.File(path, "r") as f:
+            return f.attrs.get("format") == FORMAT_NAME and bool(f.attrs.get("complete", False))
+    except (OSError, KeyError, ValueError):
+        return False
+
+
+@dataclass
+class EpisodeResult:
+    index: int
+    status: str  # "written" or "failed"
+    reason: str  # "full" or why it ended early (driver.check), or the error
+    sim_seconds: float = 0.0
+    frames: int = 0
+    wall_seconds: float = 0.0
+
+
+def run_episode(out_dir: str | os.PathLike, cfg: CollectConfig, index: int, workers: int = 1,
+                progress: Callable[[float], None] | None = None) -> EpisodeResult:
+    """Drive and write episode ``index`` (``ep{index:05d}.h5``); ``progress(dt_sim)`` is called as
+    simulated time passes. An episode the driver ends early (off course, collision, rollover, stuck)
+    is written with what was driven; one that ends before its first frame is "failed"."""
+    t_wall = time.perf_counter()
+    plan = plan_episode(cfg, index, workers)
+    drv_rng, sen_rng = np.random.default_rng(plan.driver_seed), np.random.default_rng(plan.sensor_seed)
+    vc = plan.sim.vehicle
+    every = int(round(1.0 / (cfg.frame_rate * cfg.control_dt)))
+    n_lead, n_rec = int(round(cfg.lead_in / cfg.control_dt)), int(round(cfg.episode_seconds / cfg.control_dt))
+    n_total = n_lead + n_rec + int(round(cfg.lead_out / cfg.control_dt))
+    with World(plan.sim, plan.world_seed) as world:
+        course_frac: dict[str, float] = {}
+        for r in world.plan.regions:
+            course_frac[r.terrain_class] = course_frac.get(r.terrain_class, 0.0) + (r.arc_end - r.arc_start)
+        meta = EpisodeMeta(
+            terrain_classes=TERRAIN_CLASSES, seed=plan.world_seed,
+            scene=f"{cfg.preset}:mixed:collect_seed={cfg.seed}:episode={index}",
+            class_mix={k: v / world.course.length for k, v in course_frac.items()},
+            vehicle=dataclasses.asdict(vc), geometry=VehicleGeometry(wheelbase=vc.wheelbase, track=vc.track))
+        driver = CollectionDriver(world, drv_rng, cfg.driver)
+        writer = EpisodeWriter(episode_path(out_dir, index), meta, compression=cfg.compression)
+        reason, frames, sim_s = "full", 0, 0.0
+        try:
+            for k in range(n_total):
+                rec = world.advance(driver.command(cfg.control_dt), cfg.control_dt, sen_rng)
+                state = world.vehicle_state()
+                end = driver.check(rec, state)
+                if end in ("collision", "rollover"):  # drop the period of the impact itself
+                    reason = end
+                    break
+                writer.add_imu(rec.imu)
+                writer.add_pose(rec.poses[:, 0], rec.poses[:, 1:7])
+                sim_s += cfg.control_dt
+                if progress is not None:
+                    progress(cfg.control_dt)
+                if end is not None:
+                    reason = end
+                    break
+                j = k + 1 - n_lead  # control periods since the end of the lead-in
+                if 0 <= j < n_rec and j % every == 0:
+                    x, y = float(state.position[0]), float(state.position[1])
+                    v_body = state.rotation.T @ state.velocity
+                    writer.add_frame(world.time, np.concatenate([state.position, state.rpy]), v_body[:2],
+                                     world.scan(sen_rng), TERRAIN_CLASSES.index(world.terrain_class_at(x, y)))
+                    frames += 1
+            if frames == 0:
+                writer.abort()
+                return EpisodeResult(index, "failed", f"ended ({reason}) before the first frame", sim_s, 0,
+                                     time.perf_counter() - t_wall)
+            writer.close()
+        except BaseException:
+            writer.abort()
+            raise
+    return EpisodeResult(index, "written", reason, sim_s, frames, time.perf_counter() - t_wall)
+
+
+# ------------------------------------------------------------------------ worker processes
+_QUEUE = None
+
+
+def _init_worker(queue) -> None:
+    global _QUEUE
+    _QUEUE = queue
+
+
+def _safe_episode(out_dir: str, cfg: CollectConfig, index: int, workers: int,
+                  progress: Callable[[float], None] | None = None) -> EpisodeResult:
+    """:func:`run_episode` with any exception turned into a "failed" result."""
+    t0 = time.perf_counter()
+    if progress is None and _QUEUE is not None:
+        acc = [0.0]
+
+        def progress(dt: float) -> None:
+            acc[0] += dt
+            if acc[0] >= 1.0:
+                _QUEUE.put(int(acc[0]))
+                acc[0] -= int(acc[0])
+    try:
+        return run_episode(out_dir, cfg, index, workers, progress)
+    except Exception as e:  # reported, the run goes on
+        msg = f"{type(e).__name__}: {e} | {traceback.format_exc(limit=-3).strip().splitlines()[-2:]}"
+        return EpisodeResult(index, "failed", msg, 0.0, 0, time.perf_counter() - t0)
+
+
+@dataclass
+class CollectReport:
+    written: list[int] = field(default_factory=list)
+    skipped: list[int] = field(default_factory=list)  # complete files from an earlier run
+    failed: dict[int, str] = field(default_factory=dict)  # index -> message
+    early: dict[int, str] = field(default_factory=dict)  # written, but ended early: index -> reason
+    sim_seconds: float = 0.0  # simulated in this run
+    wall_seconds: float = 0.0
+
+
+def _prepare(out: Path, cfg: CollectConfig) -> None:
+    """Check or write the manifest; remove leftover ``*.h5.tmp`` (caller holds the lock)."""
+    man = out / MANIFEST
+    if man.exists():
+        old = json.loads(man.read_text())
+        new = cfg.pinned()
+        diff = sorted(k for k in set(old) | set(new) if old.get(k) != new.get(k))
+        if diff:
+            raise ValueError(f"{out}: resuming with settings that differ from {MANIFEST} in {diff}; "
+                             f"use the same settings or another --out")
+    else:
+        tmp = man.with_name(man.name + ".tmp")
+        tmp.write_text(json.dumps(cfg.pinned(), indent=1))
+        os.replace(tmp, man)
+    for p in out.glob("ep*.h5.tmp"):
+        if p.is_file():
+            p.unlink()
+
+
+def collect(out_dir: str | os.PathLike, n_episodes: int = DEFAULT_EPISODES,
+            episode_seconds: float = DEFAULT_SECONDS, seed: int = 0, workers: int = 1,
+            preset: str = "default", progress: bool = True, **config) -> CollectReport:
+    """Collect episodes ``0..n_episodes-1`` into ``out_dir`` (resumable; see module docstring).
+
+    ``workers > 1`` runs episodes in that many processes (spawn context, one World each); a
+    failed episode is reported in the result (and ``collect_log.jsonl``) and the run goes on;
+    a worker that dies takes its in-flight episodes with it (they are retried once).
+    ``config``: further :class:`CollectConfig` fields (frame_rate, lead_in, driver, ...)."""
+    if not (isinstance(n_episodes, (int, np.integer)) and n_episodes >= 0):
+        raise ValueError(f"n_episodes must be an int >= 0, got {n_episodes!r}")
+    if not (isinstance(workers, (int, np.integer)) and workers >= 1):
+        raise ValueError(f"workers must be an int >= 1, got {workers!r}")
+    cfg = CollectConfig(preset=preset, episode_seconds=episode_seconds, seed=seed, **config)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    report, t0 = CollectReport(), time.perf_counter()
+    with open(out / ".collect.lock", "w") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            raise RuntimeError(f"{out}: another collection is writing here") from None
+        _prepare(out, cfg)
+        todo = []
+        for i in range(n_episodes):
+            p = episode_path(out, i)
+            if p.exists() and is_complete(p):
+                report.skipped.append(i)
+            else:
+                todo.append(i)
+        bar = tqdm(total=len(todo), desc="episodes", unit="ep", disable=not progress, position=0)
+        sim_bar = tqdm(total=round(len(todo) * cfg.total_seconds), desc="simulated", unit="s", mininterval=1.0,
+                       disable=not progress, position=1)
+        with open(out / LOG, "a") as log:
+
+            def record(res: EpisodeResult) -> None:
+                bar.update(1)
+                report.sim_seconds += res.sim_seconds
+                if res.status == "written":
+                    report.written.append(res.index)
+                    if res.reason != "full":
+                        report.early[res.index] = res.reason
+                else:
+                    report.failed[res.index] = res.reason
+                    tqdm.write(f"episode {res.index} failed: {res.reason}", file=sys.stderr)
+                log.write(json.dumps(dataclasses.asdict(res)) + "\n")
+                log.flush()
+
+            if workers == 1:
+                acc = [0.0]
+
+                def tick(dt: float) -> None:  # whole seconds, so the bar's count stays an int
+                    acc[0] += dt
+                    if acc[0] >= 1.0:
+                        sim_bar.update(int(acc[0]))
+                        acc[0] -= int(acc[0])
+
+                for i in todo:
+                    record(_safe_episode(str(out), cfg, i, 1, tick))
+            else:
+                _run_pool(out, cfg, todo, workers, record, sim_bar)
+        bar.close(), sim_bar.close()
+    report.wall_seconds = time.perf_counter() - t0
+    return report
+
+
+def _run_pool(out: Path, cfg: CollectConfig, todo: list[int], workers: int,
+              record: Callable[[EpisodeResult], None], sim_bar: tqdm) -> None:
+    ctx = mp.get_context("spawn")
+    queue = ctx.Queue()
+    pending = list(todo)
+    for attempt in range(2):
+        if not pending:
+            break
+        broken: list[int] = []
+        with cf.ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker, initargs=(queue,)) as ex:
+            futs = {ex.submit(_safe_episode, str(out), cfg, i, workers): i for i in pending}
+            waiting = set(futs)
+            while waiting:
+                done, waiting = cf.wait(waiting, timeout=0.5, return_when=cf.FIRST_COMPLETED)
+                while not queue.empty():
+                    sim_bar.update(queue.get_nowait())
+                for f in done:
+                    try:
+                        record(f.result())
+                    except BrokenProcessPool:
+                        broken.append(futs[f])
+        while not queue.empty():
+            sim_bar.update(queue.get_nowait())
+        if broken and attempt == 1:
+            for i in broken:
+                record(EpisodeResult(i, "failed", "worker process died (twice)"))
+        pending = sorted(broken)
+        if pending:
+            tqdm.write(f"a worker died; retrying episodes {pending}", file=sys.stderr)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m traversability.collect", description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="data/sim", help="output directory (default data/sim)")
+    ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES)
+    ap.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, help="s of frames per episode")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--preset", default="default", choices=("default", "tiny"))
+    ap.add_argument("--frame-rate", type=float, default=2.0, help="LiDAR frames stored per s")
+    ap.add_argument("--lead-in", type=float, default=3.0)
+    ap.add_argument("--lead-out", type=float, default=3.0)
+    ap.add_argument("--compression", default=None, choices=(None, "lzf", "gzip"))
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    rep = collect(a.out, a.episodes, a.seconds, a.seed, a.workers, a.preset, progress=not a.no_progress,
+                  frame_rate=a.frame_rate, lead_in=a.lead_in, lead_out=a.lead_out, compression=a.compression)
+    rate = rep.sim_seconds / rep.wall_seconds if rep.wall_seconds > 0 else float("nan")
+    print(f"{len(rep.written)} written, {len(rep.skipped)} skipped, {len(rep.failed)} failed, "
+          f"{len(rep.early)} ended early {rep.early or ''}; {rep.sim_seconds:.0f} sim s in "
+          f"{rep.wall_seconds:.0f} wall s ({rate:.2f} sim s / wall s)")
+    for i, msg in sorted(rep.failed.items()):
+        print(f"failed episode {i}: {msg}", file=sys.stderr)
+    return 1 if rep.failed else 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,196 @@
+"""Data-collection driver: pure pursuit along the course with random detours and speeds.
+
+The paper's dataset (Sec. IV-A) was driven by people over varied terrain at varied speeds; this
+driver plays that part in the simulator. It is *not* a navigation controller (``controllers/``):
+it knows the course and the obstacle positions from the world (ground truth), so it can keep the
+vehicle driving for long unattended runs.
+
+- Path: pure pursuit (Coulter 1992) from the rear axle towards a target point ``L_d`` m of arc
+  ahead, ``L_d = lookahead_base + lookahead_gain * v`` (m, v in m/s),
+  ``delta = atan(2 L sin(alpha) / l_d)`` (L wheelbase, alpha the bearing of the target from the
+  rear axle in the vehicle frame, l_d its distance), clipped to the vehicle's ``max_steer``.
+- Detours: the target point is offset from the centreline by ``d(s)``, a smooth random function
+  of the distance driven ``s``: knots every 15-35 m with offsets uniform in ``±d_max``
+  (``d_max = half_width - chassis_width / 2 - edge_margin``), cosine-interpolated, so the wheels
+  cross the whole width of the course, not only the centreline. Near an obstacle on the course
+  the offset switches to the obstacle's free side.
+- Speed: piecewise constant, a new target uniform in ``speed_range`` every 3-10 s, capped in
+  curves by ``v <= sqrt(max_lateral_accel / kappa)`` (kappa the largest course curvature over
+  the next ``2 v + 10`` m).
+- Recovery: none. :meth:`CollectionDriver.check` reports why an episode must end (off course,
+  collision, rollover, stuck); the collector then ends the episode and keeps what was driven
+  (re-placing the vehicle would put a jump into the pose trajectory the labels are built from).
+
+Every random draw comes from the ``np.random.Generator`` passed to the constructor.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from offroad_env.sim.vehicle import VehicleCommand
+from offroad_env.sim.world import StepRecord, VehicleState, World
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """Parameters of :class:`CollectionDriver`."""
+
+    lookahead_base: float = 4.0  # m, pure-pursuit lookahead at standstill
+    lookahead_gain: float = 0.6  # s, extra lookahead per m/s of speed
+    speed_range: tuple[float, float] = (3.0, 12.0)  # m/s, range of the random target speeds
+    speed_hold: tuple[float, float] = (3.0, 10.0)  # s, duration of one constant-speed segment
+    max_lateral_accel: float = 3.0  # m/s^2, curve speed cap v <= sqrt(a / kappa)
+    detour_spacing: tuple[float, float] = (15.0, 35.0)  # m of distance driven between detour knots
+    edge_margin: float = 0.4  # m, kept between the chassis side and the course edge by the detours
+    obstacle_clearance: float = 0.6  # m, wanted between the chassis side and an obstacle
+    obstacle_approach: float = 20.0  # m before an obstacle where the offset starts to move over
+    off_course_margin: float = 1.0  # m beyond the half-width at which the vehicle counts as off course
+    max_tilt: float = 0.7  # rad, |roll| or |pitch| beyond this is a rollover
+    stuck_speed: float = 0.5  # m/s, slower than this (while asked for more) counts as stuck ...
+    stuck_time: float = 4.0  # s, ... for this long
+
+    def __post_init__(self) -> None:
+        for name in ("lookahead_base", "max_lateral_accel", "obstacle_approach", "max_tilt",
+                     "stuck_speed", "stuck_time"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"DriverConfig.{name} must be a finite number > 0, got {v!r}")
+        for name in ("lookahead_gain", "edge_margin", "obstacle_clearance", "off_course_margin"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"DriverConfig.{name} must be a finite number >= 0, got {v!r}")
+        for name in ("speed_range", "speed_hold", "detour_spacing"):
+            lo, hi = getattr(self, name)
+            if not (0 < lo <= hi and math.isfinite(hi)):
+                raise ValueError(f"DriverConfig.{name} must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}")
+
+
+def _obstacles_on_course(world: World) -> np.ndarray:
+    """``(K, 3)`` [arc length m, lateral offset m, radius m] of obstacles that reach into the course."""
+    course, rows = world.course, []
+    for f in world.plan.features:
+        if f.role != "obstacle":
+            continue
+        radius = max(f.dims[0], f.dims[1]) if f.kind == "cap" else f.dims[0]
+        offset, idx = course.signed_offset(np.array([f.x, f.y]))
+        if abs(float(offset)) - radius < course.half_width:
+            rows.append((float(course.arc[int(idx)]), float(offset), float(radius)))
+    return np.asarray(rows, dtype=float).reshape(-1, 3)
+
+
+class CollectionDriver:
+    """Drives one :class:`World`'s vehicle; call :meth:`command` once per control period."""
+
+    def __init__(self, world: World, rng: np.random.Generator, cfg: DriverConfig = DriverConfig()):
+        self.world, self.rng, self.cfg = world, rng, cfg
+        vc, course = world.config.vehicle, world.course
+        self.d_max = max(course.half_width - vc.chassis_width / 2 - cfg.edge_margin, 0.0)  # m
+        self.obstacles = _obstacles_on_course(world)
+        dyaw = np.diff(np.unwrap(np.append(course.tangent_yaw, course.tangent_yaw[0])))
+        kappa = np.abs(dyaw) / course.spacing  # 1/m, per centreline sample
+        k = max(int(round(2.0 / course.spacing)), 1)  # smooth over ~4 m
+        self.curvature = np.convolve(np.concatenate([kappa[-k:], kappa, kappa[:k]]),
+                                     np.ones(2 * k + 1) / (2 * k + 1), "valid")
+        q = self._query()
+        self.index, self.distance = q.index, 0.0  # nearest sample; m driven along the course
+        self._knots_s = [0.0]
+        self._knots_d = [float(np.clip(q.lateral_offset, -self.d_max, self.d_max))]
+        self._extend_knots(200.0)
+        self.speed_target, self._speed_until = 0.0, 0.0
+        self.time, self._slow_since = 0.0, None
+        self.last_steer = 0.0
+
+    # ------------------------------------------------------------------------- helpers
+    def _query(self):
+        s = self.world.vehicle_state()
+        return self.world.course.query(float(s.position[0]), float(s.position[1]), s.yaw)
+
+    def _extend_knots(self, upto: float) -> None:
+        lo, hi = self.cfg.detour_spacing
+        while self._knots_s[-1] < upto:
+            self._knots_s.append(self._knots_s[-1] + float(self.rng.uniform(lo, hi)))
+            self._knots_d.append(float(self.rng.uniform(-self.d_max, self.d_max)))
+
+    def detour_offset(self, distance: float) -> float:
+        """Random detour offset d(s) [m] (+ = left) at ``distance`` m driven, obstacles ignored."""
+        self._extend_knots(distance + 100.0)
+        ks = np.asarray(self._knots_s)
+        i = int(np.clip(np.searchsorted(ks, distance, "right") - 1, 0, len(ks) - 2))
+        u = (distance - ks[i]) / (ks[i + 1] - ks[i])
+        w = 0.5 - 0.5 * math.cos(math.pi * min(max(u, 0.0), 1.0))
+        return (1 - w) * self._knots_d[i] + w * self._knots_d[i + 1]
+
+    def target_offset(self, arc: float, distance: float) -> float:
+        """Wanted lateral offset [m] at course arc length ``arc`` (wrapped), ``distance`` m driven."""
+        d = self.detour_offset(distance)
+        course, vc, cfg = self.world.course, self.world.config.vehicle, self.cfg
+        for s_o, d_o, r in self.obstacles:
+            past = (arc - s_o + course.length / 2) % course.length - course.length / 2  # m past it
+            if not -cfg.obstacle_approach <= past <= vc.chassis_length:
+                continue
+            side = -math.copysign(1.0, d_o) if abs(d_o) > 1e-3 else (1.0 if d >= 0 else -1.0)
+            free = side * min(abs(d_o) + r + vc.chassis_width / 2 + cfg.obstacle_clearance, self.d_max)
+            w = min(max((past + cfg.obstacle_approach) / (0.5 * cfg.obstacle_approach), 0.0), 1.0)
+            d = (1 - w) * d + w * free
+        return d
+
+    def curve_speed_limit(self, index: int, speed: float) -> float:
+        """Speed cap [m/s] from the largest curvature in the next ``2 v + 10`` m."""
+        course = self.world.course
+        n = int((2.0 * speed + 10.0) / course.spacing) + 1
+        kappa = float(np.max(self.curvature[(index + np.arange(n)) % len(self.curvature)]))
+        return math.sqrt(self.cfg.max_lateral_accel / max(kappa, 1e-6))
+
+    # ---------------------------------------------------------------------------- API
+    def command(self, dt: float) -> VehicleCommand:
+        """Command for the next ``dt`` s (advances the driver's clock and speed schedule)."""
+        world, cfg, course = self.world, self.cfg, self.world.course
+        vc = world.config.vehicle
+        state = world.vehicle_state()
+        q = course.query(float(state.position[0]), float(state.position[1]), state.yaw)
+        self.distance += course.progress_delta(self.index, q.index)
+        self.index = q.index
+        if self.time >= self._speed_until:
+            self.speed_target = float(self.rng.uniform(*cfg.speed_range))
+            self._speed_until = self.time + float(self.rng.uniform(*cfg.speed_hold))
+        self.time += dt
+        v = max(state.forward_speed, 0.0)
+        ld = cfg.lookahead_base + cfg.lookahead_gain * v
+        arc_t = q.arc_length + ld
+        x, y, yaw = course.pose_at(arc_t)
+        d = self.target_offset(arc_t % course.length, self.distance + ld)
+        tx, ty = x - math.sin(yaw) * d, y + math.cos(yaw) * d
+        h = state.yaw
+        rx = state.position[0] - math.cos(h) * vc.wheelbase / 2  # rear axle
+        ry = state.position[1] - math.sin(h) * vc.wheelbase / 2
+        dx, dy = tx - rx, ty - ry
+        alpha = math.atan2(dy, dx) - h
+        dist = max(math.hypot(dx, dy), 1e-3)
+        steer = math.atan2(2.0 * vc.wheelbase * math.sin(alpha), dist)
+        steer = min(max(steer, -vc.max_steer), vc.max_steer)
+        self.last_steer = steer
+        speed = min(self.speed_target, self.curve_speed_limit(q.index, v), vc.max_speed)
+        return VehicleCommand(steer=steer, target_speed=speed)
+
+    def check(self, rec: StepRecord, state: VehicleState | None = None) -> str | None:
+        """Why the episode must end after the period that produced ``rec`` (None: keep going):
+        ``"collision"``, ``"rollover"``, ``"off_course"`` or ``"stuck"``."""
+        state = state or self.world.vehicle_state()
+        cfg, course = self.cfg, self.world.course
+        if rec.collided:
+            return "collision"
+        if abs(state.rpy[0]) > cfg.max_tilt or abs(state.rpy[1]) > cfg.max_tilt:
+            return "rollover"
+        q = course.query(float(state.position[0]), float(state.position[1]), state.yaw)
+        if abs(q.lateral_offset) > course.half_width + cfg.off_course_margin:
+            return "off_course"
+        if state.forward_speed < cfg.stuck_speed and self.speed_target > 2 * cfg.stuck_speed:
+            self._slow_since = self.time if self._slow_since is None else self._slow_since
+            if self.time - self._slow_since > cfg.stuck_time:
+                return "stuck"
+        else:
+            self._slow_since = None
+        return None
