@@ -10,13 +10,16 @@ vehicle driving for long unattended runs.
   ``delta = atan(2 L sin(alpha) / l_d)`` (L wheelbase, alpha the bearing of the target from the
   rear axle in the vehicle frame, l_d its distance), clipped to the vehicle's ``max_steer``.
 - Detours: the target point is offset from the centreline by ``d(s)``, a smooth random function
-  of the distance driven ``s``: knots every 15-35 m with offsets uniform in ``±d_max``
-  (``d_max = half_width - chassis_width / 2 - edge_margin``), cosine-interpolated, so the wheels
+  of the distance driven ``s``: knots every 20-40 m with offsets uniform in ``±d_max``
+  (``d_max = course half-width - vehicle half-width - edge_margin``, the vehicle's half-width
+  ``max(chassis_width / 2, track / 2 + wheel_radius)``), cosine-interpolated, so the wheels
   cross the whole width of the course, not only the centreline. Near an obstacle on the course
-  the offset switches to the obstacle's free side.
+  the offset switches to a side of the obstacle with room to pass. Beyond ``d_max + 0.5`` m (a
+  slide) or with a heading error over 0.4 rad (a kick off a bump) the driver heads back to the
+  centreline at <= 4 m/s.
 - Speed: piecewise constant, a new target uniform in ``speed_range`` every 3-10 s, capped in
   curves by ``v <= sqrt(max_lateral_accel / kappa)`` (kappa the largest course curvature over
-  the next ``2 v + 10`` m).
+  the next ``3 v + 10`` m); the command moves towards it at <= ``speed_slew`` = 1.5 m/s^2.
 - Recovery: none. :meth:`CollectionDriver.check` reports why an episode must end (off course,
   collision, rollover, stuck); the collector then ends the episode and keeps what was driven
   (re-placing the vehicle would put a jump into the pose trajectory the labels are built from).
@@ -42,23 +45,28 @@ class DriverConfig:
     lookahead_gain: float = 0.6  # s, extra lookahead per m/s of speed
     speed_range: tuple[float, float] = (3.0, 12.0)  # m/s, range of the random target speeds
     speed_hold: tuple[float, float] = (3.0, 10.0)  # s, duration of one constant-speed segment
-    max_lateral_accel: float = 3.0  # m/s^2, curve speed cap v <= sqrt(a / kappa)
-    detour_spacing: tuple[float, float] = (15.0, 35.0)  # m of distance driven between detour knots
-    edge_margin: float = 0.4  # m, kept between the chassis side and the course edge by the detours
-    obstacle_clearance: float = 0.6  # m, wanted between the chassis side and an obstacle
-    obstacle_approach: float = 20.0  # m before an obstacle where the offset starts to move over
-    off_course_margin: float = 1.0  # m beyond the half-width at which the vehicle counts as off course
+    max_lateral_accel: float = 2.0  # m/s^2, curve speed cap v <= sqrt(a / kappa) (low-friction grass holds ~3.5)
+    speed_slew: float = 1.5  # m/s^2, the commanded speed moves towards its target at most this fast
+    detour_spacing: tuple[float, float] = (20.0, 40.0)  # m of distance driven between detour knots
+    edge_margin: float = 0.4  # m, kept between the vehicle's side and the course edge by the detours
+    obstacle_clearance: float = 0.8  # m, wanted between the vehicle's side and an obstacle
+    obstacle_approach: float = 30.0  # m before an obstacle where the offset starts to move over
+    recovery_margin: float = 0.5  # m beyond d_max at which the driver heads back to the centreline ...
+    recovery_heading: float = 0.4  # rad, or when |heading error| exceeds this (after a kick or a slide) ...
+    recovery_speed: float = 4.0  # m/s, ... at no more than this speed
+    off_course_margin: float = 2.0  # m beyond the half-width at which the vehicle counts as off course
     max_tilt: float = 0.7  # rad, |roll| or |pitch| beyond this is a rollover
     stuck_speed: float = 0.5  # m/s, slower than this (while asked for more) counts as stuck ...
     stuck_time: float = 4.0  # s, ... for this long
 
     def __post_init__(self) -> None:
-        for name in ("lookahead_base", "max_lateral_accel", "obstacle_approach", "max_tilt",
+        for name in ("lookahead_base", "max_lateral_accel", "speed_slew", "obstacle_approach", "max_tilt", "recovery_speed", "recovery_heading",
                      "stuck_speed", "stuck_time"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"DriverConfig.{name} must be a finite number > 0, got {v!r}")
-        for name in ("lookahead_gain", "edge_margin", "obstacle_clearance", "off_course_margin"):
+        for name in ("lookahead_gain", "edge_margin", "obstacle_clearance", "off_course_margin",
+                     "recovery_margin"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"DriverConfig.{name} must be a finite number >= 0, got {v!r}")
@@ -87,7 +95,9 @@ class CollectionDriver:
     def __init__(self, world: World, rng: np.random.Generator, cfg: DriverConfig = DriverConfig()):
         self.world, self.rng, self.cfg = world, rng, cfg
         vc, course = world.config.vehicle, world.course
-        self.d_max = max(course.half_width - vc.chassis_width / 2 - cfg.edge_margin, 0.0)  # m
+        # m, half the vehicle's width: the (sphere) wheels stick out past the chassis box
+        self.half_width = max(vc.chassis_width / 2, vc.track / 2 + vc.wheel_radius)
+        self.d_max = max(course.half_width - self.half_width - cfg.edge_margin, 0.0)  # m
         self.obstacles = _obstacles_on_course(world)
         dyaw = np.diff(np.unwrap(np.append(course.tangent_yaw, course.tangent_yaw[0])))
         kappa = np.abs(dyaw) / course.spacing  # 1/m, per centreline sample
@@ -102,6 +112,9 @@ class CollectionDriver:
         self.speed_target, self._speed_until = 0.0, 0.0
         self.time, self._slow_since = 0.0, None
         self.last_steer = 0.0
+        self.command_speed = max(self.world.vehicle_state().forward_speed, 0.0)  # m/s, slew-limited
+        self._sides: dict[int, float] = {}  # obstacle -> side (+1 left) chosen for passing it
+        self._lateral = q.lateral_offset  # m, vehicle's offset at the last command
 
     # ------------------------------------------------------------------------- helpers
     def _query(self):
@@ -123,24 +136,43 @@ class CollectionDriver:
         w = 0.5 - 0.5 * math.cos(math.pi * min(max(u, 0.0), 1.0))
         return (1 - w) * self._knots_d[i] + w * self._knots_d[i + 1]
 
-    def target_offset(self, arc: float, distance: float) -> float:
-        """Wanted lateral offset [m] at course arc length ``arc`` (wrapped), ``distance`` m driven."""
+    def target_offset(self, arc: float, distance: float, arc_vehicle: float | None = None) -> float:
+        """Wanted lateral offset [m] at course arc length ``arc`` (wrapped), ``distance`` m driven.
+
+        Obstacles on the course override the detour: from when ``arc`` (the target point) comes
+        ``obstacle_approach`` m before one until the vehicle (at ``arc_vehicle``) has passed it, the
+        offset moves to the side of the obstacle the vehicle was on when the approach began (one
+        side for all obstacles in reach), far enough for the vehicle to clear them by
+        ``obstacle_clearance`` (capped at ``d_max``; the terrain plan leaves one side free)."""
         d = self.detour_offset(distance)
         course, vc, cfg = self.world.course, self.world.config.vehicle, self.cfg
-        for s_o, d_o, r in self.obstacles:
-            past = (arc - s_o + course.length / 2) % course.length - course.length / 2  # m past it
-            if not -cfg.obstacle_approach <= past <= vc.chassis_length:
-                continue
-            side = -math.copysign(1.0, d_o) if abs(d_o) > 1e-3 else (1.0 if d >= 0 else -1.0)
-            free = side * min(abs(d_o) + r + vc.chassis_width / 2 + cfg.obstacle_clearance, self.d_max)
-            w = min(max((past + cfg.obstacle_approach) / (0.5 * cfg.obstacle_approach), 0.0), 1.0)
-            d = (1 - w) * d + w * free
-        return d
+        arc_vehicle = arc if arc_vehicle is None else arc_vehicle
+        wrap = lambda a: (a + course.length / 2) % course.length - course.length / 2  # noqa: E731
+        active = []
+        for k, (s_o, d_o, r) in enumerate(self.obstacles):
+            past_t, past_v = wrap(arc - s_o), wrap(arc_vehicle - s_o)  # m past the obstacle
+            if -cfg.obstacle_approach <= past_t and past_v <= vc.chassis_length / 2 + 1.5:
+                active.append((k, d_o, r, min(max((past_t + cfg.obstacle_approach) / (0.5 * cfg.obstacle_approach),
+                                                  0.0), 1.0)))
+            else:
+                self._sides.pop(k, None)
+        if not active:
+            return d
+        # one side for every obstacle in reach (two close obstacles passed on opposite sides would
+        # pull the target across the first one)
+        side = next((self._sides[k] for k, *_ in active if k in self._sides),
+                    1.0 if self._lateral >= active[0][1] else -1.0)
+        need, w = 0.0, 0.0
+        for k, d_o, r, w_k in active:
+            self._sides[k] = side
+            need = max(need, side * d_o + r + self.half_width + cfg.obstacle_clearance)
+            w = max(w, w_k)
+        return (1 - w) * d + w * side * min(need, self.d_max)
 
     def curve_speed_limit(self, index: int, speed: float) -> float:
-        """Speed cap [m/s] from the largest curvature in the next ``2 v + 10`` m."""
+        """Speed cap [m/s] from the largest curvature in the next ``3 v + 10`` m."""
         course = self.world.course
-        n = int((2.0 * speed + 10.0) / course.spacing) + 1
+        n = int((3.0 * speed + 10.0) / course.spacing) + 1
         kappa = float(np.max(self.curvature[(index + np.arange(n)) % len(self.curvature)]))
         return math.sqrt(self.cfg.max_lateral_accel / max(kappa, 1e-6))
 
@@ -161,7 +193,10 @@ class CollectionDriver:
         ld = cfg.lookahead_base + cfg.lookahead_gain * v
         arc_t = q.arc_length + ld
         x, y, yaw = course.pose_at(arc_t)
-        d = self.target_offset(arc_t % course.length, self.distance + ld)
+        self._lateral = q.lateral_offset
+        recovering = (abs(q.lateral_offset) > self.d_max + cfg.recovery_margin
+                      or abs(q.heading_error) > cfg.recovery_heading)
+        d = 0.0 if recovering else self.target_offset(arc_t % course.length, self.distance + ld, q.arc_length)
         tx, ty = x - math.sin(yaw) * d, y + math.cos(yaw) * d
         h = state.yaw
         rx = state.position[0] - math.cos(h) * vc.wheelbase / 2  # rear axle
@@ -173,6 +208,12 @@ class CollectionDriver:
         steer = min(max(steer, -vc.max_steer), vc.max_steer)
         self.last_steer = steer
         speed = min(self.speed_target, self.curve_speed_limit(q.index, v), vc.max_speed)
+        if recovering:
+            speed = min(speed, cfg.recovery_speed)
+        # ease onto the new speed (hard braking on low-friction ground spins the vehicle)
+        step = cfg.speed_slew * dt
+        self.command_speed = min(max(speed, self.command_speed - step), self.command_speed + step)
+        speed = self.command_speed
         return VehicleCommand(steer=steer, target_speed=speed)
 
     def check(self, rec: StepRecord, state: VehicleState | None = None) -> str | None:

@@ -1,0 +1,151 @@
+"""Collector and data-collection driver: tiny preset, a few seconds of real driving each."""
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from offroad_env.sim.config import TERRAIN_CLASSES, sim_preset
+from offroad_env.sim.world import World
+from traversability.collect import (CollectConfig, VehicleFamily, collect, episode_classes, is_complete,
+                                    plan_episode)
+from traversability.dataset import DatasetFormatError, Episode, open_dataset
+from traversability.driver import CollectionDriver, DriverConfig
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = dict(preset="tiny", progress=False, lead_in=1.0, lead_out=1.0)
+
+
+def _mtimes(d: Path) -> dict[str, int]:
+    return {p.name: p.stat().st_mtime_ns for p in sorted(d.glob("ep*.h5"))}
+
+
+def test_tiny_collection_round_trips_and_resumes(tmp_path):
+    rep = collect(tmp_path, n_episodes=2, episode_seconds=6.0, seed=1, workers=1, **TINY)
+    assert rep.written == [0, 1] and not rep.failed and not rep.early
+    ds = open_dataset(tmp_path)
+    assert ds.bad == [] and len(ds.episodes) == 2
+    fam = VehicleFamily()
+    for ep in ds.episodes:
+        assert ep.class_names == TERRAIN_CLASSES
+        assert ep.n_frames == 12  # 6 s at 2 Hz
+        assert np.allclose(np.diff(ep.t), 0.5)
+        assert ep.t[0] == pytest.approx(1.0, abs=0.11)  # after the lead-in
+        dt = np.diff(ep.imu[:, 0])
+        assert np.allclose(dt, 0.01) and ep.imu.shape[0] == pytest.approx(800, abs=2)  # 8 s at 100 Hz
+        assert 0 <= ep.terrain_class.min() and ep.terrain_class.max() < len(TERRAIN_CLASSES)
+        assert len(ep.labels.cost) > 0 and np.all(np.isfinite(ep.labels.cost))
+        assert max(len(ep.label_points(k)) for k in range(ep.n_frames)) > 0
+        assert ep.points(0).shape[1] == 3 and len(ep.points(0)) > 1000
+        import json
+        veh, geo, mix = (json.loads(ep.attrs[k]) for k in ("vehicle", "geometry", "class_mix"))
+        assert fam.mass[0] <= veh["mass"] <= fam.mass[1]
+        assert geo["wheelbase"] == pytest.approx(veh["wheelbase"])
+        assert sum(mix.values()) == pytest.approx(1.0)
+        names = {TERRAIN_CLASSES[c] for c in ep.terrain_class}
+        assert names <= set(mix)
+        assert ep.speed.max() > 2.0  # it drove
+    assert set(json.loads(ds.episodes[0].attrs["class_mix"])) == {"unpaved"}  # even episodes: one class
+
+    before = _mtimes(tmp_path)
+    rep2 = collect(tmp_path, n_episodes=2, episode_seconds=6.0, seed=1, workers=1, **TINY)
+    assert rep2.skipped == [0, 1] and rep2.written == [] and _mtimes(tmp_path) == before
+    with pytest.raises(ValueError, match="episode_seconds"):
+        collect(tmp_path, n_episodes=2, episode_seconds=7.0, seed=1, workers=1, **TINY)
+
+
+def test_failed_episode_is_reported_and_the_run_goes_on(tmp_path):
+    (tmp_path / "ep00001.h5.tmp").mkdir()  # the writer cannot create its temp file there
+    rep = collect(tmp_path, n_episodes=3, episode_seconds=1.0, seed=2, workers=1, **TINY)
+    assert rep.written == [0, 2] and list(rep.failed) == [1]
+    assert "ep00001.h5.tmp" in rep.failed[1]
+    assert len(open_dataset(tmp_path).episodes) == 2
+    assert (tmp_path / "collect_log.jsonl").read_text().count('"failed"') == 1
+
+
+def test_killed_collection_loses_no_finished_episode(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "traversability.collect", "--out", str(out), "--episodes", "4", "--seconds", "8",
+           "--workers", "2", "--preset", "tiny", "--seed", "3", "--lead-in", "1", "--lead-out", "1", "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 180
+        while not list(out.glob("ep*.h5")) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # the collector and its workers, mid-episode
+        proc.wait()
+    finished = sorted(out.glob("ep*.h5"))
+    assert 1 <= len(finished) < 4, "expected to kill the run between its first and last episode"
+    ds = open_dataset(out)
+    assert ds.bad == [] and [e.path for e in ds.episodes] == finished
+    for tmp in out.glob("*.tmp"):  # half-written episodes are never taken for whole
+        assert not is_complete(tmp)
+        with pytest.raises(DatasetFormatError):
+            Episode(tmp)
+    before = _mtimes(out)
+    rep = collect(out, n_episodes=4, episode_seconds=8.0, seed=3, workers=1, **TINY)
+    assert sorted(rep.skipped + rep.written) == [0, 1, 2, 3] and not rep.failed
+    assert set(rep.skipped) == {int(p.stem[2:]) for p in finished}
+    after = _mtimes(out)
+    assert all(after[k] == v for k, v in before.items()) and len(after) == 4
+    assert not list(out.glob("*.tmp")) and len(open_dataset(out).episodes) == 4
+
+
+@pytest.mark.parametrize("index", [0, 5])
+def test_driver_keeps_the_vehicle_on_a_tiny_course(index):
+    plan = plan_episode(CollectConfig(preset="tiny", seed=7), index)  # a vehicle from the family
+    rng = np.random.default_rng(index)
+    with World(plan.sim, plan.world_seed) as w:
+        drv = CollectionDriver(w, rng, DriverConfig())
+        offsets, speeds, steer = [], [], []
+        for _ in range(200):  # 20 s
+            rec = w.advance(drv.command(0.1), 0.1, rng)
+            s = w.vehicle_state()
+            assert drv.check(rec, s) is None
+            offsets.append(w.course.query(float(s.position[0]), float(s.position[1]), s.yaw).lateral_offset)
+            speeds.append(s.forward_speed)
+            steer.append(drv.last_steer)
+        hw = w.course.half_width
+    assert np.max(np.abs(offsets)) < hw  # the reference point never left the course
+    assert np.ptp(offsets) > 1.0  # the detours take it off the centreline
+    assert drv.distance > 60.0 and np.mean(speeds[50:]) > 3.0
+    assert np.max(np.abs(steer)) <= plan.sim.vehicle.max_steer + 1e-12
+
+
+def test_episode_plans_are_seeded_and_cover_the_classes():
+    cfg = CollectConfig(preset="tiny", seed=4)
+    a, b, c = plan_episode(cfg, 3), plan_episode(cfg, 3), plan_episode(cfg, 4)
+    assert a.sim == b.sim and a.world_seed == b.world_seed and a.sim != c.sim
+    rng = np.random.default_rng(0)
+    singles = {episode_classes(i, rng) for i in range(0, 8, 2)}
+    assert singles == {(k,) for k in TERRAIN_CLASSES}
+    mixed = [episode_classes(i, rng) for i in range(1, 40, 2)]
+    assert all(2 <= len(m) <= 4 for m in mixed)
+    fam = VehicleFamily()
+    vs = [plan_episode(cfg, i).sim.vehicle for i in range(20)]
+    assert all(fam.wheelbase[0] <= v.wheelbase <= fam.wheelbase[1] for v in vs)
+    assert np.std([v.mass for v in vs]) > 100.0
+    base = sim_preset("tiny").vehicle
+    assert all(0.7 <= v.suspension_stiffness / base.suspension_stiffness <= 1.3 for v in vs)
+
+
+@pytest.mark.parametrize("bad, field", [(dict(frame_rate=3.0), "frame_rate"), (dict(lead_in=-1.0), "lead_in"),
+                                        (dict(episode_seconds=math.nan), "episode_seconds")])
+def test_config_validation_names_the_field(bad, field):
+    with pytest.raises(ValueError, match=field):
+        CollectConfig(**bad)
+    with pytest.raises(ValueError, match="mass"):
+        VehicleFamily(mass=(2000.0, 1000.0))
+    with pytest.raises(ValueError, match="speed_range"):
+        DriverConfig(speed_range=(0.0, 5.0))
+    assert dataclasses.asdict(CollectConfig())["family"]["mass"] == (1500.0, 2600.0)
