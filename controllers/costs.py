@@ -39,6 +39,9 @@ class CostConfig:
     obstacle_threshold: float = 1.0  # mean cost at or above which Track = 1 (> cost_scale disables)
     path_raster_resolution: float = 1.0  # m, cell of the distance-to-path raster
     off_map_is_track: bool = True  # Track = 1 outside the map (needs map half-extent > v T dt)
+    unknown_is_track: bool = False  # Track = 1 on unobserved cells (mask channel 0); else unknown_cost
+    unknown_cost: float = 0.3  # Stable cost [0, 1] of an unobserved cell
+    obstacle_inflation: float = 1.2  # m, lethal cells grown by this radius (vehicle half-width + margin)
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
 
     def __post_init__(self) -> None:
@@ -91,6 +94,16 @@ class RunningCost:
         mean = cost_map[0]  # already / cost_scale, in [0, 1]
         std = cost_map[1] * c.std_scale
         lethal = (std >= c.uncertainty_threshold) | (mean * c.cost_scale >= c.obstacle_threshold - 1e-6)
+        if cost_map.shape[0] >= 3 and not c.unknown_is_track:
+            # Unobserved cells (known mask 0: the LiDAR's blind zone, occlusions) are not
+            # lethal: they cost ``unknown_cost`` so that observed low-cost ground is preferred.
+            known = cost_map[2] > 0.5
+            lethal = lethal & known
+            mean = torch.where(known, mean, torch.full_like(mean, c.unknown_cost))
+        if c.obstacle_inflation > 0:
+            # The rollout is a point: grow lethal cells by the vehicle's half-width (+ margin).
+            r = int(math.ceil(c.obstacle_inflation / c.map_resolution))
+            lethal = F.max_pool2d(lethal[None, None].to(dt), 2 * r + 1, stride=1, padding=r)[0, 0] > 0.5
         # distance-to-path raster over the same extent, cell convention as the cost map
         Hd = max(2, round(2 * self.half_x / c.path_raster_resolution))
         Wd = max(2, round(2 * self.half_y / c.path_raster_resolution))

@@ -192,8 +192,10 @@ class OffRoadEnv(gym.Env):
     # ---------------------------------------------------------------------- internals
     def _estimate(self, rec: Any) -> None:
         dt = 1.0 / self._sim_cfg.imu.rate
+        pitch = self.world.vehicle_state().rpy[1]  # from an AHRS (ground truth here)
         for row in rec.imu:
-            self.ekf.predict(dt)
+            # forward acceleration = specific force x minus gravity's share along the body x axis
+            self.ekf.predict(dt, accel=float(row[1]) + 9.81 * np.sin(pitch))
             self.ekf.update_gyro(float(row[6]))
         self.ekf.update_speed(rec.wheel_speed)
         self.ekf.update_gnss(self.world.read_gnss(self._sensor_rng))
@@ -210,11 +212,14 @@ class OffRoadEnv(gym.Env):
     def _observe(self) -> dict[str, np.ndarray]:
         cfg, world = self.config, self.world
         est = self.ekf.state  # [x, y, yaw, v, r]
+        s = world.vehicle_state()
         cloud = world.scan(self._sensor_rng) if cfg.use_lidar else np.zeros((0, 3), np.float32)
-        cmap = self.provider.update(cloud, (est[0], est[1], est[2]), float(est[3]))
+        # Planar pose from the EKF; height, roll and pitch as an AHRS / GNSS altitude would give
+        # them (ground truth here), so providers can level the cloud.
+        pose = np.array([est[0], est[1], s.position[2], s.rpy[0], s.rpy[1], est[2]])
+        cmap = self.provider.update(cloud, pose, float(est[3]))
         self.last_cost_map = cmap
         mdtype = np.uint8 if cfg.observation_dtype == "uint8" else np.float32
-        s = world.vehicle_state()
         q = world.course.query(est[0], est[1], est[2])
         state = np.array([est[3], est[4], s.rpy[0], s.rpy[1], q.lateral_offset, q.heading_error,
                           self._prev_action[0], self._prev_action[1], world.course.half_width, cfg.target_speed],

@@ -108,6 +108,7 @@ def test_bad_config_names_field(cls, field, kw):
 def test_cost_cell_convention_and_terms():
     H, W, res = 20, 30, 0.5
     cm = torch.zeros(3, H, W)
+    cm[2] = 1.0  # every cell observed
     cm[0, 3, 20] = 0.8  # cell (3, 20): x = (10 - 3.5) 0.5 = 3.25, y = (15 - 20.5) 0.5 = -2.75
     path = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
     rc = RunningCost(CostConfig(map_resolution=res), cm, path, half_width=4.0, target_speed=5.0)
@@ -125,6 +126,20 @@ def test_cost_cell_convention_and_terms():
     cm[0, 3, 20] = 1.0  # saturated mean cost = obstacle (obstacle_threshold = cost_scale)
     rc = RunningCost(CostConfig(map_resolution=res), cm, path, half_width=4.0, target_speed=5.0)
     assert rc(torch.tensor([3.25, -2.75, 0.0, 5.0])) >= 10000.0
+    assert rc(torch.tensor([3.25, -1.75, 0.0, 5.0])) >= 10000.0  # inflated by 1.2 m
+    assert rc(torch.tensor([3.25, -0.75, 0.0, 5.0])) < 10000.0  # 2 m away: free
+
+
+def test_unknown_cells_cost_but_are_not_lethal():
+    cm = torch.zeros(3, 20, 30)
+    cm[1] = 1.0  # unknown cells carry maximal std (docs/INTERFACES.md) ...
+    cm[2] = 0.0  # ... and mask 0
+    path = torch.tensor([[0.0, 0.0], [1.0, 0.0]])
+    cfg = CostConfig(map_resolution=0.5)
+    q = RunningCost(cfg, cm, path, half_width=4.0, target_speed=5.0)(torch.tensor([2.0, 0.0, 0.0, 5.0]))
+    assert q == pytest.approx(cfg.unknown_cost * cfg.alpha_stable, abs=1e-4)
+    strict = CostConfig(map_resolution=0.5, unknown_is_track=True)
+    assert RunningCost(strict, cm, path, 4.0, 5.0)(torch.tensor([2.0, 0.0, 0.0, 5.0])) >= 10000.0
 
 
 def test_act_steers_around_blob_and_not_without_it():

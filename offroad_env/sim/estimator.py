@@ -21,9 +21,13 @@ def _wrap(a: float) -> float:
 class PlanarEkf:
     """EKF over ``[px, py, yaw, v, r]``; call :meth:`predict` then any of the ``update_*``."""
 
-    def __init__(self, accel_noise: float = 2.0, yaw_accel_noise: float = 1.0,
+    def __init__(self, accel_noise: float = 4.0, yaw_accel_noise: float = 1.0,
                  gnss_noise: float = 0.3, speed_noise: float = 0.05, gyro_noise: float = 0.01, lever_arm: float = 1.45) -> None:
         self.lever_arm = lever_arm  # m, reference point ahead of the rear axle
+        self.gate = 25.0  # squared Mahalanobis distance above which a measurement is rejected (5 sigma)
+        self.max_rejections = 5  # consecutive rejections of one sensor after which it is trusted
+        self.rejected = 0  # measurements rejected by the gate
+        self._streak: dict[str, int] = {}
         self.q_acc, self.q_yaw = accel_noise, yaw_accel_noise  # m/s^2, rad/s^2 (white noise std)
         self.r_gnss = np.eye(2) * gnss_noise**2
         self.r_speed = np.array([[speed_noise**2]])
@@ -40,7 +44,9 @@ class PlanarEkf:
         """Current estimate ``[px, py, yaw, v, r]``."""
         return self.ekf.x.ravel().copy()
 
-    def predict(self, dt: float) -> None:
+    def predict(self, dt: float, accel: float | None = None) -> None:
+        """Propagate by ``dt`` s; ``accel`` [m/s^2], the IMU's gravity-compensated forward
+        acceleration, drives the speed when given (then ``accel_noise`` is its uncertainty)."""
         x = self.ekf.x.ravel()
         yaw, v, r, lv = x[2], x[3], x[4], self.lever_arm
         c, s = np.cos(yaw), np.sin(yaw)
@@ -48,7 +54,8 @@ class PlanarEkf:
         F[0, 2], F[0, 3], F[0, 4] = (-v * s - r * lv * c) * dt, c * dt, -lv * s * dt
         F[1, 2], F[1, 3], F[1, 4] = (v * c - r * lv * s) * dt, s * dt, lv * c * dt
         F[2, 4] = dt
-        x_new = x + np.array([(v * c - r * lv * s) * dt, (v * s + r * lv * c) * dt, r * dt, 0.0, 0.0])
+        dv = 0.0 if accel is None else float(accel) * dt
+        x_new = x + np.array([(v * c - r * lv * s) * dt, (v * s + r * lv * c) * dt, r * dt, dv, 0.0])
         x_new[2] = _wrap(x_new[2])
         g = np.zeros((5, 2))
         g[0, 0], g[1, 0], g[3, 0] = 0.5 * c * dt**2, 0.5 * s * dt**2, dt
@@ -57,23 +64,37 @@ class PlanarEkf:
         self.ekf.x = x_new.reshape(5, 1)
         self.ekf.P = F @ self.ekf.P @ F.T + Q
 
-    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray) -> None:
+    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, sensor: str) -> bool:
+        """Measurement update with innovation gating: a measurement whose squared Mahalanobis
+        distance exceeds ``gate`` (a wheel spinning in the air, a GNSS jump) is rejected and
+        counted in ``rejected``, unless the same sensor was rejected ``max_rejections`` times in
+        a row (then the filter, not the sensor, is wrong, and it is taken). Returns whether used."""
+        z = np.asarray(z, dtype=float).reshape(-1, 1)
         if not np.all(np.isfinite(z)):
-            raise ValueError(f"PlanarEkf: non-finite measurement {z!r}")
-        self.ekf.update(np.asarray(z, dtype=float).reshape(-1, 1), lambda _x: H, lambda x: H @ x, R=R)
+            raise ValueError(f"PlanarEkf: non-finite measurement {z.ravel()!r}")
+        y = z - H @ self.ekf.x
+        S = H @ self.ekf.P @ H.T + R
+        streak = self._streak.get(sensor, 0)
+        if float((y.T @ np.linalg.solve(S, y)).item()) > self.gate and streak < self.max_rejections:
+            self.rejected += 1
+            self._streak[sensor] = streak + 1
+            return False
+        self._streak[sensor] = 0
+        self.ekf.update(z, lambda _x: H, lambda x: H @ x, R=R)
         self.ekf.x[2, 0] = _wrap(self.ekf.x[2, 0])
+        return True
 
-    def update_gnss(self, xy: np.ndarray) -> None:
+    def update_gnss(self, xy: np.ndarray) -> bool:
         H = np.zeros((2, 5))
         H[0, 0] = H[1, 1] = 1.0
-        self._update(np.asarray(xy), H, self.r_gnss)
+        return self._update(np.asarray(xy), H, self.r_gnss, "gnss")
 
-    def update_speed(self, v: float) -> None:
+    def update_speed(self, v: float) -> bool:
         H = np.zeros((1, 5))
         H[0, 3] = 1.0
-        self._update(np.array([v]), H, self.r_speed)
+        return self._update(np.array([v]), H, self.r_speed, "speed")
 
-    def update_gyro(self, r: float) -> None:
+    def update_gyro(self, r: float) -> bool:
         H = np.zeros((1, 5))
         H[0, 4] = 1.0
-        self._update(np.array([r]), H, self.r_gyro)
+        return self._update(np.array([r]), H, self.r_gyro, "gyro")

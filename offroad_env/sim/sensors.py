@@ -130,10 +130,11 @@ class Gnss:
 
 
 class WheelOdometry:
-    """Forward speed [m/s] from the mean wheel spin rate times the radius, plus noise."""
+    """Forward speed [m/s] from the median wheel spin rate times the radius, plus noise (the
+    median ignores one wheel spinning freely in the air or locked by the brake)."""
 
     def __init__(self, cfg: OdometryConfig, wheel_radius: float) -> None:
         self.cfg, self.radius = cfg, wheel_radius
 
     def read(self, wheel_rates: np.ndarray, rng: np.random.Generator) -> float:
-        return float(np.mean(wheel_rates) * self.radius + rng.normal(0.0, self.cfg.speed_noise))
+        return float(np.median(wheel_rates) * self.radius + rng.normal(0.0, self.cfg.speed_noise))

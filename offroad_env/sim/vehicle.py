@@ -179,7 +179,12 @@ class Vehicle:
         torque = min(max(torque, -cfg.max_brake_torque), cfg.max_drive_torque)
         if self.command.target_speed < 0.05 and abs(speed) < 0.3:
             torque = -cfg.speed_gain * speed  # hold still
-        pb.setJointMotorControlArray(self.body, self.wheels, pb.TORQUE_CONTROL, forces=[torque] * 4,
+        if torque >= 0:
+            torques = [torque] * 4
+        else:  # a brake opposes each wheel's own spin and never drives it backwards
+            rates = [st[1] for st in pb.getJointStates(self.body, self.wheels, physicsClientId=cid)]
+            torques = [-math.copysign(min(-torque, 2000.0 * abs(w)), w) for w in rates]
+        pb.setJointMotorControlArray(self.body, self.wheels, pb.TORQUE_CONTROL, forces=torques,
                                      physicsClientId=cid)
 
     @property

@@ -1,0 +1,69 @@
+"""Environment speed: env steps/s of each registered id, reset times.
+
+    python benchmarks/bench_env.py [--steps 100]
+
+Goals (issue 3): OffRoad-fast-v0 >= 200 steps/s; OffRoad-v0 (elevation provider) >= 15 steps/s;
+a reset that reuses the built world <= 0.5 s. Baseline in the same process: the bare
+``World.advance`` of one control period (physics only), so the ratio shows what the env adds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_seconds  # noqa: E402
+
+import offroad_env  # noqa: E402,F401
+from offroad_env.sim.vehicle import VehicleCommand  # noqa: E402
+
+
+def steps_per_second(env: gym.Env, steps: int, rng: np.random.Generator) -> float:
+    rates = []
+    for _ in range(3):
+        env.reset()
+        t0 = time.perf_counter()
+        n = 0
+        for _ in range(steps):
+            _, _, term, trunc, _ = env.step(np.array([rng.uniform(-0.2, 0.2), 0.0], np.float32))
+            n += 1
+            if term or trunc:
+                env.reset()
+        rates.append(n / (time.perf_counter() - t0))
+    return statistics.median(rates)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=100)
+    args = parser.parse_args()
+    rng = np.random.default_rng(0)
+    for env_id in ("OffRoad-fast-v0", "OffRoad-v0", "OffRoad-adaptation-v0"):
+        env = gym.make(env_id)
+        t0 = time.perf_counter()
+        env.reset(seed=0)
+        first = time.perf_counter() - t0
+        reuse = median_seconds(lambda: env.reset(), repeats=5)
+        rate = steps_per_second(env, args.steps, rng)
+        world = env.unwrapped.world
+        period = 1.0 / env.unwrapped.config.control_rate
+        bare = median_seconds(lambda: world.advance(VehicleCommand(0.0, 5.0), period, rng), repeats=20)
+        print(f"{env_id:24s} {rate:7.1f} steps/s  (bare physics {1 / bare:7.1f} periods/s, ratio {1 / bare / rate:.2f}x)"
+              f"  first reset {first:.2f} s  reuse reset {reuse * 1e3:.0f} ms")
+        env.close()
+    env = gym.make("OffRoad-v0", world_mode="new")
+    env.reset(seed=0)
+    new = median_seconds(lambda: env.reset(), repeats=3, warmup=0)
+    print(f"OffRoad-v0 world_mode='new': {new:.2f} s per reset (a new world each time)")
+    env.close()
+
+
+if __name__ == "__main__":
+    main()

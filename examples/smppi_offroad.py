@@ -1,0 +1,148 @@
+"""Drive OffRoad-v0 for a lap with SMPPI, print the paper-style row, save a plot and a video.
+
+    python examples/smppi_offroad.py [--dynamics ensemble|bicycle] [--provider elevation]
+                                     [--samples 5000] [--seed 0] [--out outputs/smppi]
+
+The controller sees only the observation (cost map, estimated state, course path), the same
+thing an RL policy gets. The cost map is the env's 64 m square (128 x 128 at 0.5 m) so that the
+4 s horizon at 30 km/h stays on the map. Outputs: ``trajectory.png`` (the path coloured by
+vertical acceleration, on the top-down terrain), ``lap.mp4`` and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import offroad_env  # noqa: F401  registers the ids
+from controllers.costs import CostConfig
+from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
+from controllers.smppi import SMPPIConfig
+from controllers.smppi_controller import ControllerConfig, SMPPIController
+from offroad_env.costmaps import CostMapSpec
+from offroad_env.metrics import format_header, format_row
+
+
+def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SMPPIController:
+    cfg = env.unwrapped.config
+    veh = cfg.sim.vehicle
+    bicycle = BicycleConfig(wheelbase=veh.wheelbase, delta_max=veh.max_steer, v_max=veh.max_speed,
+                            dt=1.0 / cfg.control_rate)
+    if dynamics == "ensemble":
+        from controllers.dynamics.train import load_ensemble
+
+        weights = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
+        model = load_ensemble(weights)
+    else:
+        model = KinematicBicycle(bicycle)
+    cost = CostConfig(map_resolution=cfg.cost_map.resolution, cost_scale=cfg.cost_map.cost_scale,
+                      std_scale=cfg.cost_map.std_scale, off_map_is_track=False, unknown_cost=0.0,
+                      default_target_speed=cfg.target_speed)
+    smppi = SMPPIConfig(num_samples=samples) if samples != SMPPIConfig().num_samples else SMPPIConfig()
+    gen = torch.Generator().manual_seed(seed)
+    return SMPPIController(ControllerConfig(smppi=smppi, cost=cost), model, generator=gen)
+
+
+def save_plot(env: gym.Env, trail: np.ndarray, accel: np.ndarray, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from offroad_env.render import TopDownRenderer
+
+    world = env.unwrapped.world
+    renderer = TopDownRenderer(world, env.unwrapped.config.cost_map)
+    half = world.config.terrain.size / 2
+    fig, ax = plt.subplots(figsize=(7, 7))
+    ax.imshow(renderer.background, extent=(-half, half, -half, half))
+    sc = ax.scatter(trail[:, 0], trail[:, 1], c=np.abs(accel), s=4, cmap="inferno", vmin=0,
+                    vmax=max(float(np.percentile(np.abs(accel), 99)), 1.0))
+    fig.colorbar(sc, ax=ax, label="|vertical acceleration| [m/s²]", shrink=0.8)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_title("SMPPI lap on OffRoad-v0")
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--env", default="OffRoad-v0")
+    parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
+    parser.add_argument("--provider", default=None, help="cost-map provider (default: the env's)")
+    parser.add_argument("--samples", type=int, default=5000, help="SMPPI sampled trajectories K")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--max-steps", type=int, default=1200)
+    parser.add_argument("--preset", default=None, help="env preset instead of the id's (e.g. tiny)")
+    parser.add_argument("--out", default="outputs/smppi")
+    parser.add_argument("--no-video", action="store_true")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads (pybullet ray casts use the rest)")
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": args.max_steps}
+    if args.provider:
+        overrides["provider"] = args.provider
+    if args.preset:
+        overrides["config"] = offroad_env.env_preset(args.preset)
+    env = gym.make(args.env, render_mode=None if args.no_video else "rgb_array", **overrides)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    controller = build_controller(env, args.dynamics, args.samples, args.seed)
+    obs, info = env.reset(seed=args.seed)
+    controller.reset()
+    frames, trail, accel, act_ms = [], [], [], []
+    t_start = time.perf_counter()
+    while True:
+        t0 = time.perf_counter()
+        action = controller.act(obs)
+        act_ms.append((time.perf_counter() - t0) * 1e3)
+        obs, reward, terminated, truncated, info = env.step(action)
+        pose = info["true_pose"]
+        step_acc = info["motion_step"]["vertical_acc_max"]
+        trail.append(pose[:2])
+        accel.append(step_acc if np.isfinite(step_acc) else 0.0)
+        if not args.no_video and len(trail) % 2 == 0:
+            frames.append(env.render())
+        if len(trail) % 50 == 0:
+            print(f"step {len(trail):4d}  progress {info['progress']:6.1f} / {info['course_length']:.0f} m  "
+                  f"speed {obs['state'][0]:4.1f} m/s  act {np.median(act_ms[-50:]):.0f} ms", file=sys.stderr)
+        if terminated or truncated:
+            break
+    wall = time.perf_counter() - t_start
+    stats = info["motion_episode"]
+    print(format_header())
+    print(format_row(stats, float(info.get("success", False)), name=f"SMPPI/{args.dynamics}"))
+    summary = {
+        "success": bool(info.get("success", False)), "progress_m": info["progress"],
+        "course_length_m": info["course_length"], "steps": len(trail), "wall_s": wall,
+        "act_ms_median": float(np.median(act_ms)), "fallbacks": controller.fallback_count,
+        "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)] or ["time"],
+        "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
+    }
+    save_plot(env, np.asarray(trail), np.asarray(accel), out / "trajectory.png")
+    if frames:
+        import imageio.v2 as imageio
+
+        imageio.mimsave(out / "lap.mp4", frames, fps=5)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, default=float))
+    os.replace(tmp, out / "summary.json")
+    print(f"success={summary['success']} progress={summary['progress_m']:.0f}/{summary['course_length_m']:.0f} m "
+          f"wall={wall:.0f} s act={summary['act_ms_median']:.0f} ms -> {out}/", file=sys.stderr)
+    env.close()
+    return summary
+
+
+if __name__ == "__main__":
+    main()
