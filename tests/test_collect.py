@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import signal
@@ -14,9 +15,10 @@ import numpy as np
 import pytest
 
 from offroad_env.sim.config import TERRAIN_CLASSES, sim_preset
+from offroad_env.sim.terrain import FeatureSpec
 from offroad_env.sim.world import World
 from traversability.collect import (CollectConfig, VehicleFamily, collect, episode_classes, is_complete,
-                                    plan_episode)
+                                    plan_episode, run_episode)
 from traversability.dataset import DatasetFormatError, Episode, open_dataset
 from traversability.driver import CollectionDriver, DriverConfig
 
@@ -45,7 +47,6 @@ def test_tiny_collection_round_trips_and_resumes(tmp_path):
         assert len(ep.labels.cost) > 0 and np.all(np.isfinite(ep.labels.cost))
         assert max(len(ep.label_points(k)) for k in range(ep.n_frames)) > 0
         assert ep.points(0).shape[1] == 3 and len(ep.points(0)) > 1000
-        import json
         veh, geo, mix = (json.loads(ep.attrs[k]) for k in ("vehicle", "geometry", "class_mix"))
         assert fam.mass[0] <= veh["mass"] <= fam.mass[1]
         assert geo["wheelbase"] == pytest.approx(veh["wheelbase"])
@@ -106,19 +107,25 @@ def test_driver_keeps_the_vehicle_on_a_tiny_course(index):
     plan = plan_episode(CollectConfig(preset="tiny", seed=7), index)  # a vehicle from the family
     rng = np.random.default_rng(index)
     with World(plan.sim, plan.world_seed) as w:
+        for arc, d in ((20.0, 0.0), (45.0, 2.4), (65.0, -2.6)):  # trees on the centreline and near the edges
+            x, y, yaw = w.course.pose_at(arc)
+            x, y = x - math.sin(yaw) * d, y + math.cos(yaw) * d
+            w.add_feature(FeatureSpec("cylinder", x, y, 0.0, 0.0, (0.35, 4.0), w.plan.region_at(x, y).index,
+                                      "obstacle"))
         drv = CollectionDriver(w, rng, DriverConfig())
+        assert len(drv.obstacles) >= 3
         offsets, speeds, steer = [], [], []
         for _ in range(200):  # 20 s
             rec = w.advance(drv.command(0.1), 0.1, rng)
             s = w.vehicle_state()
-            assert drv.check(rec, s) is None
+            assert drv.check(rec, s) is None  # no collision, rollover, leaving the course or stall
             offsets.append(w.course.query(float(s.position[0]), float(s.position[1]), s.yaw).lateral_offset)
             speeds.append(s.forward_speed)
             steer.append(drv.last_steer)
         hw = w.course.half_width
     assert np.max(np.abs(offsets)) < hw  # the reference point never left the course
     assert np.ptp(offsets) > 1.0  # the detours take it off the centreline
-    assert drv.distance > 60.0 and np.mean(speeds[50:]) > 3.0
+    assert drv.distance > 72.0 and np.mean(speeds[50:]) > 3.0
     assert np.max(np.abs(steer)) <= plan.sim.vehicle.max_steer + 1e-12
 
 
@@ -137,6 +144,16 @@ def test_episode_plans_are_seeded_and_cover_the_classes():
     assert np.std([v.mass for v in vs]) > 100.0
     base = sim_preset("tiny").vehicle
     assert all(0.7 <= v.suspension_stiffness / base.suspension_stiffness <= 1.3 for v in vs)
+
+
+def test_an_episode_regenerates_alone_whatever_the_worker_count(tmp_path):
+    cfg = CollectConfig(preset="tiny", episode_seconds=2.0, lead_in=0.5, lead_out=0.5, seed=5)
+    a = run_episode(tmp_path / "a", cfg, 3, workers=1)
+    b = run_episode(tmp_path / "b", cfg, 3, workers=2)  # one ray-cast thread instead of all
+    assert a.status == b.status == "written" and a.frames == b.frames == 4
+    ea, eb = Episode(tmp_path / "a" / "ep00003.h5"), Episode(tmp_path / "b" / "ep00003.h5")
+    assert np.array_equal(ea.imu, eb.imu) and np.array_equal(ea.points(3), eb.points(3))
+    assert np.array_equal(ea.labels.cost, eb.labels.cost) and ea.attrs["seed"] == eb.attrs["seed"]
 
 
 @pytest.mark.parametrize("bad, field", [(dict(frame_rate=3.0), "frame_rate"), (dict(lead_in=-1.0), "lead_in"),

@@ -44,7 +44,7 @@ from .labels import VehicleGeometry
 
 MANIFEST = "collection.json"
 LOG = "collect_log.jsonl"
-DEFAULT_EPISODES = 100  # sized in docs/DATASET.md "Collection": ~2.8 h of driving, ~40 min on 2 cores
+DEFAULT_EPISODES = 100  # sized in docs/DATASET.md "Collection": 2.5 h of frames, ~25-45 min on 2 cores
 DEFAULT_SECONDS = 90.0
 
 

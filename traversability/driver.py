@@ -14,7 +14,7 @@ vehicle driving for long unattended runs.
   (``d_max = course half-width - vehicle half-width - edge_margin``, the vehicle's half-width
   ``max(chassis_width / 2, track / 2 + wheel_radius)``), cosine-interpolated, so the wheels
   cross the whole width of the course, not only the centreline. Near an obstacle on the course
-  the offset switches to a side of the obstacle with room to pass. Beyond ``d_max + 0.5`` m (a
+  the offset is kept on a side of the obstacle with room to pass. Beyond ``d_max + 0.5`` m (a
   slide) or with a heading error over 0.4 rad (a kick off a bump) the driver heads back to the
   centreline at <= 4 m/s.
 - Speed: piecewise constant, a new target uniform in ``speed_range`` every 3-10 s, capped in
@@ -139,11 +139,11 @@ class CollectionDriver:
     def target_offset(self, arc: float, distance: float, arc_vehicle: float | None = None) -> float:
         """Wanted lateral offset [m] at course arc length ``arc`` (wrapped), ``distance`` m driven.
 
-        Obstacles on the course override the detour: from when ``arc`` (the target point) comes
+        Obstacles on the course bound the detour: from when ``arc`` (the target point) comes
         ``obstacle_approach`` m before one until the vehicle (at ``arc_vehicle``) has passed it, the
-        offset moves to the side of the obstacle the vehicle was on when the approach began (one
-        side for all obstacles in reach), far enough for the vehicle to clear them by
-        ``obstacle_clearance`` (capped at ``d_max``; the terrain plan leaves one side free)."""
+        offset is kept on one side of it (the side the vehicle was on when the approach began,
+        unless that side has no room or contradicts the sides chosen for the other obstacles in
+        reach), far enough for the vehicle to clear it by ``obstacle_clearance`` (within ``d_max``)."""
         d = self.detour_offset(distance)
         course, vc, cfg = self.world.course, self.world.config.vehicle, self.cfg
         arc_vehicle = arc if arc_vehicle is None else arc_vehicle
@@ -158,16 +158,33 @@ class CollectionDriver:
                 self._sides.pop(k, None)
         if not active:
             return d
-        # one side for every obstacle in reach (two close obstacles passed on opposite sides would
-        # pull the target across the first one)
-        side = next((self._sides[k] for k, *_ in active if k in self._sides),
-                    1.0 if self._lateral >= active[0][1] else -1.0)
-        need, w = 0.0, 0.0
-        for k, d_o, r, w_k in active:
-            self._sides[k] = side
-            need = max(need, side * d_o + r + self.half_width + cfg.obstacle_clearance)
-            w = max(w, w_k)
-        return (1 - w) * d + w * side * min(need, self.d_max)
+        clear = self.half_width + cfg.obstacle_clearance
+
+        def bounds(items) -> tuple[float, float]:  # offsets allowed by (d_o, r, side) items
+            lo, hi = -self.d_max, self.d_max
+            for d_o, r, side in items:
+                if side > 0:
+                    lo = max(lo, min(d_o + r + clear, self.d_max))
+                else:
+                    hi = min(hi, max(d_o - r - clear, -self.d_max))
+            return lo, hi
+
+        chosen = [(d_o, r, self._sides[k]) for k, d_o, r, _ in active if k in self._sides]
+        for k, d_o, r, _ in active:
+            if k in self._sides:
+                continue
+            pref = 1.0 if self._lateral >= d_o else -1.0  # the side the vehicle is on ...
+            fits = [sd for sd in (pref, -pref)  # ... unless it has no room or conflicts with the others
+                    if sd * d_o + r + clear <= self.d_max and bounds(chosen + [(d_o, r, sd)])[0]
+                    <= bounds(chosen + [(d_o, r, sd)])[1]]
+            self._sides[k] = fits[0] if fits else min((pref, -pref), key=lambda sd: sd * d_o + r)
+            chosen.append((d_o, r, self._sides[k]))
+        lo, hi = bounds(chosen)
+        if lo > hi:  # no offset clears them all: clear the nearest
+            k, d_o, r, _ = max(active, key=lambda a: a[3])
+            lo, hi = bounds([(d_o, r, self._sides[k])])
+        w = max(w_k for *_, w_k in active)
+        return (1 - w) * d + w * min(max(d, lo), hi)
 
     def curve_speed_limit(self, index: int, speed: float) -> float:
         """Speed cap [m/s] from the largest curvature in the next ``3 v + 10`` m."""
