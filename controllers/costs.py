@@ -42,6 +42,7 @@ class CostConfig:
     unknown_is_track: bool = False  # Track = 1 on unobserved cells (mask channel 0); else unknown_cost
     unknown_cost: float = 0.3  # Stable cost [0, 1] of an unobserved cell
     obstacle_inflation: float = 1.2  # m, lethal cells grown by this radius (vehicle half-width + margin)
+    track_edge_ramp: float = 0.0  # m inside the course edge over which Track ramps 0 -> 1 (0: binary, the paper)
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
 
     def __post_init__(self) -> None:
@@ -116,7 +117,11 @@ class RunningCost:
         off = F.interpolate(off, size=(H, W), mode="bilinear", align_corners=False)[0, 0]
         # signed "safe" field: > 0 where traversable and on course; zero padding makes it 0 off the map
         safe = torch.minimum(1.0 - 2.0 * lethal.to(dt), -off)
-        self.maps = torch.stack((mean, safe), dim=0).unsqueeze(0)  # (1, 2, H, W)
+        # graded edge: Track rises from 0 to 1 over the last ``track_edge_ramp`` m inside the
+        # course, so samples near an edge still rank (a binary Track ties them all at alpha1)
+        edge = ((off + c.track_edge_ramp) / c.track_edge_ramp).clamp(0.0, 1.0) if c.track_edge_ramp > 0 \
+            else torch.zeros_like(off)
+        self.maps = torch.stack((mean, safe, edge), dim=0).unsqueeze(0)  # (1, 3, H, W)
         self._pad = "zeros" if c.off_map_is_track else "border"
         self._gscale = torch.tensor([-1.0 / self.half_y, -1.0 / self.half_x], device=dev, dtype=dt)
         self.half_width = half_width
@@ -129,10 +134,11 @@ class RunningCost:
         s = states.reshape(-1, states.shape[-1])
         grid = (s[:, :2].flip(-1) * self._gscale).view(1, -1, 1, 2)  # (gx, gy) = (-y / hy, -x / hx)
         m = F.grid_sample(self.maps, grid, mode="bilinear", padding_mode=self._pad, align_corners=False)
-        m = m.view(2, -1)
-        # Track: the safe field is <= 0 off course, on lethal cells and (zero padding) off the map
+        m = m.view(3, -1)
+        # Track: 1 where the safe field is <= 0 (off course, lethal cells and, with zero
+        # padding, off the map), else the graded edge term in [0, 1)
         q = torch.mul(m[0], c.alpha_stable)
-        q.add_((m[1] <= 0).to(q.dtype), alpha=c.alpha_track)
+        q.add_(torch.maximum((m[1] <= 0).to(q.dtype), m[2]), alpha=c.alpha_track)
         speed = s[:, 3].mul(1.0 / self.v_target).sub_(1.0).square_().clamp_max_(1.0)
         q.add_(speed, alpha=c.alpha_speed)
         q.add_((s[:, 0] + s[:, 1]).mul_(0.0))  # propagates NaN / inf positions into the cost

@@ -193,9 +193,29 @@ class SMPPI:
             S = S + c.smoothness_weight * torch.einsum("tkn,tkn->k", dA, dA)
         return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
 
+    def _candidates(self, a0: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """Noise-free candidate action sequences (T, M, 2) in the sample format of :meth:`_sample`:
+        lifted, their derivative is clamped to the derivative bounds and re-integrated from a0."""
+        c = self.config
+        A = candidates.to(self.device, self.dtype).clamp(self.amin, self.amax)
+        dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
+        if c.lifted:
+            V = torch.maximum(torch.minimum(dA / c.dt, self.dmax), self.dmin)
+            A = torch.maximum(torch.minimum(a0 + torch.cumsum(V * c.dt, dim=0), self.amax), self.amin)
+            dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
+            noise = dA / c.dt - self.U.unsqueeze(1)
+        else:
+            noise = A - self.A.unsqueeze(1)
+        return A, noise, dA
+
     def command(self, state0: torch.Tensor, cost_fn: CostFn, past: Optional[PastContext] = None,
-                a_prev: Optional[torch.Tensor] = None) -> torch.Tensor:
-        """One control step: optimise, return the action (2,) in bounds, shift the plans."""
+                a_prev: Optional[torch.Tensor] = None, candidates: Optional[torch.Tensor] = None) -> torch.Tensor:
+        """One control step: optimise, return the action (2,) in bounds, shift the plans.
+
+        ``candidates`` (T, M, 2): extra action sequences evaluated beside the K noisy samples
+        (e.g. an ancillary path-following controller's plan); they enter the weighted update
+        like any sample, through the noise that reproduces them.
+        """
         c = self.config
         if a_prev is not None:
             a_prev = torch.as_tensor(a_prev, device=self.device, dtype=self.dtype).reshape(2)
@@ -206,6 +226,9 @@ class SMPPI:
         if c.lifted:  # the nominal action plan is the integral of U from the applied action
             self.A = self._integrate_nominal(a0, torch.clamp(self.U, self.dmin, self.dmax))
         A, noise, dA = self._sample(a0)
+        if candidates is not None and candidates.numel():
+            Ac, nc, dAc = self._candidates(a0, candidates)
+            A, noise, dA = torch.cat((A, Ac), 1), torch.cat((noise, nc), 1), torch.cat((dA, dAc), 1)
         states = self.rollout(state0, A, past)
         S = self.sample_costs(noise, dA, cost_fn(states))
         self.last_costs, self.last_states = S, states

@@ -31,6 +31,12 @@ class ControllerConfig:
     cost: CostConfig = field(default_factory=CostConfig)
     history: int = 4  # (speed, yaw rate, action) triples kept for models with memory
     use_observed_prev_action: bool = True  # integrate from state[6:8] rather than the last output
+    # Ancillary candidates: pure-pursuit plans along the observed path at these fractions of the
+    # target speed, evaluated beside the noisy samples (an addition to the paper: without them the
+    # sampler often finds only "stop" feasible on tight courses, see docs/CONTROLLER.md).
+    # Empty = plain SMPPI.
+    ancillary_speeds: tuple[float, ...] = (1.0, 0.7, 0.4)
+    ancillary_lookahead: float = 1.0  # s, pure-pursuit lookahead time (at least 4 m)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.history, int) and self.history >= 1):
@@ -94,6 +100,40 @@ class SMPPIController:
             raise ValueError(f"observation['path'] must be (P>=1, 2), got {tuple(path.shape)}")
         return cm, st, path
 
+    def ancillary_plans(self, path: torch.Tensor, speed: float, v_target: float) -> torch.Tensor:
+        """Pure-pursuit action plans (T, M, 2) along ``path`` (P, 2, vehicle frame), one per
+        fraction in ``ancillary_speeds`` of the target speed, on a kinematic bicycle with the
+        optimiser's wheelbase, steering and speed limits."""
+        from controllers.dynamics.bicycle import BicycleConfig
+
+        c = self.config.smppi
+        bc = getattr(self.dynamics, "config", None)
+        bc = bc if isinstance(bc, BicycleConfig) else BicycleConfig(dt=c.dt)
+        fr = torch.tensor(self.config.ancillary_speeds, dtype=torch.float32, device=self.device)
+        v_cmd = (fr * (v_target if v_target > 0 else self.config.cost.default_target_speed)).clamp(0, bc.v_max)
+        lon = (2.0 * v_cmd / bc.v_max - 1.0).clamp(-1, 1)
+        M = len(fr)
+        x = torch.zeros(M, device=self.device)
+        y = torch.zeros(M, device=self.device)
+        yaw = torch.zeros(M, device=self.device)
+        v = torch.full((M,), float(speed), device=self.device)
+        pts = path.to(self.device)
+        out = torch.empty(c.horizon, M, 2, device=self.device)
+        for t in range(c.horizon):
+            look = torch.clamp(v * self.config.ancillary_lookahead, min=4.0)
+            d = torch.cdist(torch.stack((x, y), 1), pts)  # (M, P)
+            ahead = (d >= look[:, None]) & (torch.arange(len(pts), device=self.device) >= d.argmin(1, keepdim=True))
+            idx = torch.where(ahead.any(1), ahead.float().argmax(1), torch.full_like(x, len(pts) - 1).long())
+            gx, gy = pts[idx, 0] - x, pts[idx, 1] - y
+            alpha = torch.atan2(gy, gx) - yaw
+            delta = torch.atan2(2.0 * bc.wheelbase * torch.sin(alpha), torch.hypot(gx, gy).clamp(min=1e-3))
+            steer = (delta / bc.delta_max).clamp(-1, 1)
+            out[t, :, 0], out[t, :, 1] = steer, lon
+            dv = ((v_cmd - v) / bc.speed_time_constant).clamp(-bc.brake_max, bc.accel_max) * c.dt
+            yaw = yaw + v * torch.tan(steer * bc.delta_max) / bc.wheelbase * c.dt
+            x, y, v = x + v * torch.cos(yaw) * c.dt, y + v * torch.sin(yaw) * c.dt, v + dv
+        return out
+
     def act(self, observation: Mapping) -> np.ndarray:
         """One control step from the env observation Dict (numpy) or a dict of torch tensors."""
         cm, st, path = self.parse(observation)
@@ -111,7 +151,8 @@ class SMPPIController:
                            torch.tensor(acts, dtype=torch.float32))
         state0 = torch.tensor([0.0, 0.0, 0.0, speed], device=self.device)
         a_prev = torch.tensor(prev_a) if self.config.use_observed_prev_action else None
-        action = self.optimizer.command(state0, cost.total, past=past, a_prev=a_prev)
+        cands = self.ancillary_plans(path, speed, v_target) if self.config.ancillary_speeds else None
+        action = self.optimizer.command(state0, cost.total, past=past, a_prev=a_prev, candidates=cands)
         out = action.detach().cpu().numpy().astype(np.float32)
         if not np.isfinite(out).all():  # defensive: the optimiser never returns NaN
             out = np.zeros(2, dtype=np.float32)

@@ -44,7 +44,7 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
     else:
         model = KinematicBicycle(bicycle)
     cost = CostConfig(map_resolution=cfg.cost_map.resolution, cost_scale=cfg.cost_map.cost_scale,
-                      std_scale=cfg.cost_map.std_scale, off_map_is_track=False, unknown_cost=0.0,
+                      std_scale=cfg.cost_map.std_scale, off_map_is_track=False, unknown_cost=0.0, track_edge_ramp=0.5,
                       default_target_speed=cfg.target_speed)
     smppi = SMPPIConfig(num_samples=samples) if samples != SMPPIConfig().num_samples else SMPPIConfig()
     gen = torch.Generator().manual_seed(seed)

@@ -46,7 +46,7 @@ class EnvConfig:
     observation_dtype: str = "uint8"  # "uint8" or "float32" cost maps (docs/INTERFACES.md)
     control_rate: float = 10.0  # Hz, env steps per simulated second
     max_episode_steps: int = 1500  # steps before truncation (150 s at 10 Hz)
-    path_points: int = 16  # course waypoints in the observation
+    path_points: int = 25  # course waypoints in the observation (25 x 2 m: past the 4 s horizon at 30 km/h)
     path_spacing: float = 2.0  # m, arc-length spacing of those waypoints
     target_speed: float = 30 / 3.6  # m/s, the paper's 30 km/h, reported in the state vector
     rollover_angle: float = 1.0  # rad, |roll| or |pitch| beyond which the episode ends
@@ -90,7 +90,8 @@ class EnvConfig:
 
 def env_preset(name: str) -> EnvConfig:
     """Named presets: ``default`` (OffRoad-v0), ``fast`` (RL: privileged raster map, no LiDAR,
-    100 Hz physics, cheap reward cost), ``adaptation`` (the adaptation scene), ``tiny`` (tests)."""
+    100 Hz physics, cheap reward cost), ``adaptation`` (the adaptation scene), ``tiny`` and
+    ``tiny-fast`` (the default and fast settings on a 60 m world, for tests and smoke runs)."""
     base = EnvConfig()
     if name == "default":
         return base
@@ -100,8 +101,11 @@ def env_preset(name: str) -> EnvConfig:
     if name == "adaptation":
         sim = replace(base.sim, terrain=replace(base.sim.terrain, scene="adaptation"))
         return replace(base, sim=sim)
-    if name == "tiny":
+    if name in ("tiny", "tiny-fast"):
         from .sim.config import sim_preset
 
-        return replace(base, sim=sim_preset("tiny"), max_episode_steps=300)
-    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, tiny")
+        like = env_preset("fast") if name == "tiny-fast" else base
+        sim = replace(sim_preset("tiny"), physics_rate=like.sim.physics_rate,
+                      solver_iterations=like.sim.solver_iterations)
+        return replace(like, sim=sim, max_episode_steps=300)
+    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, tiny, tiny-fast")

@@ -87,7 +87,7 @@ class TerrainConfig:
     scene: str = "mixed"  # "mixed" (classes along the course) or "adaptation" (Sec. IV-B3)
     feature_density: float = 1.0  # multiplier on the number of feature bodies per region
     obstacle_count: int = 14  # non-traversable rocks and trees near the course
-    obstacle_clearance: float = 1.0  # m, obstacles stay at least this far inside the edge
+    obstacle_clearance: float = 0.5  # m, on-course obstacles stand at least this far inside the edge
     ground_friction: float = 0.9  # lateral friction coefficient of the base ground
 
     def __post_init__(self) -> None:
@@ -260,12 +260,12 @@ class SimConfig:
 
 def sim_preset(name: str) -> SimConfig:
     """Named simulator presets: ``"default"`` (160 m world, ~320 m course) and ``"tiny"``
-    (a 60 m world with a ~90 m course, for tests and quick demos)."""
+    (a 72 m world with a ~115 m course, for tests and quick demos)."""
     if name == "default":
         return SimConfig()
     if name == "tiny":
         return SimConfig(
-            terrain=TerrainConfig(size=60.0, base_resolution=0.5, region_length=20.0, obstacle_count=2),
-            course=CourseConfig(mean_radius=13.0, radius_variation=0.15, n_harmonics=2),
+            terrain=TerrainConfig(size=72.0, base_resolution=0.5, region_length=25.0, obstacle_count=2),
+            course=CourseConfig(mean_radius=18.0, radius_variation=0.15, n_harmonics=2),
         )
     raise ValueError(f"sim_preset: unknown preset {name!r}; known: 'default', 'tiny'")

@@ -314,8 +314,8 @@ def _obstacles(rng: np.random.Generator, course: Course, regions: list[Region], 
         s = rng.uniform(10.0, course.length - 5.0)  # keep the start line clear
         region = int(np.searchsorted([r.arc_end for r in regions], s % course.length, side="right"))
         region = min(region, len(regions) - 1)
-        if k % 2 == 0:  # on course, leaving one side free
-            d = rng.choice([-1.0, 1.0]) * rng.uniform(0.0, max(hw - 2.8 - config.obstacle_clearance, 0.0))
+        if k % 2 == 0:  # on course near one edge, leaving the rest of the width free
+            d = rng.choice([-1.0, 1.0]) * (hw - config.obstacle_clearance - rng.uniform(0.0, 1.0))
         else:  # off the edge
             d = rng.choice([-1.0, 1.0]) * (hw + rng.uniform(1.0, 4.0))
         if rng.random() < 0.5:
