@@ -30,17 +30,21 @@ from controllers.smppi_controller import ControllerConfig, SMPPIController
 from offroad_env.costmaps import CostMapSpec
 from offroad_env.metrics import format_header, format_row
 
+ENSEMBLE_WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
+
 
 def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SMPPIController:
     cfg = env.unwrapped.config
     veh = cfg.sim.vehicle
     bicycle = BicycleConfig(wheelbase=veh.wheelbase, delta_max=veh.max_steer, v_max=veh.max_speed,
                             dt=1.0 / cfg.control_rate)
+    if dynamics == "ensemble" and not ENSEMBLE_WEIGHTS.exists():
+        print(f"no ensemble weights at {ENSEMBLE_WEIGHTS}: using the kinematic bicycle", file=sys.stderr)
+        dynamics = "bicycle"
     if dynamics == "ensemble":
         from controllers.dynamics.train import load_ensemble
 
-        weights = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
-        model = load_ensemble(weights)
+        model = load_ensemble(ENSEMBLE_WEIGHTS)
     else:
         model = KinematicBicycle(bicycle)
     cost = CostConfig(map_resolution=cfg.cost_map.resolution, cost_scale=cfg.cost_map.cost_scale,
