@@ -102,6 +102,38 @@ def test_killed_collection_loses_no_finished_episode(tmp_path):
     assert not list(out.glob("*.tmp")) and len(open_dataset(out).episodes) == 4
 
 
+def _children(pid: int) -> list[int]:
+    out = []
+    for task in Path(f"/proc/{pid}/task").iterdir():
+        out += [int(c) for c in (task / "children").read_text().split()]
+    return out
+
+
+def test_a_killed_worker_is_replaced_and_its_episode_retried(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "traversability.collect", "--out", str(out), "--episodes", "3", "--seconds", "6",
+           "--workers", "2", "--preset", "tiny", "--seed", "6", "--lead-in", "1", "--lead-out", "1", "--no-progress"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not list(out.glob("*.h5.tmp")) and time.monotonic() < deadline:
+            time.sleep(0.02)
+        workers = [c for c in _children(proc.pid)
+                   if "spawn_main" in Path(f"/proc/{c}/cmdline").read_text(errors="replace")]
+        assert workers, "no worker process found"
+        os.kill(workers[0], signal.SIGKILL)  # one worker, mid-episode
+        _, err = proc.communicate(timeout=180)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert proc.returncode == 0, err[-2000:]
+    assert "retrying" in err
+    ds = open_dataset(out)
+    assert ds.bad == [] and len(ds.episodes) == 3 and not list(out.glob("*.tmp"))
+
+
 @pytest.mark.parametrize("index", [0, 5])
 def test_driver_keeps_the_vehicle_on_a_tiny_course(index):
     plan = plan_episode(CollectConfig(preset="tiny", seed=7), index)  # a vehicle from the family
