@@ -192,10 +192,10 @@ class OffRoadEnv(gym.Env):
     # ---------------------------------------------------------------------- internals
     def _estimate(self, rec: Any) -> None:
         dt = 1.0 / self._sim_cfg.imu.rate
-        pitch = self.world.vehicle_state().rpy[1]  # from an AHRS (ground truth here)
-        for row in rec.imu:
-            # forward acceleration = specific force x minus gravity's share along the body x axis
-            self.ekf.predict(dt, accel=float(row[1]) + 9.81 * np.sin(pitch))
+        for row, pose in zip(rec.imu, rec.poses):
+            # forward acceleration = specific force x minus gravity's share along the body x
+            # axis; the pitch of each sample as an AHRS would give it (ground truth here)
+            self.ekf.predict(dt, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
             self.ekf.update_gyro(float(row[6]))
         self.ekf.update_speed(rec.wheel_speed)
         self.ekf.update_gnss(self.world.read_gnss(self._sensor_rng))
