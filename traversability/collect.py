@@ -39,7 +39,7 @@ from offroad_env.sim.config import TERRAIN_CLASSES, SimConfig, VehicleConfig, si
 from offroad_env.sim.world import World
 
 from .dataset import FORMAT_NAME, EpisodeMeta, EpisodeWriter
-from .driver import CollectionDriver, DriverConfig
+from .driver import CollectionDriver, DriverConfig, normalised_action
 from .labels import VehicleGeometry
 
 MANIFEST = "collection.json"
@@ -200,7 +200,8 @@ def run_episode(out_dir: str | os.PathLike, cfg: CollectConfig, index: int, work
         reason, frames, sim_s = "full", 0, 0.0
         try:
             for k in range(n_total):
-                rec = world.advance(driver.command(cfg.control_dt), cfg.control_dt, sen_rng)
+                cmd, t_cmd = driver.command(cfg.control_dt), world.time  # the command starts now
+                rec = world.advance(cmd, cfg.control_dt, sen_rng)
                 state = world.vehicle_state()
                 end = driver.check(rec, state)
                 if end in ("collision", "rollover"):  # drop the period of the impact itself
@@ -208,6 +209,7 @@ def run_episode(out_dir: str | os.PathLike, cfg: CollectConfig, index: int, work
                     break
                 writer.add_imu(rec.imu)
                 writer.add_pose(rec.poses[:, 0], rec.poses[:, 1:7])
+                writer.add_control(t_cmd, normalised_action(cmd, vc.max_steer, vc.max_speed)[None])
                 sim_s += cfg.control_dt
                 if progress is not None:
                     progress(cfg.control_dt)

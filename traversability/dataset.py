@@ -87,6 +87,8 @@ class EpisodeWriter:
         self._imu: list[np.ndarray] = []
         self._traj_t: list[np.ndarray] = []
         self._traj_pose: list[np.ndarray] = []
+        self._ctrl_t: list[np.ndarray] = []
+        self._ctrl: list[np.ndarray] = []
 
     def add_frame(self, t: float, pose: np.ndarray, velocity: np.ndarray, points: np.ndarray,
                   terrain_class: int, speed: float | None = None) -> None:
@@ -118,6 +120,20 @@ class EpisodeWriter:
         t = np.atleast_1d(np.asarray(t, np.float64))
         self._traj_t.append(_finite("trajectory t", t, (-1,)))
         self._traj_pose.append(_finite("trajectory pose", np.atleast_2d(pose), (t.size, 6)))
+
+    def add_control(self, t: np.ndarray, action: np.ndarray) -> None:
+        """Driver's actions: times ``(n,)`` s at which each command starts (increasing, also across
+        calls) and ``(n, 2)`` normalised actions in [-1, 1] (docs/INTERFACES.md: ``a0 = steer /
+        max_steer``, ``a1 = 2 target_speed / max_speed - 1``). Stored under ``control/`` (optional)."""
+        t = _finite("control t", np.atleast_1d(np.asarray(t, np.float64)), (-1,))
+        a = _finite("control action", np.atleast_2d(action), (t.size, 2))
+        if np.any(np.abs(a) > 1.0):
+            raise ValueError(f"control action must lie in [-1, 1], got range [{a.min()}, {a.max()}]")
+        prev = self._ctrl_t[-1][-1:] if self._ctrl_t and self._ctrl_t[-1].size else np.empty(0)
+        if np.any(np.diff(np.concatenate([prev, t])) <= 0):
+            raise ValueError("control times must be strictly increasing")
+        self._ctrl_t.append(t)
+        self._ctrl.append(a)
 
     @property
     def is_open(self) -> bool:
@@ -161,6 +177,8 @@ class EpisodeWriter:
         f["frames/terrain_class"], f["frames/label_range"] = fr["terrain_class"].astype(np.int16), lr.astype(np.int64)
         f["imu"], f["trajectory/t"], f["trajectory/pose"] = imu, traj_t, traj_pose
         f["cost/t"], f["cost/value"] = cost_t, cost.astype(np.float32)
+        if self._ctrl_t:
+            f["control/t"], f["control/action"] = np.concatenate(self._ctrl_t), np.concatenate(self._ctrl).astype(np.float32)
         f["labels/xy"], f["labels/cost"], f["labels/t"], f["labels/speed"] = lab.xy, lab.cost, lab.t, lab.speed
         m = self.meta
         for k, v in (("format", FORMAT_NAME), ("version", FORMAT_VERSION), ("seed", int(m.seed)),
@@ -248,6 +266,12 @@ class Episode:
         self.offsets, self.imu = f["lidar/offsets"][:], f["imu"][:]
         self.cost_t, self.cost = f["cost/t"][:], f["cost/value"][:]
         self.labels = LabelPoints(f["labels/xy"][:], f["labels/cost"][:], f["labels/t"][:], f["labels/speed"][:])
+        # optional control stream (files written before it existed have none): empty arrays
+        self.control_t = f["control/t"][:] if "control/t" in f else np.empty(0, np.float64)
+        self.control = f["control/action"][:] if "control/action" in f else np.empty((0, 2), np.float32)
+        if self.control.shape != (len(self.control_t), 2):
+            raise DatasetFormatError(f"{self.path}: control/action shape {self.control.shape} does not match "
+                                     f"control/t {self.control_t.shape}")
         n = len(self.t)
         ok = (self.pose.shape == (n, 6) and self.offsets.shape == (n + 1,) and self.offsets[0] == 0
               and np.all(np.diff(self.offsets) >= 0) and self.offsets[-1] == f["lidar/points"].shape[0]

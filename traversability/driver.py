@@ -76,6 +76,13 @@ class DriverConfig:
                 raise ValueError(f"DriverConfig.{name} must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}")
 
 
+def normalised_action(command: VehicleCommand, max_steer: float, max_speed: float) -> np.ndarray:
+    """The command as the normalised action of docs/INTERFACES.md, ``(2,)`` in [-1, 1]:
+    ``a0 = steer / max_steer`` (rad / rad), ``a1 = 2 target_speed / max_speed - 1`` (m/s / m/s)."""
+    a = np.array([command.steer / max_steer, 2.0 * command.target_speed / max_speed - 1.0])
+    return np.clip(a, -1.0, 1.0)
+
+
 def _obstacles_on_course(world: World) -> np.ndarray:
     """``(K, 3)`` [arc length m, lateral offset m, radius m] of obstacles that reach into the course."""
     course, rows = world.course, []
