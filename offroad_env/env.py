@@ -199,6 +199,8 @@ class OffRoadEnv(gym.Env):
             self.ekf.update_gyro(float(row[6]))
         self.ekf.update_speed(rec.wheel_speed)
         self.ekf.update_gnss(self.world.read_gnss(self._sensor_rng))
+        self.ekf.update_gnss_velocity(self.world.read_gnss_velocity(self._sensor_rng),
+                                      noise=self._sim_cfg.gnss.velocity_noise)
 
     def _experienced_cost(self, imu: np.ndarray) -> float:
         if len(imu) == 0:

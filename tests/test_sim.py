@@ -23,7 +23,7 @@ from offroad_env.sim.terrain import FeatureSpec, HiddenParams
 from offroad_env.sim.vehicle import VehicleCommand, ackermann_angles
 from offroad_env.sim.world import World
 
-FLAT = TerrainConfig(size=60.0, base_resolution=0.5, undulation_amplitude=0.0, feature_density=0.0,
+FLAT = TerrainConfig(size=72.0, base_resolution=0.5, undulation_amplitude=0.0, feature_density=0.0,
                      obstacle_count=0, region_length=20.0)
 TINY = sim_preset("tiny")
 FLAT_CFG = replace(TINY, terrain=FLAT)

@@ -208,10 +208,11 @@ class ImuConfig:
 class GnssConfig:
     rate: float = 10.0  # Hz
     position_noise: float = 0.3  # m, horizontal standard deviation
+    velocity_noise: float = 0.1  # m/s, standard deviation of the Doppler velocity
 
     def __post_init__(self) -> None:
         _validate_positive(self, ("rate",))
-        _validate_nonnegative(self, ("position_noise",))
+        _validate_nonnegative(self, ("position_noise", "velocity_noise"))
 
 
 @dataclass(frozen=True)

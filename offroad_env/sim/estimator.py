@@ -5,7 +5,8 @@ ahead of the rear axle (a kinematic vehicle slides sideways there at ``r · leve
 model: constant speed and yaw rate over ``dt``:
 ``px += (v cos(yaw) - r l sin(yaw)) dt``, ``py += (v sin(yaw) + r l cos(yaw)) dt``,
 ``yaw += r dt``, with white acceleration / yaw-acceleration noise. Measurements: GNSS ``[px, py]``, odometry ``v``,
-gyro ``r`` (the IMU's body z rate, which on gentle slopes approximates the yaw rate).
+gyro ``r`` (the IMU's body z rate, which on gentle slopes approximates the yaw rate), and GNSS
+velocity ``[vx, vy]`` (Doppler), which keeps speed and heading right when the wheels slip.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ class PlanarEkf:
     def __init__(self, accel_noise: float = 4.0, yaw_accel_noise: float = 1.0,
                  gnss_noise: float = 0.3, speed_noise: float = 0.05, gyro_noise: float = 0.01, lever_arm: float = 1.45) -> None:
         self.lever_arm = lever_arm  # m, reference point ahead of the rear axle
+        self.max_accel = 6.0  # m/s^2, clip of the forward-acceleration input
         self.gate = 25.0  # squared Mahalanobis distance above which a measurement is rejected (5 sigma)
         self.max_rejections = 5  # consecutive rejections of one sensor after which it is trusted
         self.rejected = 0  # measurements rejected by the gate
@@ -54,7 +56,9 @@ class PlanarEkf:
         F[0, 2], F[0, 3], F[0, 4] = (-v * s - r * lv * c) * dt, c * dt, -lv * s * dt
         F[1, 2], F[1, 3], F[1, 4] = (v * c - r * lv * s) * dt, s * dt, lv * c * dt
         F[2, 4] = dt
-        dv = 0.0 if accel is None else float(accel) * dt
+        # impacts put spikes of several g on the forward axis for a few ms: a vehicle cannot
+        # change speed that fast, so the input is clipped to +-max_accel
+        dv = 0.0 if accel is None else min(max(float(accel), -self.max_accel), self.max_accel) * dt
         x_new = x + np.array([(v * c - r * lv * s) * dt, (v * s + r * lv * c) * dt, r * dt, dv, 0.0])
         x_new[2] = _wrap(x_new[2])
         g = np.zeros((5, 2))
@@ -67,15 +71,17 @@ class PlanarEkf:
     def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, sensor: str) -> bool:
         """Measurement update with innovation gating: a measurement whose squared Mahalanobis
         distance exceeds ``gate`` (a wheel spinning in the air, a GNSS jump) is rejected and
-        counted in ``rejected``, unless the same sensor was rejected ``max_rejections`` times in
-        a row (then the filter, not the sensor, is wrong, and it is taken). Returns whether used."""
+        counted in ``rejected``, unless the same GNSS or gyro measurement was rejected
+        ``max_rejections`` times in a row (then the filter, not the sensor, is wrong, and it is
+        taken; wheel odometry is never forced: wheels can spin for seconds). Returns whether used."""
         z = np.asarray(z, dtype=float).reshape(-1, 1)
         if not np.all(np.isfinite(z)):
             raise ValueError(f"PlanarEkf: non-finite measurement {z.ravel()!r}")
         y = z - H @ self.ekf.x
         S = H @ self.ekf.P @ H.T + R
         streak = self._streak.get(sensor, 0)
-        if float((y.T @ np.linalg.solve(S, y)).item()) > self.gate and streak < self.max_rejections:
+        trusted_again = streak >= self.max_rejections and sensor != "speed"  # wheels slip for long
+        if float((y.T @ np.linalg.solve(S, y)).item()) > self.gate and not trusted_again:
             self.rejected += 1
             self._streak[sensor] = streak + 1
             return False
@@ -88,6 +94,20 @@ class PlanarEkf:
         H = np.zeros((2, 5))
         H[0, 0] = H[1, 1] = 1.0
         return self._update(np.asarray(xy), H, self.r_gnss, "gnss")
+
+    def update_gnss_velocity(self, vxy: np.ndarray, noise: float = 0.1) -> bool:
+        """GNSS (Doppler) velocity over ground ``[vx, vy]`` m/s in the world frame:
+        ``h(x) = [v cos ψ - r l sin ψ, v sin ψ + r l cos ψ]`` (observes speed and heading)."""
+        x = self.ekf.x.ravel()
+        yaw, v, r, lv = x[2], x[3], x[4], self.lever_arm
+        c, s = np.cos(yaw), np.sin(yaw)
+        H = np.zeros((2, 5))
+        H[0, 2], H[0, 3], H[0, 4] = -v * s - r * lv * c, c, -lv * s
+        H[1, 2], H[1, 3], H[1, 4] = v * c - r * lv * s, s, lv * c
+        h = np.array([[v * c - r * lv * s], [v * s + r * lv * c]])
+        z = np.asarray(vxy, dtype=float).reshape(2, 1)
+        # linearised about x: z - h(x) = H (x_true - x), fed as a linear update around x
+        return self._update(z - h + H @ self.ekf.x, H, np.eye(2) * noise**2, "gnss_velocity")
 
     def update_speed(self, v: float) -> bool:
         H = np.zeros((1, 5))

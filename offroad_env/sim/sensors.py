@@ -120,13 +120,17 @@ class Imu:
 
 
 class Gnss:
-    """Horizontal position with Gaussian noise of ``position_noise`` m, at ``rate`` Hz."""
+    """Horizontal position and velocity with Gaussian noise, at ``rate`` Hz."""
 
     def __init__(self, cfg: GnssConfig) -> None:
         self.cfg = cfg
 
     def read(self, position: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         return np.asarray(position[:2], dtype=float) + rng.normal(0.0, self.cfg.position_noise, 2)
+
+    def read_velocity(self, velocity: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        """Horizontal velocity over ground [m/s] (Doppler), noise ``velocity_noise``."""
+        return np.asarray(velocity[:2], dtype=float) + rng.normal(0.0, self.cfg.velocity_noise, 2)
 
 
 class WheelOdometry:

@@ -179,7 +179,12 @@ class World:
         return self.lidar.scan(state.position, state.rotation, rng)
 
     def read_gnss(self, rng: np.random.Generator) -> np.ndarray:
+        """GNSS position ``[x, y]`` m."""
         return self.gnss.read(self.vehicle_state().position, rng)
+
+    def read_gnss_velocity(self, rng: np.random.Generator) -> np.ndarray:
+        """GNSS velocity over ground ``[vx, vy]`` m/s."""
+        return self.gnss.read_velocity(self.vehicle_state().velocity, rng)
 
     # ------------------------------------------------------------------------ lifetime
     @property
