@@ -7,9 +7,10 @@ ensemble by Gaussian NLL (each member on its own bootstrap of the training trans
 and reports held-out NLL plus one-step and open-loop (``eval_horizon`` steps, member-mean
 trajectory) position errors against the kinematic bicycle.  ``save_ensemble`` /
 ``load_ensemble`` persist a ``state_dict`` (``.pt``) and a JSON of the config (``.json``).
-A CLI reading the project dataset can wrap ``train_ensemble``; the dataset reader lives in
-``traversability/dataset.py`` (not yet available), so ``main`` accepts ``.npz`` files with
-``states`` and ``actions`` arrays.
+CLI ``python -m controllers.dynamics.train --data DIR``: the driving episodes of DIR (HDF5 with a
+control stream, read by ``controllers/dynamics/data.py``), the last 20 % of the episodes held out,
+a per-terrain-class table of held-out one-step and 40-step errors vs the bicycle
+(:func:`heldout_table`), weights to ``controllers/dynamics/weights/ensemble.{pt,json}``.
 """
 from __future__ import annotations
 
@@ -177,16 +178,25 @@ def open_loop_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, se
 
 
 def train_ensemble(sequences, config: TrainConfig = TrainConfig(),
-                   generator: Optional[torch.Generator] = None) -> tuple[ProbabilisticEnsemble, TrainReport]:
-    """Fit a ``ProbabilisticEnsemble`` to ``sequences``; all randomness from ``generator``."""
+                   generator: Optional[torch.Generator] = None,
+                   val_sequences=None) -> tuple[ProbabilisticEnsemble, TrainReport]:
+    """Fit a ``ProbabilisticEnsemble`` to ``sequences``; all randomness from ``generator``.
+    ``val_sequences`` given (e.g. held-out episodes): train on all of ``sequences`` and report on
+    those; otherwise ``config.val_fraction`` of ``sequences`` is held out at random."""
     g = generator if generator is not None else torch.Generator().manual_seed(0)
     ec = config.ensemble
-    _check_sequences(sequences, ec.history)
-    n = len(sequences)
-    order = torch.randperm(n, generator=g).tolist()
-    n_val = min(max(1, round(config.val_fraction * n)), n - 1)
-    val_seq = [sequences[i] for i in order[:n_val]]
-    tr_seq = [sequences[i] for i in order[n_val:]]
+    if val_sequences is None:
+        _check_sequences(sequences, ec.history)
+        n = len(sequences)
+        order = torch.randperm(n, generator=g).tolist()
+        n_val = min(max(1, round(config.val_fraction * n)), n - 1)
+        val_seq = [sequences[i] for i in order[:n_val]]
+        tr_seq = [sequences[i] for i in order[n_val:]]
+    else:
+        tr_seq, val_seq = list(sequences), list(val_sequences)
+        if not tr_seq or not val_seq:
+            raise ValueError("sequences and val_sequences must both be non-empty")
+        _check_sequences(tr_seq + val_seq, ec.history)
     x_tr, y_tr = make_transitions(tr_seq, ec.history, ec.dt)
     x_va, y_va = make_transitions(val_seq, ec.history, ec.dt)
     model = ProbabilisticEnsemble(ec, generator=g)
@@ -235,13 +245,17 @@ def _atomic_write(path: Path, write) -> None:
         raise
 
 
-def save_ensemble(model: ProbabilisticEnsemble, path: str | os.PathLike) -> tuple[Path, Path]:
-    """Write ``<path>.pt`` (state_dict incl. normalisers) and ``<path>.json`` (config), atomically."""
+def save_ensemble(model: ProbabilisticEnsemble, path: str | os.PathLike,
+                  extra: Optional[dict] = None) -> tuple[Path, Path]:
+    """Write ``<path>.pt`` (state_dict incl. normalisers) and ``<path>.json`` (config, plus
+    ``extra`` under ``"training"`` when given: JSON-able provenance), atomically."""
     base = Path(path).with_suffix("")
     pt, js = base.with_suffix(".pt"), base.with_suffix(".json")
     sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     _atomic_write(pt, lambda fh: torch.save(sd, fh))
     meta = {"format": "offroad-metaverse/ensemble/v1", "config": model.config_dict()}
+    if extra is not None:
+        meta["training"] = extra
     _atomic_write(js, lambda fh: fh.write(json.dumps(meta, indent=2).encode()))
     return pt, js
 
@@ -261,23 +275,132 @@ def load_ensemble(path: str | os.PathLike, map_location: str | torch.device = "c
     return model.eval()
 
 
+def _windows(sequences, H: int, horizon: int, stride: int, dt: float):
+    """Open-loop windows: start speeds/yaw rates (N, 2), pasts (N, H-1, 4), actions (N, horizon, 2),
+    true body-frame positions (N, horizon, 2) and yaws (N, horizon) relative to the start, and
+    ``(sequence index, t0)`` of each window."""
+    st, pa, ac, tp, ty, where = [], [], [], [], [], []
+    for i, seq in enumerate(sequences):
+        s = torch.as_tensor(np.asarray(seq[0]), dtype=torch.float64)
+        a = torch.as_tensor(np.asarray(seq[1]), dtype=torch.float32)
+        f = _features(s, a, dt).float()
+        yaw = torch.cat((s[:1, 2], s[0, 2] + torch.cumsum(wrap_angle(s[1:, 2] - s[:-1, 2]), 0)))  # unwrapped
+        for t0 in range(H - 1, s.shape[0] - horizon, stride):
+            st.append(f[t0, :2])
+            pa.append(f[t0 - H + 1: t0])
+            ac.append(a[t0: t0 + horizon])
+            c, sn = torch.cos(s[t0, 2]), torch.sin(s[t0, 2])
+            d = s[t0 + 1: t0 + horizon + 1, :2] - s[t0, :2]
+            tp.append(torch.stack((c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]), dim=1).float())
+            ty.append((yaw[t0 + 1: t0 + horizon + 1] - yaw[t0]).float())
+            where.append((i, t0))
+    if not st:
+        return None
+    return torch.stack(st), torch.stack(pa), torch.stack(ac), torch.stack(tp), torch.stack(ty), where
+
+
+@torch.no_grad()
+def rollout_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequences, horizon: int,
+                   stride: int) -> Optional[dict]:
+    """Position (m) and |yaw| (rad) errors at step ``horizon`` of open-loop rollouts from true
+    starts, ensemble (member-mean trajectory, TS-inf means) vs bicycle: dict of (N,) arrays
+    ``pos_e, pos_b, yaw_e, yaw_b`` plus ``where`` [(sequence index, t0)]; None if no window fits."""
+    H, E, dt = model.config.history, model.config.n_members, model.config.dt
+    w = _windows(sequences, H, horizon, stride, dt)
+    if w is None:
+        return None
+    st, pa, ac, tp, ty, where = w
+    N = st.shape[0]
+    state = torch.zeros(E * N, 4)
+    state[:, 3] = st[:, 0].repeat(E)
+    hist = EnsembleHistory(pa.repeat(E, 1, 1), st[:, 1].repeat(E), None)
+    b_state = torch.zeros(N, 4)
+    b_state[:, 3] = st[:, 0]
+    for t in range(horizon):
+        state, hist = model.step_with(state, ac[:, t].repeat(E, 1), hist, ts1=False, sample=False)
+        b_state, _ = bicycle.step(b_state, ac[:, t])
+    e = state.view(E, N, 4).mean(0)
+    return {"pos_e": (e[:, :2] - tp[:, -1]).norm(dim=-1).numpy(), "pos_b": (b_state[:, :2] - tp[:, -1]).norm(dim=-1).numpy(),
+            "yaw_e": wrap_angle(e[:, 2] - ty[:, -1]).abs().numpy(), "yaw_b": wrap_angle(b_state[:, 2] - ty[:, -1]).abs().numpy(),
+            "where": where}
+
+
+def _window_class(meta, t0: int, horizon: int, purity: float = 0.75) -> str:
+    """Class at the start step, or "mixed" when under ``purity`` of the window's steps share it."""
+    c = meta.terrain_class[t0: t0 + horizon + 1]
+    name = meta.class_of(t0)
+    return name if float(np.mean(c == c[0])) >= purity else "mixed"
+
+
+def heldout_table(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequences3, horizon: int = 40,
+                  stride: int = 10) -> dict[str, dict[str, float]]:
+    """Per terrain class (and "all"): mean one-step (every step) and ``horizon``-step (starts every
+    ``stride`` steps) position [m] and yaw [rad] errors, ensemble vs bicycle, on
+    ``[(states, actions, SequenceMeta)]`` (controllers/dynamics/data.py)."""
+    out: dict[str, dict[str, float]] = {}
+    for key, hz, sd in (("1", 1, 1), (str(horizon), horizon, stride)):
+        r = rollout_errors(model, bicycle, sequences3, hz, sd)
+        if r is None:
+            continue
+        names = np.array([_window_class(sequences3[i][2], t0, hz) for i, t0 in r["where"]])
+        for cls in ["all"] + sorted(set(names)):
+            m = np.ones(len(names), bool) if cls == "all" else names == cls
+            row = out.setdefault(cls, {})
+            row[f"n_{key}"] = int(m.sum())
+            for q in ("pos_e", "pos_b", "yaw_e", "yaw_b"):
+                row[f"{q}_{key}"] = float(r[q][m].mean())
+    return out
+
+
+def format_table(table: dict[str, dict[str, float]], horizon: int = 40) -> str:
+    """Markdown table of :func:`heldout_table`."""
+    h = str(horizon)
+    lines = [f"| class | n 1-step | 1-step pos m ens / bic | 1-step yaw rad ens / bic | n {h}-step "
+             f"| {h}-step pos m ens / bic | {h}-step yaw rad ens / bic |", "|---|---|---|---|---|---|---|"]
+    g = lambda r, k: r.get(k, float("nan"))  # noqa: E731
+    for cls, r in table.items():
+        lines.append(f"| {cls} | {r.get('n_1', 0)} | {g(r, 'pos_e_1'):.4f} / {g(r, 'pos_b_1'):.4f} | "
+                     f"{g(r, 'yaw_e_1'):.4f} / {g(r, 'yaw_b_1'):.4f} | {r.get('n_' + h, 0)} | "
+                     f"{g(r, 'pos_e_' + h):.2f} / {g(r, 'pos_b_' + h):.2f} | "
+                     f"{g(r, 'yaw_e_' + h):.3f} / {g(r, 'yaw_b_' + h):.3f} |")
+    return "\n".join(lines)
+
+
+REPORT_BICYCLE = BicycleConfig(wheelbase=2.9, delta_max=0.6, v_max=15.0, dt=0.1)  # the env vehicle's nominal values
+
+
 def main(argv: Optional[list[str]] = None) -> None:
-    ap = argparse.ArgumentParser(description="Train the ensemble dynamics on .npz sequences "
-                                 "(arrays 'states' (T,4) and 'actions' (T,2)) in --data.")
+    ap = argparse.ArgumentParser(prog="python -m controllers.dynamics.train",
+                                 description="Train the ensemble dynamics on the driving episodes (HDF5, with a "
+                                 "control stream) in --data; hold out the last --holdout of the episodes; "
+                                 "report held-out errors vs the kinematic bicycle; write the weights.")
     ap.add_argument("--data", required=True, type=Path)
-    ap.add_argument("--out", type=Path, default=Path("controllers/dynamics/weights/ensemble"))
-    ap.add_argument("--epochs", type=int, default=TrainConfig.epochs)
+    ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "weights" / "ensemble")
+    ap.add_argument("--epochs", type=int, default=150)
     ap.add_argument("--hidden", type=int, default=EnsembleConfig.hidden)
+    ap.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
+    ap.add_argument("--holdout", type=float, default=0.2, help="fraction of episodes held out (the last by name)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (the machine is shared)")
     args = ap.parse_args(argv)
-    seqs = []
-    for f in sorted(args.data.glob("*.npz")):
-        with np.load(f) as z:
-            seqs.append((z["states"], z["actions"]))
-    cfg = TrainConfig(ensemble=EnsembleConfig(hidden=args.hidden), epochs=args.epochs)
-    model, report = train_ensemble(seqs, cfg, torch.Generator().manual_seed(args.seed))
-    save_ensemble(model, args.out)
+    torch.set_num_threads(args.threads)
+    from controllers.dynamics.data import load_episode_sequences
+
+    tr3, va3 = load_episode_sequences(args.data, args.holdout)
+    if not tr3 or not va3:
+        raise SystemExit(f"{args.data}: no usable sequences in the train or held-out episodes")
+    cfg = TrainConfig(ensemble=EnsembleConfig(hidden=args.hidden), bicycle=REPORT_BICYCLE, epochs=args.epochs,
+                      batch_size=args.batch_size)
+    model, report = train_ensemble([(s, a) for s, a, _ in tr3], cfg, torch.Generator().manual_seed(args.seed),
+                                   val_sequences=[(s, a) for s, a, _ in va3])
+    table = heldout_table(model, KinematicBicycle(REPORT_BICYCLE), va3, cfg.eval_horizon, cfg.eval_stride)
+    extra = {"data": str(args.data), "episodes_train": sorted({m.episode for *_, m in tr3}),
+             "episodes_heldout": sorted({m.episode for *_, m in va3}), "epochs": args.epochs, "seed": args.seed,
+             "report": asdict(report), "heldout_table": table}
+    pt, js = save_ensemble(model, args.out, extra)
     print(json.dumps(asdict(report), indent=2))
+    print(format_table(table, cfg.eval_horizon))
+    print(f"wrote {pt} ({pt.stat().st_size / 1024:.0f} KiB) and {js}")
 
 
 if __name__ == "__main__":
