@@ -1,0 +1,61 @@
+"""Held-out accuracy of the shipped ensemble dynamics vs the kinematic bicycle, per terrain class.
+
+One-step (every step) and 40-step open-loop (4 s, starts every 10 steps) position [m] and yaw
+[rad] errors (controllers.dynamics.train.heldout_table) on driving episodes the weights were not
+trained on. Default: the held-out episodes listed in the weights' JSON (``training.episodes_heldout``);
+``--data DIR`` instead takes the last ``--holdout`` fraction of DIR's episodes by name, skipping any
+the weights were trained on.
+
+    .venv/bin/python benchmarks/bench_dynamics_accuracy.py
+    .venv/bin/python benchmarks/bench_dynamics_accuracy.py --data data/dyn --holdout 0.2
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from controllers.dynamics.bicycle import KinematicBicycle  # noqa: E402
+from controllers.dynamics.data import sequences_from_episodes  # noqa: E402
+from controllers.dynamics.train import REPORT_BICYCLE, format_table, heldout_table, load_ensemble  # noqa: E402
+from traversability.dataset import Episode, open_dataset  # noqa: E402
+
+WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--weights", type=Path, default=WEIGHTS)
+    ap.add_argument("--data", type=Path, default=None)
+    ap.add_argument("--holdout", type=float, default=0.2)
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    model = load_ensemble(args.weights)
+    training = json.loads(args.weights.with_suffix(".json").read_text()).get("training", {})
+    seen = {Path(p).resolve() for p in training.get("episodes_train", [])}
+    if args.data is None:
+        eps = [Episode(p) for p in training["episodes_heldout"]]
+    else:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            all_eps = [e for e in open_dataset(args.data).episodes if len(e.control_t) > 1]
+        n = max(1, round(args.holdout * len(all_eps)))
+        eps = [e for e in all_eps[-n:] if e.path.resolve() not in seen]
+    if not eps:
+        raise SystemExit("no held-out episodes to evaluate")
+    seqs = sequences_from_episodes(eps)
+    steps = sum(len(s) for s, *_ in seqs)
+    print(f"weights {args.weights} ({args.weights.stat().st_size / 1024:.0f} KiB); {len(eps)} held-out episodes "
+          f"({eps[0].path.name} .. {eps[-1].path.name}), {steps} steps; bicycle {REPORT_BICYCLE}")
+    table = heldout_table(model, KinematicBicycle(REPORT_BICYCLE), seqs, 40, 10)
+    print(format_table(table, 40))
+
+
+if __name__ == "__main__":
+    main()
