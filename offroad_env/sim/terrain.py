@@ -186,7 +186,9 @@ def grassland_features(rng: np.random.Generator, course: Course, region: Region,
     place, hw, out = _placer(course), course.half_width, []
     length = region.arc_end - region.arc_start
     for _ in range(int(density * length / 6)):
-        s0, d0 = rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw - 2, hw + 2)
+        # most clumps line the road (edges and verges); one in five stands on the track
+        s0 = rng.uniform(region.arc_start, region.arc_end)
+        d0 = rng.uniform(-hw + 1.0, hw - 1.0) if rng.random() < 0.2 else rng.choice([-1.0, 1.0]) * rng.uniform(hw - 1.0, hw + 3.0)
         for _ in range(int(rng.integers(4, 10))):
             out.append(_feature(place, "cylinder", s0 + rng.normal(0, 0.6), d0 + rng.normal(0, 0.6),
                                 (rng.uniform(0.04, 0.1), rng.uniform(0.5, 1.3)), region.index, "vegetation"))
