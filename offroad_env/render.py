@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from .costmaps.base import CostMap, CostMapSpec, cell_centres
+from .costmaps.base import CostMap, CostMapSpec
 from .costmaps.privileged import cast_terrain_raster
 from .sim.config import TERRAIN_CLASSES
 
@@ -73,14 +73,7 @@ class TopDownRenderer:
         x, y, yaw = state.position[0], state.position[1], state.yaw
         c, s = np.cos(yaw), np.sin(yaw)
         if cost_map is not None:
-            local = cell_centres(self.spec).reshape(-1, 2)
-            world_xy = np.stack([x + c * local[:, 0] - s * local[:, 1], y + s * local[:, 0] + c * local[:, 1]], 1)
-            r, col = self.to_px(world_xy)
-            known = cost_map.known.ravel()
-            mean = np.clip(cost_map.mean.ravel() / self.spec.cost_scale, 0, 1)
-            red = np.stack([255 * np.ones_like(mean), 255 * (1 - mean), 255 * (1 - mean)], 1)
-            blend = 0.55 * img[r, col] + 0.45 * red
-            img[r[known], col[known]] = blend[known].astype(np.uint8)
+            self._overlay(img, cost_map, x, y, c, s)
         self._draw_polyline(img, trail, (30, 90, 220))
         cfg = self.world.config.vehicle
         body = np.array([[dx, dy] for dx in np.linspace(-cfg.chassis_length / 2, cfg.chassis_length / 2, 12)
@@ -89,6 +82,29 @@ class TopDownRenderer:
         r, col = self.to_px(pts)
         img[r, col] = (20, 20, 200)
         return img
+
+    def _overlay(self, img: np.ndarray, cost_map: CostMap, x: float, y: float, c: float, s: float) -> None:
+        """Blend the cost map (red = costly) into every pixel it covers, where it is known."""
+        spec = self.spec
+        half = spec.size * spec.resolution / 2
+        r0, c0 = self.to_px(np.array([x, y]))
+        reach = int(np.ceil(half * np.sqrt(2) / self.m_per_px))
+        rows = np.arange(max(int(r0) - reach, 0), min(int(r0) + reach + 1, self.pixels))
+        cols = np.arange(max(int(c0) - reach, 0), min(int(c0) + reach + 1, self.pixels))
+        rr, cc = np.meshgrid(rows, cols, indexing="ij")
+        size = self.world.config.terrain.size
+        wx = (cc + 0.5) * self.m_per_px - size / 2 - x
+        wy = size / 2 - (rr + 0.5) * self.m_per_px - y
+        lx, ly = c * wx + s * wy, -s * wx + c * wy  # vehicle frame
+        i = np.floor(spec.size / 2 - lx / spec.resolution).astype(int)
+        j = np.floor(spec.size / 2 - ly / spec.resolution).astype(int)
+        inside = (i >= 0) & (i < spec.size) & (j >= 0) & (j < spec.size)
+        i, j, rr, cc = i[inside], j[inside], rr[inside], cc[inside]
+        known = cost_map.known[i, j]
+        mean = np.clip(cost_map.mean[i, j][known] / spec.cost_scale, 0, 1)[:, None]
+        red = np.concatenate([np.full_like(mean, 255.0), 255 * (1 - mean), 255 * (1 - mean)], 1)
+        pix = img[rr[known], cc[known]].astype(float)
+        img[rr[known], cc[known]] = (0.5 * pix + 0.5 * red).astype(np.uint8)
 
     def show(self, frame: np.ndarray) -> None:
         """Display a frame in a matplotlib window (render_mode="human")."""

@@ -1,0 +1,63 @@
+"""State-estimator accuracy on rough and unpaved ground, driven by the data-collection driver.
+
+    python benchmarks/bench_estimator.py [--seeds 1 2] [--steps 600]
+
+Prints the median / 99th percentile / max of the EKF's position [m], yaw [rad] and speed [m/s]
+errors against ground truth, for the full filter (IMU-driven speed, gating, GNSS velocity) and for
+a variant without the GNSS velocity update (baseline in the same run).
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+from offroad_env.sim.config import SimConfig, TerrainConfig
+from offroad_env.sim.estimator import PlanarEkf
+from offroad_env.sim.world import World
+from traversability.driver import CollectionDriver, DriverConfig
+
+
+def run(seed: int, steps: int, use_velocity: bool) -> np.ndarray:
+    cfg = SimConfig(terrain=TerrainConfig(classes=("rough", "unpaved")))
+    errors = []
+    with World(cfg, seed) as world:
+        rng = np.random.default_rng(seed)
+        driver = CollectionDriver(world, np.random.default_rng(seed), DriverConfig())
+        s = world.vehicle_state()
+        ekf = PlanarEkf(lever_arm=cfg.vehicle.wheelbase / 2)
+        ekf.reset(np.array([s.position[0], s.position[1], s.yaw, 0.0, 0.0]))
+        for _ in range(steps):
+            rec = world.advance(driver.command(0.1), 0.1, rng)
+            for row, pose in zip(rec.imu, rec.poses):
+                ekf.predict(0.01, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
+                ekf.update_gyro(float(row[6]))
+            ekf.update_speed(rec.wheel_speed)
+            ekf.update_gnss(world.read_gnss(rng))
+            if use_velocity:
+                ekf.update_gnss_velocity(world.read_gnss_velocity(rng))
+            s, e = world.vehicle_state(), ekf.state
+            errors.append([np.hypot(*(e[:2] - s.position[:2])), abs((e[2] - s.yaw + np.pi) % (2 * np.pi) - np.pi),
+                           abs(e[3] - s.forward_speed)])
+            if driver.check(rec, s):
+                break
+    return np.asarray(errors)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--steps", type=int, default=600)
+    args = parser.parse_args()
+    for use_velocity in (True, False):
+        err = np.concatenate([run(s, args.steps, use_velocity) for s in args.seeds])
+        p50, p99 = np.percentile(err, [50, 99], axis=0)
+        name = "EKF (IMU accel, gating, GNSS velocity)" if use_velocity else "EKF without GNSS velocity"
+        print(f"{name:40s} n={len(err)}  position p50 {p50[0]:.2f} p99 {p99[0]:.2f} max {err[:, 0].max():.2f} m | "
+              f"yaw p50 {p50[1]:.3f} p99 {p99[1]:.3f} rad | speed p50 {p50[2]:.2f} p99 {p99[2]:.2f} "
+              f"max {err[:, 2].max():.2f} m/s")
+
+
+if __name__ == "__main__":
+    main()
