@@ -238,6 +238,7 @@ def _atomic_write(path: Path, write) -> None:
     try:
         with os.fdopen(fd, "wb") as fh:
             write(fh)
+        os.chmod(tmp, 0o644)  # mkstemp makes 0600; shipped weights must be world-readable
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
