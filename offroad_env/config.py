@@ -101,11 +101,14 @@ def env_preset(name: str) -> EnvConfig:
     if name == "adaptation":
         sim = replace(base.sim, terrain=replace(base.sim.terrain, scene="adaptation"))
         return replace(base, sim=sim)
-    if name in ("tiny", "tiny-fast"):
+    if name in ("tiny", "tiny-fast", "tiny-easy"):
         from .sim.config import sim_preset
 
         like = env_preset("fast") if name == "tiny-fast" else base
         sim = replace(sim_preset("tiny"), physics_rate=like.sim.physics_rate,
                       solver_iterations=like.sim.solver_iterations)
+        if name == "tiny-easy":  # gentle unpaved ground, no obstacles: a course any driver should finish
+            sim = replace(sim, terrain=replace(sim.terrain, classes=("unpaved",), feature_density=0.3,
+                                               obstacle_count=0))
         return replace(like, sim=sim, max_episode_steps=300)
-    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, tiny, tiny-fast")
+    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, tiny, tiny-fast, tiny-easy")

@@ -24,12 +24,14 @@ def test_train_sb3_ppo_smoke_and_resume(tmp_path) -> None:
     train_sb3.main(args + ["--resume"])  # picks up the newest checkpoint
 
 
-def test_smppi_example_drives_the_tiny_course(tmp_path) -> None:
+def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:
+    """The reference controller finishes a lap of the easy tiny course from the observation
+    alone (elevation map from the LiDAR, EKF state), and the example writes its outputs."""
     import smppi_offroad
 
-    summary = smppi_offroad.main(["--preset", "tiny", "--dynamics", "bicycle", "--samples", "1000",
-                                  "--max-steps", "150", "--out", str(tmp_path), "--no-video"])
+    summary = smppi_offroad.main(["--preset", "tiny-easy", "--dynamics", "bicycle", "--samples", "1000",
+                                  "--max-steps", "400", "--out", str(tmp_path), "--no-video"])
     assert (tmp_path / "trajectory.png").exists()
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["steps"] == summary["steps"] and saved["fallbacks"] == 0
-    assert summary["progress_m"] > 40.0, summary  # it drives along the course, not in place
+    assert summary["success"] and summary["ended_by"] == ["lap_complete"], summary
