@@ -208,6 +208,7 @@ class SMPPI:
             noise = A - self.A.unsqueeze(1)
         return A, noise, dA
 
+    @torch.no_grad()
     def command(self, state0: torch.Tensor, cost_fn: CostFn, past: Optional[PastContext] = None,
                 a_prev: Optional[torch.Tensor] = None, candidates: Optional[torch.Tensor] = None) -> torch.Tensor:
         """One control step: optimise, return the action (2,) in bounds, shift the plans.

@@ -124,3 +124,11 @@ def test_training_rejects_bad_sequences():
     seqs[1][0][5, 0] = math.nan
     with pytest.raises(ValueError, match="non-finite"):
         train_ensemble(seqs, TrainConfig(epochs=1, progress=False))
+
+
+@pytest.mark.parametrize("batch", [1, 2, 3, 7])
+def test_ensemble_steps_batches_smaller_than_or_not_divisible_by_the_members(batch):
+    model = ProbabilisticEnsemble(EnsembleConfig(hidden=16))
+    h = model.init_history(batch, None, torch.device("cpu"), torch.Generator().manual_seed(0))
+    x, _ = model.step(torch.zeros(batch, 4), torch.zeros(batch, 2), h)
+    assert x.shape == (batch, 4) and torch.isfinite(x).all()

@@ -171,8 +171,9 @@ class ProbabilisticEnsemble(nn.Module):
         xn = self.normalise_inputs(inp)
         per = -(-B // E)
         Bp = per * E
-        if Bp != B:
-            xn = torch.cat((xn, xn[: Bp - B]), dim=0)
+        if Bp != B:  # pad to a multiple of E by repeating rows (cyclically: B may be < E - 1)
+            pad = torch.arange(Bp - B, device=xn.device) % B
+            xn = torch.cat((xn, xn[pad]), dim=0)
         perm = None
         if ts1:
             perm = torch.randperm(Bp, generator=history.generator, device=xn.device)
