@@ -8,11 +8,15 @@ the ensemble width.  Median of several runs.  Run:
 from __future__ import annotations
 
 import argparse
-import statistics
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _timing import median_seconds  # noqa: E402
 
 from controllers.costs import CostConfig, RunningCost
 from controllers.dynamics.bicycle import KinematicBicycle
@@ -25,14 +29,7 @@ from controllers.toy_course import ToyCourse, run_closed_loop
 
 
 def median_ms(fn, repeats: int, warmup: int = 3) -> float:
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-    return 1000.0 * statistics.median(ts)
+    return 1000.0 * median_seconds(fn, repeats=repeats, warmup=warmup)
 
 
 class PytorchMppiController:
