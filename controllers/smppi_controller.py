@@ -109,30 +109,31 @@ class SMPPIController:
         c = self.config.smppi
         bc = getattr(self.dynamics, "config", None)
         bc = bc if isinstance(bc, BicycleConfig) else BicycleConfig(dt=c.dt)
-        fr = torch.tensor(self.config.ancillary_speeds, dtype=torch.float32, device=self.device)
-        v_cmd = (fr * (v_target if v_target > 0 else self.config.cost.default_target_speed)).clamp(0, bc.v_max)
-        lon = (2.0 * v_cmd / bc.v_max - 1.0).clamp(-1, 1)
+        # a few plans of 40 steps: small numpy arrays are far cheaper than torch ops here
+        fr = np.asarray(self.config.ancillary_speeds, dtype=np.float64)
+        v_cmd = np.clip(fr * (v_target if v_target > 0 else self.config.cost.default_target_speed), 0.0, bc.v_max)
+        lon = np.clip(2.0 * v_cmd / bc.v_max - 1.0, -1.0, 1.0)
         M = len(fr)
-        x = torch.zeros(M, device=self.device)
-        y = torch.zeros(M, device=self.device)
-        yaw = torch.zeros(M, device=self.device)
-        v = torch.full((M,), float(speed), device=self.device)
-        pts = path.to(self.device)
-        out = torch.empty(c.horizon, M, 2, device=self.device)
+        x, y, yaw = np.zeros(M), np.zeros(M), np.zeros(M)
+        v = np.full(M, float(speed))
+        pts = path.detach().cpu().numpy().astype(np.float64)
+        idx_p = np.arange(len(pts))
+        out = np.empty((c.horizon, M, 2))
+        out[:, :, 1] = lon
         for t in range(c.horizon):
-            look = torch.clamp(v * self.config.ancillary_lookahead, min=4.0)
-            d = torch.cdist(torch.stack((x, y), 1), pts)  # (M, P)
-            ahead = (d >= look[:, None]) & (torch.arange(len(pts), device=self.device) >= d.argmin(1, keepdim=True))
-            idx = torch.where(ahead.any(1), ahead.float().argmax(1), torch.full_like(x, len(pts) - 1).long())
+            look = np.maximum(v * self.config.ancillary_lookahead, 4.0)
+            d = np.hypot(pts[None, :, 0] - x[:, None], pts[None, :, 1] - y[:, None])  # (M, P)
+            ahead = (d >= look[:, None]) & (idx_p[None, :] >= d.argmin(1)[:, None])
+            idx = np.where(ahead.any(1), ahead.argmax(1), len(pts) - 1)
             gx, gy = pts[idx, 0] - x, pts[idx, 1] - y
-            alpha = torch.atan2(gy, gx) - yaw
-            delta = torch.atan2(2.0 * bc.wheelbase * torch.sin(alpha), torch.hypot(gx, gy).clamp(min=1e-3))
-            steer = (delta / bc.delta_max).clamp(-1, 1)
-            out[t, :, 0], out[t, :, 1] = steer, lon
-            dv = ((v_cmd - v) / bc.speed_time_constant).clamp(-bc.brake_max, bc.accel_max) * c.dt
-            yaw = yaw + v * torch.tan(steer * bc.delta_max) / bc.wheelbase * c.dt
-            x, y, v = x + v * torch.cos(yaw) * c.dt, y + v * torch.sin(yaw) * c.dt, v + dv
-        return out
+            alpha = np.arctan2(gy, gx) - yaw
+            delta = np.arctan2(2.0 * bc.wheelbase * np.sin(alpha), np.maximum(np.hypot(gx, gy), 1e-3))
+            steer = np.clip(delta / bc.delta_max, -1.0, 1.0)
+            out[t, :, 0] = steer
+            dv = np.clip((v_cmd - v) / bc.speed_time_constant, -bc.brake_max, bc.accel_max) * c.dt
+            yaw = yaw + v * np.tan(steer * bc.delta_max) / bc.wheelbase * c.dt
+            x, y, v = x + v * np.cos(yaw) * c.dt, y + v * np.sin(yaw) * c.dt, v + dv
+        return torch.from_numpy(out).to(self.device, torch.float32)
 
     def act(self, observation: Mapping) -> np.ndarray:
         """One control step from the env observation Dict (numpy) or a dict of torch tensors."""
