@@ -32,7 +32,7 @@ class CostConfig:
     alpha_track: float = 10000.0  # alpha1
     alpha_stable: float = 10.0  # alpha2
     alpha_speed: float = 1.0  # alpha3
-    map_resolution: float = 0.2  # m per cost-map cell
+    map_resolution: float = 0.5  # m per cost-map cell (OffRoad-v0's observation)
     cost_scale: float = 1.0  # mean cost at uint8 255 (docs/INTERFACES.md)
     std_scale: float = 1.0  # std at uint8 255
     uncertainty_threshold: float = 0.5  # std (same units as std_scale) at or above which Track = 1
@@ -46,6 +46,12 @@ class CostConfig:
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
 
     def __post_init__(self) -> None:
+        for name in ("obstacle_inflation", "track_edge_ramp"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"CostConfig.{name} must be a finite number >= 0, got {v!r}")
+        if not (isinstance(self.unknown_cost, (int, float)) and 0.0 <= self.unknown_cost <= 1.0):
+            raise ValueError(f"CostConfig.unknown_cost must be in [0, 1], got {self.unknown_cost!r}")
         for name in ("alpha_track", "alpha_stable", "alpha_speed"):
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):

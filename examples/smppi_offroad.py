@@ -35,7 +35,7 @@ ENSEMBLE_WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynami
 
 def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SMPPIController:
     cfg = env.unwrapped.config
-    veh = cfg.sim.vehicle
+    veh = env.unwrapped.sim_config.vehicle  # the vehicle in force (reset options included)
     bicycle = BicycleConfig(wheelbase=veh.wheelbase, delta_max=veh.max_steer, v_max=veh.max_speed,
                             dt=1.0 / cfg.control_rate)
     if dynamics == "ensemble" and not ENSEMBLE_WEIGHTS.exists():
@@ -94,12 +94,14 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--threads", type=int, default=1, help="torch threads (pybullet ray casts use the rest)")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    # fields are overridden on the config itself: gym.make would take max_episode_steps for its
+    # own TimeLimit wrapper and never pass it to the env
+    preset = args.preset or offroad_env.ENV_IDS.get(args.env, "default")
     overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": args.max_steps}
     if args.provider:
         overrides["provider"] = args.provider
-    if args.preset:
-        overrides["config"] = offroad_env.env_preset(args.preset)
-    env = gym.make(args.env, render_mode=None if args.no_video else "rgb_array", **overrides)
+    config = offroad_env.env_preset(preset).with_overrides(**overrides)
+    env = gym.make(args.env, config=config, render_mode=None if args.no_video else "rgb_array")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     controller = build_controller(env, args.dynamics, args.samples, args.seed)

@@ -50,12 +50,16 @@ def train(args: argparse.Namespace) -> Path:
     if ckpt is not None:
         print(f"resuming from {ckpt}")
         model = algo_cls.load(ckpt, env=venv, tensorboard_log=tb)
+        buffer = ckpt.with_name(ckpt.name.replace(f"{args.algo}_", f"{args.algo}_replay_buffer_").replace(".zip", ".pkl"))
+        if args.algo == "sac" and buffer.exists():
+            model.load_replay_buffer(buffer)
     else:
         extra = {"n_steps": args.n_steps, "batch_size": 64} if args.algo == "ppo" else {"buffer_size": 50_000}
         model = algo_cls("MultiInputPolicy", venv, seed=args.seed, verbose=1, tensorboard_log=tb, **extra)
     callback = CheckpointCallback(save_freq=max(args.checkpoint_every // args.envs, 1), save_path=str(run_dir),
-                                  name_prefix=args.algo)
-    model.learn(total_timesteps=args.steps, callback=callback, reset_num_timesteps=ckpt is None,
+                                  name_prefix=args.algo, save_replay_buffer=args.algo == "sac")
+    remaining = args.steps if ckpt is None else max(args.steps - model.num_timesteps, 0)  # --steps is the total
+    model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=ckpt is None,
                 progress_bar=_has_progress_bar())
     final = run_dir / f"{args.algo}_final.zip"
     model.save(final)

@@ -75,8 +75,14 @@ class EnvConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 bad(name, f"must be an int >= 1, got {v!r}")
-        if self.off_course_margin < 0:
-            bad("off_course_margin", "must be >= 0")
+        if not (isinstance(self.off_course_margin, (int, float)) and math.isfinite(self.off_course_margin)
+                and self.off_course_margin >= 0):
+            bad("off_course_margin", f"must be a finite number >= 0, got {self.off_course_margin!r}")
+        for name in ("lidar", "gnss"):
+            rate = getattr(self.sim, name).rate
+            if abs(rate - self.control_rate) > 1e-9:
+                bad("control_rate", f"sim.{name}.rate ({rate} Hz) must equal the control rate: the env "
+                    "reads the LiDAR and GNSS once per step")
         ratio = self.sim.physics_rate / self.control_rate
         if abs(ratio - round(ratio)) > 1e-9:
             bad("control_rate", f"must divide sim.physics_rate ({self.sim.physics_rate} Hz)")
@@ -91,7 +97,8 @@ class EnvConfig:
 def env_preset(name: str) -> EnvConfig:
     """Named presets: ``default`` (OffRoad-v0), ``fast`` (RL: privileged raster map, no LiDAR,
     100 Hz physics, cheap reward cost), ``adaptation`` (the adaptation scene), ``tiny`` and
-    ``tiny-fast`` (the default and fast settings on a 60 m world, for tests and smoke runs)."""
+    ``tiny-fast`` (the default and fast settings on a 72 m world, for tests and smoke runs), and
+    ``tiny-easy`` (the tiny world with gentle unpaved ground and no obstacles)."""
     base = EnvConfig()
     if name == "default":
         return base

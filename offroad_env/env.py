@@ -70,6 +70,12 @@ class OffRoadEnv(gym.Env):
         self.world: World | None = None
         self._renderer: Any = None
 
+    @property
+    def sim_config(self):
+        """The simulator config in force: ``config.sim`` with the task options of the latest
+        ``reset(options=...)`` applied (they persist until changed)."""
+        return self._sim_cfg
+
     # ----------------------------------------------------------------------------- worlds
     def _build_world(self) -> World:
         return World(self._sim_cfg, seed=int(self.np_random.integers(2**31 - 1)))
@@ -109,8 +115,11 @@ class OffRoadEnv(gym.Env):
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
         rebuild = self._apply_options(dict(options or {}))
-        if seed is not None and self._worlds and self.config.world_mode != "reuse":
-            rebuild = True  # a seeded reset reproduces the world sequence from the seed
+        if seed is not None:
+            # a seeded reset is a function of its seed alone, so it builds its world(s) afresh
+            # (a reused pybullet world keeps contact caches that make the settle differ slightly);
+            # seed once, then reset without a seed to reuse the world cheaply
+            rebuild = True
         self.world = world = self._select_world(rebuild)
         start = float((options or {}).get("start_arc", 0.0))
         world.place_vehicle(start)
@@ -243,6 +252,8 @@ class OffRoadEnv(gym.Env):
         from .render import TopDownRenderer
 
         if self._renderer is None or self._renderer.world is not self.world:
+            if self._renderer is not None:
+                self._renderer.close()
             self._renderer = TopDownRenderer(self.world, self.config.cost_map)
         frame = self._renderer.draw(self.world.vehicle_state(), np.asarray(self._trail), self.last_cost_map)
         if self.render_mode == "human":
@@ -251,6 +262,8 @@ class OffRoadEnv(gym.Env):
         return frame
 
     def _close_worlds(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
         for w in self._worlds:
             w.close()
         self._worlds, self.world, self._renderer = [], None, None

@@ -106,6 +106,14 @@ class TopDownRenderer:
         pix = img[rr[known], cc[known]].astype(float)
         img[rr[known], cc[known]] = (0.5 * pix + 0.5 * red).astype(np.uint8)
 
+    def close(self) -> None:
+        """Close the "human" window, if one was opened."""
+        if hasattr(self, "_fig"):
+            import matplotlib.pyplot as plt
+
+            plt.close(self._fig)
+            del self._fig
+
     def show(self, frame: np.ndarray) -> None:
         """Display a frame in a matplotlib window (render_mode="human")."""
         import matplotlib.pyplot as plt

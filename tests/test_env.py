@@ -141,21 +141,32 @@ def test_bad_actions_and_unknown_fields() -> None:
         OffRoadEnv(config=TINY).reset(seed=0, options={"weather": "rain"})
 
 
-def test_reset_options_choose_the_task_and_reuse_is_cheap() -> None:
-    import time
-
+def test_reset_options_choose_the_task_and_an_unseeded_reset_reuses_the_world() -> None:
     env = OffRoadEnv(config=TINY)
     env.reset(seed=0)
     world = env.world
-    t0 = time.perf_counter()
     env.reset()
-    assert env.world is world and time.perf_counter() - t0 < 0.5  # re-placed, not rebuilt
+    assert env.world is world  # re-placed, not rebuilt (timed in benchmarks/bench_env.py)
+    env.reset(seed=0)
+    assert env.world is not world and env.world.seed == world.seed  # a seeded reset rebuilds: same world
     env.reset(options={"classes": "grassland"})
     assert env.world is not world
     assert {r.terrain_class for r in env.world.plan.regions} == {"grassland"}
     env.reset(options={"vehicle": {"mass": 1600.0}, "scene": "adaptation"})
     assert env.world.config.vehicle.mass == 1600.0 and env.world.config.terrain.scene == "adaptation"
+    assert env.sim_config.vehicle.mass == 1600.0  # the config in force, for controllers
     env.close()
+
+
+def test_seeded_reset_is_a_function_of_the_seed() -> None:
+    a, b = OffRoadEnv(config=TINY), OffRoadEnv(config=TINY)
+    a.reset(seed=11)
+    a.reset(seed=12)
+    b.reset(seed=12)
+    assert a.world.seed == b.world.seed
+    np.testing.assert_array_equal(a.world.plan.base_heights, b.world.plan.base_heights)
+    a.close()
+    b.close()
 
 
 def test_pool_and_new_world_modes() -> None:
@@ -181,7 +192,9 @@ def test_info_has_reward_terms_motion_stats_and_success_flag() -> None:
     for _ in range(5):
         obs, r, term, trunc, info = env.step(np.array([0.0, -0.5], np.float32))
     assert trunc and not term and info["success"] is False
-    assert abs(sum(info["reward_terms"].values()) - r) < 1e-9
+    terms = info["reward_terms"]
+    assert terms["cost"] == pytest.approx(-TINY.reward.cost_weight * info["experienced_cost"])
+    assert terms["off_course"] == terms["rollover"] == terms["collision"] == terms["lap_bonus"] == 0
     assert info["motion_episode"]["vertical_acc_max"] >= 0 and "vertical_vel_mean" in info["motion_step"]
     env.close()
 
@@ -194,6 +207,12 @@ def test_off_course_terminates_with_penalty() -> None:
         if term:
             break
     assert term and (info["off_course"] or info["collision"])
+    terms = info["reward_terms"]
+    if info["off_course"]:
+        assert terms["off_course"] == -TINY.reward.off_course_penalty
+    if info["collision"]:
+        assert terms["collision"] == -TINY.reward.collision_penalty
+    assert r == pytest.approx(sum(terms.values())) and r < -40
     env.close()
 
 

@@ -173,11 +173,12 @@ def test_estimator_tracks_ground_truth() -> None:
         ekf.reset(np.array([s.position[0], s.position[1], s.yaw, 0.0, 0.0]))
         for k in range(80):
             rec = world.advance(VehicleCommand(0.15, 5.0), 0.1, rng)
-            for row in rec.imu:
-                ekf.predict(0.01)
+            for row, pose in zip(rec.imu, rec.poses):  # as the env runs it
+                ekf.predict(0.01, accel=row[1] + 9.81 * np.sin(pose[5]))
                 ekf.update_gyro(row[6])
             ekf.update_speed(rec.wheel_speed)
             ekf.update_gnss(world.read_gnss(rng))
+            ekf.update_gnss_velocity(world.read_gnss_velocity(rng))
         s = world.vehicle_state()
         est = ekf.state
     assert np.linalg.norm(est[:2] - s.position[:2]) < 0.5
@@ -207,6 +208,7 @@ def test_create_close_cycles_leave_no_client() -> None:
         (lambda: TerrainConfig(classes=("swamp",)), "classes"),
         (lambda: SimConfig(physics_rate=250.0), "imu"),
         (lambda: CourseConfig(half_width=0.0), "half_width"),
+        (lambda: VehicleConfig(wheelbase=1.0, max_steer=1.1), "max_steer"),
     ],
 )
 def test_invalid_config_names_the_field(make, field: str) -> None:

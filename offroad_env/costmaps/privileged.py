@@ -109,13 +109,13 @@ class PrivilegedProvider:
 
     def update(self, cloud: np.ndarray, pose: Any, speed: float) -> CostMap:
         """``cloud`` and ``pose`` are ignored: the true pose of the bound world is used."""
+        raster = self.raster  # raises a clear error before bind_world
         state = self._world.vehicle_state()
         x, y, yaw = state.position[0], state.position[1], state.yaw
         c, s = np.cos(yaw), np.sin(yaw)
         local = self._centres
         world_xy = np.stack([x + c * local[..., 0] - s * local[..., 1],
                              y + s * local[..., 0] + c * local[..., 1]], axis=-1)
-        raster = self.raster
         mean = raster.sample(raster.cost, world_xy).astype(np.float32)
         obstacle = raster.sample(raster.obstacle.astype(np.float32), world_xy, order=0) > 0.5
         std = np.where(obstacle, self.spec.std_scale, self.known_std).astype(np.float32)

@@ -152,6 +152,14 @@ class VehicleConfig:
             tuple(f.name for f in fields(self)),
         )
         _check(self.max_steer < 1.2, "VehicleConfig", "max_steer", "must be < 1.2 rad")
+        radius = self.wheelbase / math.tan(self.max_steer)  # m, tightest turn of the bicycle
+        _check(
+            radius > self.track / 2 and math.atan(self.wheelbase / (radius - self.track / 2)) < 1.2,
+            "VehicleConfig",
+            "max_steer",
+            f"gives a turn radius {radius:.2f} m too tight for the track {self.track} m "
+            "(the inner Ackermann wheel would pass the 1.2 rad knuckle limit)",
+        )
         _check(
             self.chassis_length > self.wheelbase * 0.8,
             "VehicleConfig",

@@ -95,9 +95,11 @@ class Imu:
     def reset(self, velocity: np.ndarray | None = None) -> None:
         self._prev_vel = None if velocity is None else np.asarray(velocity, dtype=float)
         self._acc_sum = np.zeros(3)
+        self._acc_world_sum = np.zeros(3)
         self._gyro_sum = np.zeros(3)
         self._count = 0
-        self.last_accel_world = np.zeros(3)
+        self.last_accel_world = np.zeros(3)  # m/s^2, world frame, latest physics step
+        self.last_period_accel_world = np.zeros(3)  # m/s^2, world frame, mean over the latest IMU period
 
     def physics_step(self, velocity: np.ndarray, omega: np.ndarray, rotation: np.ndarray, t: float,
                      rng: np.random.Generator) -> np.ndarray | None:
@@ -107,13 +109,16 @@ class Imu:
         self._prev_vel = velocity
         self.last_accel_world = accel
         self._acc_sum += rotation.T @ (accel - GRAVITY)
+        self._acc_world_sum += accel
         self._gyro_sum += rotation.T @ np.asarray(omega, dtype=float)
         self._count += 1
         if self._count < self.decimation:
             return None
         f = self._acc_sum / self._count + self.accel_bias + rng.normal(0, self.cfg.accel_noise, 3)
         w = self._gyro_sum / self._count + self.gyro_bias + rng.normal(0, self.cfg.gyro_noise, 3)
+        self.last_period_accel_world = self._acc_world_sum / self._count  # mean over the IMU period
         self._acc_sum[:] = 0.0
+        self._acc_world_sum[:] = 0.0
         self._gyro_sum[:] = 0.0
         self._count = 0
         return np.concatenate([[t], f, w])

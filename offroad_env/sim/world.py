@@ -149,6 +149,7 @@ class World:
         drag = region.params.vegetation_drag if self.plan.in_vegetation(state.position[0], state.position[1]) else 0.0
         imu_rows, motion_rows, pose_rows = [], [], []
         speed = state.forward_speed
+        collided = False
         for _ in range(n):
             veh.apply(dt, speed)
             if drag > 0:
@@ -157,18 +158,19 @@ class World:
                 pb.applyExternalForce(veh.body, -1, force, pos, pb.WORLD_FRAME, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
             self.time += dt
+            if self.obstacle_bodies and not collided:  # contacts of this step only: check each step
+                collided = any(c[2] in self.obstacle_bodies
+                               for c in pb.getContactPoints(bodyA=veh.body, physicsClientId=cid))
             state = self.vehicle_state()
             speed = state.forward_speed
             sample = self.imu.physics_step(state.velocity, state.rotation @ state.omega_body, state.rotation,
                                            self.time, rng)
             if sample is not None:
                 imu_rows.append(sample)
-                motion_rows.append([self.time, state.velocity[2], self.imu.last_accel_world[2],
+                motion_rows.append([self.time, state.velocity[2], self.imu.last_period_accel_world[2],
                                     state.omega_body[0], state.omega_body[1]])
                 pose_rows.append([self.time, *state.position, *state.rpy])
         wheel_rates = [s[1] for s in pb.getJointStates(veh.body, veh.wheels, physicsClientId=cid)]
-        contacts = pb.getContactPoints(bodyA=veh.body, physicsClientId=cid)
-        collided = any(c[2] in self.obstacle_bodies for c in contacts)
         return StepRecord(np.asarray(imu_rows).reshape(-1, 7), np.asarray(motion_rows).reshape(-1, 5),
                           np.asarray(pose_rows).reshape(-1, 7), self.odometry.read(np.asarray(wheel_rates), rng),
                           collided)
