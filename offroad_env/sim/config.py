@@ -178,7 +178,7 @@ class LidarConfig:
     horizontal_fov: float = 180.0  # deg, centred on the vehicle's x axis
     max_range: float = 60.0  # m
     mount_xyz: tuple[float, float, float] = (0.6, 0.0, 1.2)  # m, sensor origin in vehicle frame
-    rate: float = 10.0  # Hz, scan rate
+    rate: float = 10.0  # Hz, scan rate: one sweep per control step (the env checks it equals control_rate)
     range_noise: float = 0.02  # m, standard deviation of the Gaussian range noise
     dropout: float = 0.02  # probability that a return is dropped
 
@@ -214,7 +214,7 @@ class ImuConfig:
 
 @dataclass(frozen=True)
 class GnssConfig:
-    rate: float = 10.0  # Hz
+    rate: float = 10.0  # Hz, read once per control step (the env checks it equals control_rate)
     position_noise: float = 0.3  # m, horizontal standard deviation
     velocity_noise: float = 0.1  # m/s, standard deviation of the Doppler velocity
 
@@ -225,11 +225,11 @@ class GnssConfig:
 
 @dataclass(frozen=True)
 class OdometryConfig:
-    rate: float = 50.0  # Hz
+    """Wheel odometry, read once per control step."""
+
     speed_noise: float = 0.05  # m/s, standard deviation of the wheel-speed estimate
 
     def __post_init__(self) -> None:
-        _validate_positive(self, ("rate",))
         _validate_nonnegative(self, ("speed_noise",))
 
 
