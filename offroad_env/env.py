@@ -205,7 +205,8 @@ class OffRoadEnv(gym.Env):
             # forward acceleration = specific force x minus gravity's share along the body x
             # axis; the pitch of each sample as an AHRS would give it (ground truth here)
             self.ekf.predict(dt, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
-            self.ekf.update_gyro(float(row[6]))
+        if len(rec.imu):  # the step's mean gyro rate: one update instead of one per IMU sample
+            self.ekf.update_gyro(float(np.mean(rec.imu[:, 6])))
         self.ekf.update_speed(rec.wheel_speed)
         self.ekf.update_gnss(self.world.read_gnss(self._sensor_rng))
         self.ekf.update_gnss_velocity(self.world.read_gnss_velocity(self._sensor_rng),
