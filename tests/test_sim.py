@@ -118,7 +118,7 @@ def _peak_vertical_accel(params: HiddenParams) -> float:
 def test_soft_and_hard_regions_of_equal_geometry_ride_differently() -> None:
     hard = _peak_vertical_accel(HiddenParams(8e6, 2e4, 1.0, 0.0))
     soft = _peak_vertical_accel(HiddenParams(6e4, 1.5e4, 1.0, 0.0))
-    assert hard > 1.3 * soft, (hard, soft)  # measured here: 15.0 vs 10.3 m/s^2
+    assert hard > 1.3 * soft, (hard, soft)  # measured here: 14.4 vs 9.1 m/s^2
 
 
 @pytest.mark.parametrize("delta", [0.15, 0.3])
