@@ -128,6 +128,7 @@ class Vehicle:
         self.corner_load = (cfg.mass * 9.81) / 4  # N, static spring preload per corner
         self.command = VehicleCommand()
         self._steer = 0.0
+        self._steer_sent: float | None = None
         self._speed_integral = 0.0
         self._friction_scale = 1.0
 
@@ -141,6 +142,7 @@ class Vehicle:
             pb.resetJointState(self.body, j, 0.0, 0.0, physicsClientId=self.client)
         self.command = VehicleCommand()
         self._steer = 0.0
+        self._steer_sent = None
         self._speed_integral = 0.0
 
     def set_tyre_friction_scale(self, scale: float) -> None:
@@ -169,10 +171,12 @@ class Vehicle:
         step = cfg.max_steer_rate * dt
         target = min(max(self.command.steer, -cfg.max_steer), cfg.max_steer)
         self._steer += min(max(target - self._steer, -step), step)
-        left, right = ackermann_angles(self._steer, cfg.wheelbase, cfg.track)
-        pb.setJointMotorControlArray(self.body, self.steer_joints, pb.POSITION_CONTROL,
-                                     targetPositions=[left, right], forces=[2e4, 2e4],
-                                     positionGains=[0.6, 0.6], physicsClientId=cid)
+        if self._steer != self._steer_sent:  # position targets persist: send only changes
+            left, right = ackermann_angles(self._steer, cfg.wheelbase, cfg.track)
+            pb.setJointMotorControlArray(self.body, self.steer_joints, pb.POSITION_CONTROL,
+                                         targetPositions=[left, right], forces=[2e4, 2e4],
+                                         positionGains=[0.6, 0.6], physicsClientId=cid)
+            self._steer_sent = self._steer
         err = self.command.target_speed - speed
         self._speed_integral = min(max(self._speed_integral + err * dt, -2.0), 2.0)
         torque = cfg.speed_gain * err + cfg.speed_integral_gain * self._speed_integral

@@ -93,6 +93,16 @@ class World:
             self.obstacle_bodies.add(body)
         return body
 
+    def _obstacles_near(self, xy: np.ndarray, reach: float) -> bool:
+        """Whether any obstacle body stands within ``reach`` m of ``xy``."""
+        if not self.obstacle_bodies:
+            return False
+        if not hasattr(self, "_obstacle_xy"):
+            self._obstacle_xy = np.array([[f.x, f.y] for f in self.plan.features if f.role == "obstacle"]).reshape(-1, 2)
+        if len(self._obstacle_xy) != len(self.obstacle_bodies):  # add_feature added one
+            self._obstacle_xy = np.array([[f.x, f.y] for f in self.plan.features if f.role == "obstacle"]).reshape(-1, 2)
+        return bool(np.min(np.hypot(*(self._obstacle_xy - xy).T)) <= reach)
+
     # ------------------------------------------------------------------------- queries
     def height_at(self, xy: np.ndarray) -> np.ndarray:
         """True ground height [m] at world points ``(..., 2)``: what a wheel stands on (ground
@@ -150,26 +160,32 @@ class World:
         imu_rows, motion_rows, pose_rows = [], [], []
         speed = state.forward_speed
         collided = False
+        # contacts are those of the latest step only, so they are checked every step, but only
+        # while an obstacle is within reach of this control period
+        watch = self._obstacles_near(state.position[:2], reach=8.0 + n * dt * abs(speed))
+        body = veh.body
         for _ in range(n):
             veh.apply(dt, speed)
             if drag > 0:
-                pos = state.position.tolist()
                 force = (-drag * state.velocity * np.array([1.0, 1.0, 0.0])).tolist()
-                pb.applyExternalForce(veh.body, -1, force, pos, pb.WORLD_FRAME, physicsClientId=cid)
+                pb.applyExternalForce(body, -1, force, state.position.tolist(), pb.WORLD_FRAME, physicsClientId=cid)
             pb.stepSimulation(physicsClientId=cid)
             self.time += dt
-            if self.obstacle_bodies and not collided:  # contacts of this step only: check each step
-                collided = any(c[2] in self.obstacle_bodies
-                               for c in pb.getContactPoints(bodyA=veh.body, physicsClientId=cid))
-            state = self.vehicle_state()
-            speed = state.forward_speed
-            sample = self.imu.physics_step(state.velocity, state.rotation @ state.omega_body, state.rotation,
-                                           self.time, rng)
+            if watch and not collided:
+                collided = any(c[2] in self.obstacle_bodies for c in pb.getContactPoints(bodyA=body, physicsClientId=cid))
+            pos, quat = pb.getBasePositionAndOrientation(body, physicsClientId=cid)
+            lin, ang = pb.getBaseVelocity(body, physicsClientId=cid)
+            rot = rotation_matrix(quat)
+            vel = np.asarray(lin)
+            speed = float(vel @ rot[:, 0])
+            sample = self.imu.physics_step(vel, ang, rot, self.time, rng)
             if sample is not None:
                 imu_rows.append(sample)
-                motion_rows.append([self.time, state.velocity[2], self.imu.last_period_accel_world[2],
-                                    state.omega_body[0], state.omega_body[1]])
-                pose_rows.append([self.time, *state.position, *state.rpy])
+                omega_body = rot.T @ np.asarray(ang)
+                motion_rows.append([self.time, vel[2], self.imu.last_period_accel_world[2], omega_body[0], omega_body[1]])
+                pose_rows.append([self.time, *pos, *pb.getEulerFromQuaternion(quat)])
+            if drag > 0:
+                state = self.vehicle_state()
         wheel_rates = [s[1] for s in pb.getJointStates(veh.body, veh.wheels, physicsClientId=cid)]
         return StepRecord(np.asarray(imu_rows).reshape(-1, 7), np.asarray(motion_rows).reshape(-1, 5),
                           np.asarray(pose_rows).reshape(-1, 7), self.odometry.read(np.asarray(wheel_rates), rng),
