@@ -37,7 +37,7 @@ class CostConfig:
     std_scale: float = 1.0  # std at uint8 255
     uncertainty_threshold: float = 0.5  # std (same units as std_scale) at or above which Track = 1
     obstacle_threshold: float = 1.0  # mean cost at or above which Track = 1 (> cost_scale disables)
-    path_raster_resolution: float = 1.0  # m, cell of the distance-to-path raster
+    path_raster_resolution: float = 2.0  # m, cell of the distance-to-path raster (bilinearly interpolated)
     off_map_is_track: bool = True  # Track = 1 outside the map (needs map half-extent > v T dt)
     unknown_is_track: bool = False  # Track = 1 on unobserved cells (mask channel 0); else unknown_cost
     unknown_cost: float = 0.3  # Stable cost [0, 1] of an unobserved cell
