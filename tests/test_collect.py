@@ -198,3 +198,37 @@ def test_config_validation_names_the_field(bad, field):
     with pytest.raises(ValueError, match="speed_range"):
         DriverConfig(speed_range=(0.0, 5.0))
     assert dataclasses.asdict(CollectConfig())["family"]["mass"] == (1500.0, 2600.0)
+
+
+def _drive_tiny(excitation: float, index: int, steps: int = 150) -> tuple[np.ndarray, float, float]:
+    """(normalised actions (steps, 2), max |lateral offset| m, half-width m) of ``steps`` x 0.1 s on a tiny course."""
+    from traversability.driver import normalised_action
+
+    plan = plan_episode(CollectConfig(preset="tiny", seed=7), index)
+    rng, vc = np.random.default_rng(index), plan.sim.vehicle
+    with World(plan.sim, plan.world_seed) as w:
+        drv = CollectionDriver(w, rng, DriverConfig(excitation=excitation))
+        acts, offs = [], []
+        for _ in range(steps):
+            cmd = drv.command(0.1)
+            acts.append(normalised_action(cmd, vc.max_steer, vc.max_speed))
+            rec = w.advance(cmd, 0.1, rng)
+            s = w.vehicle_state()
+            assert drv.check(rec, s) is None  # no collision, rollover, leaving the course or stall
+            offs.append(w.course.query(float(s.position[0]), float(s.position[1]), s.yaw).lateral_offset)
+            assert abs(drv.last_steer) <= vc.max_steer + 1e-12
+        return np.asarray(acts), float(np.max(np.abs(offs))), w.course.half_width
+
+
+@pytest.mark.parametrize("index", [0, 5])
+def test_excitation_widens_the_actions_and_stays_on_course(index):
+    plain, _, _ = _drive_tiny(0.0, index)
+    excited, off, hw = _drive_tiny(0.5, index)  # 15 s
+    assert off < hw  # the reference point never left the course
+    assert np.std(excited[:, 0]) > 2.0 * np.std(plain[:, 0])  # steering spread
+    assert np.max(np.abs(excited[:, 0])) > 0.8 > np.max(np.abs(plain[:, 0]))
+    with pytest.raises(ValueError, match="excitation"):
+        DriverConfig(excitation=1.5)
+    assert DriverConfig().excitation == 0.0  # off by default: the plain driver is unchanged
+    assert "excitation" not in CollectConfig().pinned()["driver"]  # older manifests still resume
+    assert CollectConfig(driver=DriverConfig(excitation=0.5)).pinned()["driver"]["excitation"] == 0.5

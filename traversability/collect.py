@@ -112,8 +112,12 @@ class CollectConfig:
         return self.lead_in + self.episode_seconds + self.lead_out
 
     def pinned(self) -> dict:
-        """The settings a resumed collection must share (JSON-able)."""
-        return json.loads(json.dumps(dataclasses.asdict(self)))
+        """The settings a resumed collection must share (JSON-able). With the driver's excitation off
+        its ``excitation*`` fields are left out, so manifests written before the option existed still match."""
+        d = json.loads(json.dumps(dataclasses.asdict(self)))
+        if not self.driver.excitation:
+            d["driver"] = {k: v for k, v in d["driver"].items() if not k.startswith("excitation")}
+        return d
 
 
 @dataclass(frozen=True)
@@ -401,9 +405,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--lead-out", type=float, default=3.0)
     ap.add_argument("--compression", default=None, choices=(None, "lzf", "gzip"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--excitation", type=float, default=0.0,
+                    help="driver excitation in [0, 1]: std (action units) of a random steering perturbation, "
+                         "plus speed steps over 1-15 m/s (DriverConfig.excitation; default 0 = off)")
     a = ap.parse_args(argv)
+    extra = {"driver": DriverConfig(excitation=a.excitation)} if a.excitation else {}
     rep = collect(a.out, a.episodes, a.seconds, a.seed, a.workers, a.preset, progress=not a.no_progress,
-                  frame_rate=a.frame_rate, lead_in=a.lead_in, lead_out=a.lead_out, compression=a.compression)
+                  frame_rate=a.frame_rate, lead_in=a.lead_in, lead_out=a.lead_out, compression=a.compression,
+                  **extra)
     rate = rep.sim_seconds / rep.wall_seconds if rep.wall_seconds > 0 else float("nan")
     print(f"{len(rep.written)} written, {len(rep.skipped)} skipped, {len(rep.failed)} failed, "
           f"{len(rep.early)} ended early {rep.early or ''}; {rep.sim_seconds:.0f} sim s in "

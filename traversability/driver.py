@@ -20,6 +20,16 @@ vehicle driving for long unattended runs.
 - Speed: piecewise constant, a new target uniform in ``speed_range`` every 3-10 s, capped in
   curves by ``v <= sqrt(max_lateral_accel / kappa)`` (kappa the largest course curvature over
   the next ``3 v + 10`` m); the command moves towards it at <= ``speed_slew`` = 1.5 m/s^2.
+- Excitation (``excitation = X > 0``, default 0 = off): to put large steering and speed actions
+  at speed into the data (a learned dynamics model is only trustworthy where it has seen data),
+  an Ornstein-Uhlenbeck perturbation ``p`` of stationary std ``X`` (action units, ``a0 = steer /
+  max_steer``) and correlation time ``excitation_tau`` s is added to the pure-pursuit steering,
+  ``p_{k+1} = p_k e^{-dt/tau} + X sqrt(1 - e^{-2 dt/tau}) N(0, 1)``, and the speed targets are
+  steps uniform in ``excitation_speed_range`` held ``excitation_speed_hold`` s, eased on at
+  ``excitation_speed_slew``. Safety: the part of ``p`` that steers towards the nearer edge is
+  scaled down to 0 as the offset predicted 1 s ahead nears ``d_max``, ``p`` is scaled by
+  ``excitation_obstacle_scale`` while an obstacle is within ``obstacle_approach`` m ahead, and it
+  is off while recovering.
 - Recovery: none. :meth:`CollectionDriver.check` reports why an episode must end (off course,
   collision, rollover, stuck); the collector then ends the episode and keeps what was driven
   (re-placing the vehicle would put a jump into the pose trajectory the labels are built from).
@@ -58,10 +68,18 @@ class DriverConfig:
     max_tilt: float = 0.7  # rad, |roll| or |pitch| beyond this is a rollover
     stuck_speed: float = 0.5  # m/s, slower than this (while asked for more) counts as stuck ...
     stuck_time: float = 4.0  # s, ... for this long
+    excitation: float = 0.0  # action units (a0), std of the steering perturbation; 0 = off, in [0, 1]
+    excitation_tau: float = 1.0  # s, correlation time of the steering perturbation
+    excitation_speed_range: tuple[float, float] = (1.0, 15.0)  # m/s, speed targets while exciting
+    excitation_speed_hold: tuple[float, float] = (1.5, 5.0)  # s, one speed step while exciting
+    excitation_speed_slew: float = 4.0  # m/s^2, command slew while exciting
+    excitation_edge_band: float = 1.5  # m, the outward perturbation fades to 0 over this band inside d_max
+    excitation_obstacle_scale: float = 0.3  # perturbation factor while an obstacle is ahead, in [0, 1]
 
     def __post_init__(self) -> None:
         for name in ("lookahead_base", "max_lateral_accel", "speed_slew", "obstacle_approach", "max_tilt", "recovery_speed", "recovery_heading",
-                     "stuck_speed", "stuck_time"):
+                     "stuck_speed", "stuck_time", "excitation_tau", "excitation_speed_slew",
+                     "excitation_edge_band"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"DriverConfig.{name} must be a finite number > 0, got {v!r}")
@@ -70,7 +88,12 @@ class DriverConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"DriverConfig.{name} must be a finite number >= 0, got {v!r}")
-        for name in ("speed_range", "speed_hold", "detour_spacing"):
+        for name in ("excitation", "excitation_obstacle_scale"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1):
+                raise ValueError(f"DriverConfig.{name} must be a finite number in [0, 1], got {v!r}")
+        for name in ("speed_range", "speed_hold", "detour_spacing", "excitation_speed_range",
+                     "excitation_speed_hold"):
             lo, hi = getattr(self, name)
             if not (0 < lo <= hi and math.isfinite(hi)):
                 raise ValueError(f"DriverConfig.{name} must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}")
@@ -122,6 +145,8 @@ class CollectionDriver:
         self.command_speed = max(self.world.vehicle_state().forward_speed, 0.0)  # m/s, slew-limited
         self._sides: dict[int, float] = {}  # obstacle -> side (+1 left) chosen for passing it
         self._lateral = q.lateral_offset  # m, vehicle's offset at the last command
+        self.perturbation = 0.0  # action units (a0), OU steering perturbation state (excitation)
+        self.last_perturbation = 0.0  # rad, the (safety-scaled) perturbation added at the last command
 
     # ------------------------------------------------------------------------- helpers
     def _query(self):
@@ -209,9 +234,12 @@ class CollectionDriver:
         q = course.query(float(state.position[0]), float(state.position[1]), state.yaw)
         self.distance += course.progress_delta(self.index, q.index)
         self.index = q.index
+        exciting = cfg.excitation > 0
         if self.time >= self._speed_until:
-            self.speed_target = float(self.rng.uniform(*cfg.speed_range))
-            self._speed_until = self.time + float(self.rng.uniform(*cfg.speed_hold))
+            rng_v, hold = ((cfg.excitation_speed_range, cfg.excitation_speed_hold) if exciting
+                           else (cfg.speed_range, cfg.speed_hold))
+            self.speed_target = float(self.rng.uniform(*rng_v))
+            self._speed_until = self.time + float(self.rng.uniform(*hold))
         self.time += dt
         v = max(state.forward_speed, 0.0)
         ld = cfg.lookahead_base + cfg.lookahead_gain * v
@@ -229,16 +257,36 @@ class CollectionDriver:
         alpha = math.atan2(dy, dx) - h
         dist = max(math.hypot(dx, dy), 1e-3)
         steer = math.atan2(2.0 * vc.wheelbase * math.sin(alpha), dist)
+        if exciting:
+            steer += self._excite(dt, q, v, recovering) * vc.max_steer
         steer = min(max(steer, -vc.max_steer), vc.max_steer)
         self.last_steer = steer
         speed = min(self.speed_target, self.curve_speed_limit(q.index, v), vc.max_speed)
         if recovering:
             speed = min(speed, cfg.recovery_speed)
         # ease onto the new speed (hard braking on low-friction ground spins the vehicle)
-        step = cfg.speed_slew * dt
+        step = (cfg.excitation_speed_slew if exciting and not recovering else cfg.speed_slew) * dt
         self.command_speed = min(max(speed, self.command_speed - step), self.command_speed + step)
         speed = self.command_speed
         return VehicleCommand(steer=steer, target_speed=speed)
+
+    def _excite(self, dt: float, q, v: float, recovering: bool) -> float:
+        """Advance the OU steering perturbation by ``dt`` s; its safety-scaled value (action units)."""
+        cfg, course = self.cfg, self.world.course
+        a = math.exp(-dt / cfg.excitation_tau)
+        self.perturbation = a * self.perturbation + cfg.excitation * math.sqrt(1 - a * a) * float(self.rng.normal())
+        p = self.perturbation
+        if recovering:
+            p = 0.0
+        else:
+            pred = q.lateral_offset + v * math.sin(q.heading_error) * 1.0  # m, offset ~1 s ahead (+ = left)
+            if p * pred > 0:  # steers towards the nearer edge (+ steer = left)
+                p *= min(max((self.d_max - abs(pred)) / cfg.excitation_edge_band, 0.0), 1.0)
+            ahead = (self.obstacles[:, 0] - q.arc_length) % course.length if len(self.obstacles) else ()
+            if any(a_o <= cfg.obstacle_approach or a_o >= course.length - 5.0 for a_o in ahead):
+                p *= cfg.excitation_obstacle_scale
+        self.last_perturbation = p
+        return p
 
     def check(self, rec: StepRecord, state: VehicleState | None = None) -> str | None:
         """Why the episode must end after the period that produced ``rec`` (None: keep going):
