@@ -1,0 +1,64 @@
+"""Table III analogue: SMPPI laps of OffRoad-v0 over several seeds, per cost-map provider.
+
+    python examples/benchmark_navigation.py --providers privileged elevation --seeds 0 1 2 3
+                                            [--dynamics ensemble] [--out outputs/navigation]
+
+Each (provider, seed) is one lap attempt of `examples/smppi_offroad.py` (no video); a trial fails
+when the vehicle leaves the course, rolls over or hits an obstacle before completing the lap, as
+in the paper. Prints one row per provider: success rate and the six motion statistics (mean of
+the per-trial means, max of the per-trial maxima), and writes ``results.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+import smppi_offroad  # noqa: E402
+
+from offroad_env.metrics import format_header, format_row  # noqa: E402
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--providers", nargs="+", default=["privileged", "elevation", "slope"])
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
+    parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
+    parser.add_argument("--samples", type=int, default=5000)
+    parser.add_argument("--preset", default=None)
+    parser.add_argument("--out", default="outputs/navigation")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    results: dict[str, list[dict]] = {}
+    for provider in args.providers:
+        for seed in args.seeds:
+            run_dir = out / f"{provider}_{args.dynamics}_{seed}"
+            cli = ["--provider", provider, "--dynamics", args.dynamics, "--seed", str(seed), "--samples",
+                   str(args.samples), "--no-video", "--out", str(run_dir)]
+            if args.preset:
+                cli += ["--preset", args.preset]
+            results.setdefault(provider, []).append(smppi_offroad.main(cli))
+    print(format_header())
+    rows = {}
+    for provider, runs in results.items():
+        keys = [k for k in runs[0]["motion"] if k != "n_samples"]
+        agg = {k: float(np.nanmax([r["motion"][k] for r in runs]) if k.endswith("_max")
+                        else np.nanmean([r["motion"][k] for r in runs])) for k in keys}
+        success = float(np.mean([r["success"] for r in runs]))
+        rows[provider] = {"success_rate": success, "motion": agg, "runs": runs}
+        print(format_row(agg, success, name=f"{provider}/{args.dynamics}"))
+    tmp = out / "results.json.tmp"
+    tmp.write_text(json.dumps(rows, indent=2, default=float))
+    os.replace(tmp, out / "results.json")
+    return rows
+
+
+if __name__ == "__main__":
+    main()
