@@ -135,6 +135,27 @@ def _val_nll(model: ProbabilisticEnsemble, x: torch.Tensor, y: torch.Tensor) -> 
 
 
 @torch.no_grad()
+def _rollout_pair(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, st: torch.Tensor, pa: torch.Tensor,
+                  ac: torch.Tensor, horizon: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Open-loop trajectories (N, horizon, 4) from N true starts (speed, yaw rate ``st``, pasts
+    ``pa``, actions ``ac``): the ensemble's member-mean (every member on every start, TS-inf
+    means) and the bicycle's, in the start's body frame."""
+    E, N = model.config.n_members, st.shape[0]
+    state = torch.zeros(E * N, 4)
+    state[:, 3] = st[:, 0].repeat(E)
+    hist = EnsembleHistory(pa.repeat(E, 1, 1), st[:, 1].repeat(E), None)
+    b_state = torch.zeros(N, 4)
+    b_state[:, 3] = st[:, 0]
+    pe, pb = [], []
+    for t in range(horizon):
+        state, hist = model.step_with(state, ac[:, t].repeat(E, 1), hist, ts1=False, sample=False)
+        b_state, _ = bicycle.step(b_state, ac[:, t])
+        pe.append(state.view(E, N, 4).mean(0))
+        pb.append(b_state)
+    return torch.stack(pe, 1), torch.stack(pb, 1)
+
+
+@torch.no_grad()
 def open_loop_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequences,
                      horizon: int, stride: int) -> dict[str, float]:
     """One-step and ``horizon``-step position errors (m), ensemble member-mean vs bicycle."""
@@ -156,20 +177,8 @@ def open_loop_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, se
     if not starts:
         raise ValueError(f"held-out sequences are shorter than history + eval_horizon = {H + horizon} steps")
     st, pa, ac, tr = torch.stack(starts), torch.stack(pasts), torch.stack(acts), torch.stack(truth)
-    N = st.shape[0]
-    # ensemble: every member on every start, deterministic means (member k // N)
-    state = torch.zeros(E * N, 4)
-    state[:, 3] = st[:, 0].repeat(E)
-    hist = EnsembleHistory(pa.repeat(E, 1, 1), st[:, 1].repeat(E), None)
-    b_state = torch.zeros(N, 4)
-    b_state[:, 3] = st[:, 0]
-    pe, pb = [], []
-    for t in range(horizon):
-        state, hist = model.step_with(state, ac[:, t].repeat(E, 1), hist, ts1=False, sample=False)
-        b_state, _ = bicycle.step(b_state, ac[:, t])
-        pe.append(state[:, :2].view(E, N, 2).mean(0))
-        pb.append(b_state[:, :2])
-    pe, pb = torch.stack(pe, 1), torch.stack(pb, 1)
+    pe, pb = _rollout_pair(model, bicycle, st, pa, ac, horizon)
+    pe, pb = pe[..., :2], pb[..., :2]
     err_e = (pe - tr).norm(dim=-1)
     err_b = (pb - tr).norm(dim=-1)
     return {"one_e": float(err_e[:, 0].mean()), "one_b": float(err_b[:, 0].mean()),
@@ -311,16 +320,8 @@ def rollout_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequ
     if w is None:
         return None
     st, pa, ac, tp, ty, where = w
-    N = st.shape[0]
-    state = torch.zeros(E * N, 4)
-    state[:, 3] = st[:, 0].repeat(E)
-    hist = EnsembleHistory(pa.repeat(E, 1, 1), st[:, 1].repeat(E), None)
-    b_state = torch.zeros(N, 4)
-    b_state[:, 3] = st[:, 0]
-    for t in range(horizon):
-        state, hist = model.step_with(state, ac[:, t].repeat(E, 1), hist, ts1=False, sample=False)
-        b_state, _ = bicycle.step(b_state, ac[:, t])
-    e = state.view(E, N, 4).mean(0)
+    pe, pb = _rollout_pair(model, bicycle, st, pa, ac, horizon)
+    e, b_state = pe[:, -1], pb[:, -1]
     return {"pos_e": (e[:, :2] - tp[:, -1]).norm(dim=-1).numpy(), "pos_b": (b_state[:, :2] - tp[:, -1]).norm(dim=-1).numpy(),
             "yaw_e": wrap_angle(e[:, 2] - ty[:, -1]).abs().numpy(), "yaw_b": wrap_angle(b_state[:, 2] - ty[:, -1]).abs().numpy(),
             "where": where}
