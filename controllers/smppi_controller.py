@@ -10,7 +10,6 @@ controller has seen since ``reset``.
 """
 from __future__ import annotations
 
-import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Mapping, Optional

@@ -7,7 +7,7 @@ obstacle discs (unknown / maximal-uncertainty cells), and a kinematic-bicycle pl
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch

@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import pytest
 
 from offroad_env.metrics import STAT_NAMES, MotionStats, format_row

@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 from controllers.dynamics.base import wrap_angle
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
-from controllers.dynamics.ensemble import FEAT_DIM, EnsembleConfig, EnsembleHistory, ProbabilisticEnsemble
+from controllers.dynamics.ensemble import EnsembleConfig, EnsembleHistory, ProbabilisticEnsemble
 
 LOG2PI = math.log(2.0 * math.pi)
 
@@ -159,9 +159,8 @@ def _rollout_pair(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, st: t
 def open_loop_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequences,
                      horizon: int, stride: int) -> dict[str, float]:
     """One-step and ``horizon``-step position errors (m), ensemble member-mean vs bicycle."""
-    H, E, dt = model.config.history, model.config.n_members, model.config.dt
+    H, dt = model.config.history, model.config.dt
     starts, pasts, acts, truth = [], [], [], []
-    one_e, one_b = [], []
     for s, a in sequences:
         s = torch.as_tensor(np.asarray(s), dtype=torch.float32)
         a = torch.as_tensor(np.asarray(a), dtype=torch.float32)
@@ -315,7 +314,7 @@ def rollout_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequ
     """Position (m) and |yaw| (rad) errors at step ``horizon`` of open-loop rollouts from true
     starts, ensemble (member-mean trajectory, TS-inf means) vs bicycle: dict of (N,) arrays
     ``pos_e, pos_b, yaw_e, yaw_b`` plus ``where`` [(sequence index, t0)]; None if no window fits."""
-    H, E, dt = model.config.history, model.config.n_members, model.config.dt
+    H, dt = model.config.history, model.config.dt
     w = _windows(sequences, H, horizon, stride, dt)
     if w is None:
         return None
