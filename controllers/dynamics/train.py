@@ -373,9 +373,10 @@ REPORT_BICYCLE = BicycleConfig(wheelbase=2.9, delta_max=0.6, v_max=15.0, dt=0.1)
 def main(argv: Optional[list[str]] = None) -> None:
     ap = argparse.ArgumentParser(prog="python -m controllers.dynamics.train",
                                  description="Train the ensemble dynamics on the driving episodes (HDF5, with a "
-                                 "control stream) in --data; hold out the last --holdout of the episodes; "
-                                 "report held-out errors vs the kinematic bicycle; write the weights.")
-    ap.add_argument("--data", required=True, type=Path)
+                                 "control stream) in the --data directories; hold out the last --holdout of each "
+                                 "directory's episodes; report held-out errors vs the kinematic bicycle; write the "
+                                 "weights. The shipped weights: --data data/dyn data/dyn2 --epochs 300.")
+    ap.add_argument("--data", required=True, type=Path, nargs="+", help="one or more episode directories")
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "weights" / "ensemble")
     ap.add_argument("--epochs", type=int, default=150)
     ap.add_argument("--hidden", type=int, default=EnsembleConfig.hidden)
@@ -387,15 +388,19 @@ def main(argv: Optional[list[str]] = None) -> None:
     torch.set_num_threads(args.threads)
     from controllers.dynamics.data import load_episode_sequences
 
-    tr3, va3 = load_episode_sequences(args.data, args.holdout)
+    tr3, va3 = [], []
+    for directory in args.data:
+        t, v = load_episode_sequences(directory, args.holdout)
+        tr3, va3 = tr3 + t, va3 + v
     if not tr3 or not va3:
-        raise SystemExit(f"{args.data}: no usable sequences in the train or held-out episodes")
+        raise SystemExit(f"{' '.join(map(str, args.data))}: no usable sequences in the train or held-out episodes")
     cfg = TrainConfig(ensemble=EnsembleConfig(hidden=args.hidden), bicycle=REPORT_BICYCLE, epochs=args.epochs,
                       batch_size=args.batch_size)
     model, report = train_ensemble([(s, a) for s, a, _ in tr3], cfg, torch.Generator().manual_seed(args.seed),
                                    val_sequences=[(s, a) for s, a, _ in va3])
     table = heldout_table(model, KinematicBicycle(REPORT_BICYCLE), va3, cfg.eval_horizon, cfg.eval_stride)
-    extra = {"data": str(args.data), "episodes_train": sorted({m.episode for *_, m in tr3}),
+    extra = {"data": " + ".join(map(str, args.data)), "holdout_rule": f"last {args.holdout:.0%} of each directory",
+             "episodes_train": sorted({m.episode for *_, m in tr3}),
              "episodes_heldout": sorted({m.episode for *_, m in va3}), "epochs": args.epochs, "seed": args.seed,
              "report": asdict(report), "heldout_table": table}
     pt, js = save_ensemble(model, args.out, extra)
