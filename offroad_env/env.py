@@ -29,7 +29,7 @@ from .config import EnvConfig, env_preset
 from .costmaps import encode, make_provider
 from .costmaps.privileged import PrivilegedProvider
 from .metrics import MotionStats
-from .sim.config import TERRAIN_CLASSES, CourseConfig, TerrainConfig, VehicleConfig, with_overrides
+from .sim.config import CourseConfig, TerrainConfig, VehicleConfig, with_overrides
 from .sim.estimator import PlanarEkf
 from .sim.vehicle import VehicleCommand
 from .sim.world import World
@@ -37,10 +37,6 @@ from .sim.world import World
 STATE_FIELDS = ("speed", "yaw_rate", "roll", "pitch", "lateral_offset", "heading_error",
                 "prev_steer", "prev_longitudinal", "half_width", "target_speed")
 RESET_OPTIONS = ("classes", "scene", "vehicle", "course", "new_world", "start_arc")
-
-
-def _wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 class OffRoadEnv(gym.Env):
@@ -183,7 +179,7 @@ class OffRoadEnv(gym.Env):
         self._returns += reward
         terminated = bool(off_course or rolled or rec.collided or lap)
         truncated = bool(self._steps >= cfg.max_episode_steps and not terminated)
-        obs = self._observe()
+        obs = self._observe(s)
         info: dict[str, Any] = {
             "reward_terms": terms, "experienced_cost": cost, "progress": self._progress,
             "course_length": world.course.length, "lateral_offset": q.lateral_offset,
@@ -221,10 +217,11 @@ class OffRoadEnv(gym.Env):
         _, c = self._online_cost.recent(len(imu) / self._sim_cfg.imu.rate)
         return float(np.mean(c)) if len(c) else 0.0
 
-    def _observe(self) -> dict[str, np.ndarray]:
+    def _observe(self, s: Any = None) -> dict[str, np.ndarray]:
+        """The observation; ``s`` is the current ground-truth vehicle state if already read."""
         cfg, world = self.config, self.world
         est = self.ekf.state  # [x, y, yaw, v, r]
-        s = world.vehicle_state()
+        s = world.vehicle_state() if s is None else s
         cloud = world.scan(self._sensor_rng) if cfg.use_lidar else np.zeros((0, 3), np.float32)
         # Planar pose from the EKF; height, roll and pitch as an AHRS / GNSS altitude would give
         # them (ground truth here), so providers can level the cloud.
@@ -281,4 +278,4 @@ class OffRoadEnv(gym.Env):
         self.__init__(config=state["config"], render_mode=state["render_mode"])
 
 
-__all__ = ["OffRoadEnv", "STATE_FIELDS", "TERRAIN_CLASSES"]
+__all__ = ["OffRoadEnv", "STATE_FIELDS"]

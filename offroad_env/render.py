@@ -12,8 +12,7 @@ from typing import Any
 import numpy as np
 
 from .costmaps.base import CostMap, CostMapSpec
-from .costmaps.privileged import cast_terrain_raster
-from .sim.config import TERRAIN_CLASSES
+from .costmaps.privileged import terrain_raster
 
 CLASS_TINT = {  # RGB in [0, 1]
     "unpaved": (0.72, 0.58, 0.42), "grassland": (0.45, 0.68, 0.38),
@@ -26,10 +25,7 @@ class TopDownRenderer:
 
     def __init__(self, world: Any, spec: CostMapSpec, pixels: int = 480) -> None:
         self.world, self.spec, self.pixels = world, spec, pixels
-        cache = getattr(world, "_privileged_rasters", None)
-        if cache is None:
-            cache = world._privileged_rasters = {}
-        raster = cache.get(0.5) or cache.setdefault(0.5, cast_terrain_raster(world, 0.5))
+        raster = terrain_raster(world, 0.5)
         size = world.config.terrain.size
         self.m_per_px = size / pixels
         axis = (np.arange(pixels) + 0.5) * self.m_per_px - size / 2
@@ -38,7 +34,7 @@ class TopDownRenderer:
         h = raster.sample(raster.height, xy)
         gy, gx = np.gradient(h, self.m_per_px)
         shade = np.clip(0.8 + 2.0 * (gx - gy), 0.35, 1.15)[..., None]
-        region = world.plan.region_raster[world.plan._raster_index(xx, yy)]
+        region = world.plan.region_raster[world.plan.raster_index(xx, yy)]
         tints = np.array([CLASS_TINT[r.terrain_class] for r in world.plan.regions])
         img = tints[region] * shade
         img[raster.sample(raster.obstacle.astype(float), xy, order=0) > 0.5] = (0.15, 0.12, 0.1)
@@ -128,4 +124,4 @@ class TopDownRenderer:
         plt.pause(0.001)
 
 
-__all__ = ["TopDownRenderer", "TERRAIN_CLASSES"]
+__all__ = ["TopDownRenderer"]

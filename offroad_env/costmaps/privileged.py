@@ -59,12 +59,12 @@ def cast_terrain_raster(world: Any, resolution: float = 0.5, relief_max: float =
     relief = np.clip(maximum_filter(height, 3) - minimum_filter(height, 3) - plane_span, 0.0, None)
     geometry = np.clip(relief / relief_max, 0.0, 1.0)
     plan = world.plan
-    region = plan.region_raster[plan._raster_index(xx, yy)]
+    region = plan.region_raster[plan.raster_index(xx, yy)]
     params = plan.regions
     k = np.array([p.params.contact_stiffness for p in params])[region]
     friction = np.array([p.params.friction for p in params])[region]
     drag = np.array([p.params.vegetation_drag for p in params])[region]
-    veg = plan.vegetation_raster[plan._raster_index(xx, yy)]
+    veg = plan.vegetation_raster[plan.raster_index(xx, yy)]
     severity = np.clip((np.log10(k) - 4.5) / 2.5, 0.0, 1.0)
     cost = geometry * (0.3 + 0.7 * severity) + 0.3 * (1 - friction) + 0.2 * np.where(veg, drag, 0.0) / 1500.0
     obstacle = np.zeros((n, n), dtype=bool)
@@ -74,6 +74,15 @@ def cast_terrain_raster(world: Any, resolution: float = 0.5, relief_max: float =
             obstacle |= (xx - f.x) ** 2 + (yy - f.y) ** 2 <= r**2
     cost = np.where(obstacle, 1.0, np.clip(cost, 0.0, 1.0))
     return TerrainRaster(float(axis[0]), resolution, height, cost.astype(np.float32), obstacle)
+
+
+def terrain_raster(world: Any, resolution: float = 0.5) -> TerrainRaster:
+    """The world's :class:`TerrainRaster` at ``resolution``, cast on first use and cached on the
+    world (the privileged providers and the renderer share it)."""
+    cache = world.__dict__.setdefault("_privileged_rasters", {})
+    if resolution not in cache:
+        cache[resolution] = cast_terrain_raster(world, resolution)
+    return cache[resolution]
 
 
 class PrivilegedProvider:
@@ -89,14 +98,7 @@ class PrivilegedProvider:
 
     def bind_world(self, world: Any) -> None:
         """Use this world's terrain; the raster is cast once per world and cached on it."""
-        if self._world is world and self._raster is not None:
-            return
-        cache = getattr(world, "_privileged_rasters", None)
-        if cache is None:
-            cache = world._privileged_rasters = {}
-        if self.resolution not in cache:
-            cache[self.resolution] = cast_terrain_raster(world, self.resolution)
-        self._world, self._raster = world, cache[self.resolution]
+        self._world, self._raster = world, terrain_raster(world, self.resolution)
 
     @property
     def raster(self) -> TerrainRaster:

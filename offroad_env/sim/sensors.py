@@ -98,7 +98,6 @@ class Imu:
         self._acc_world_sum = np.zeros(3)
         self._gyro_sum = np.zeros(3)
         self._count = 0
-        self.last_accel_world = np.zeros(3)  # m/s^2, world frame, latest physics step
         self.last_period_accel_world = np.zeros(3)  # m/s^2, world frame, mean over the latest IMU period
 
     def physics_step(self, velocity: np.ndarray, omega: np.ndarray, rotation: np.ndarray, t: float,
@@ -107,7 +106,6 @@ class Imu:
         velocity = np.asarray(velocity, dtype=float)
         accel = np.zeros(3) if self._prev_vel is None else (velocity - self._prev_vel) / self.dt
         self._prev_vel = velocity
-        self.last_accel_world = accel
         self._acc_sum += rotation.T @ (accel - GRAVITY)
         self._acc_world_sum += accel
         self._gyro_sum += rotation.T @ np.asarray(omega, dtype=float)

@@ -99,18 +99,19 @@ class TerrainPlan:
             + h[iy + 1, ix + 1] * tx * ty
         )
 
-    def _raster_index(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def raster_index(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(row, column) of world points in ``region_raster`` / ``vegetation_raster``."""
         m = self.region_raster.shape[0]
         ix = np.clip(((np.asarray(x) + self.config.size / 2) / self.raster_resolution).astype(int), 0, m - 1)
         iy = np.clip(((np.asarray(y) + self.config.size / 2) / self.raster_resolution).astype(int), 0, m - 1)
         return iy, ix
 
     def region_at(self, x: float, y: float) -> Region:
-        iy, ix = self._raster_index(x, y)
+        iy, ix = self.raster_index(x, y)
         return self.regions[int(self.region_raster[iy, ix])]
 
     def in_vegetation(self, x: float, y: float) -> bool:
-        iy, ix = self._raster_index(x, y)
+        iy, ix = self.raster_index(x, y)
         return bool(self.vegetation_raster[iy, ix])
 
 

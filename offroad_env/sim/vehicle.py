@@ -20,7 +20,6 @@ import os
 import tempfile
 from dataclasses import dataclass
 
-import numpy as np
 import pybullet as pb
 
 from .config import VehicleConfig
@@ -153,9 +152,6 @@ class Vehicle:
         for j in self.wheels:
             pb.changeDynamics(self.body, j, lateralFriction=self.cfg.tyre_friction * scale,
                               physicsClientId=self.client)
-
-    def forward_speed(self, lin_vel: np.ndarray, yaw: float) -> float:
-        return float(lin_vel[0] * math.cos(yaw) + lin_vel[1] * math.sin(yaw))
 
     # --------------------------------------------------------------------------- actuation
     def apply(self, dt: float, speed: float) -> None:

@@ -72,6 +72,7 @@ class World:
                                      numSubSteps=0, physicsClientId=cid)
         self.ground, self.feature_bodies = build_world_bodies(cid, self.plan)
         self.obstacle_bodies = {b for b, f in zip(self.feature_bodies, self.plan.features) if f.role == "obstacle"}
+        self._obstacle_xy = np.array([[f.x, f.y] for f in self.plan.features if f.role == "obstacle"]).reshape(-1, 2)
         self.vehicle = Vehicle(cid, cfg.vehicle)
         for link in self.vehicle.links:
             pb.setCollisionFilterGroupMask(self.vehicle.body, link, GROUP_VEHICLE, GROUP_SOLID, physicsClientId=cid)
@@ -91,16 +92,13 @@ class World:
         self.plan.features.append(spec)
         if spec.role == "obstacle":
             self.obstacle_bodies.add(body)
+            self._obstacle_xy = np.vstack([self._obstacle_xy, [spec.x, spec.y]])
         return body
 
     def _obstacles_near(self, xy: np.ndarray, reach: float) -> bool:
         """Whether any obstacle body stands within ``reach`` m of ``xy``."""
-        if not self.obstacle_bodies:
+        if not len(self._obstacle_xy):
             return False
-        if not hasattr(self, "_obstacle_xy"):
-            self._obstacle_xy = np.array([[f.x, f.y] for f in self.plan.features if f.role == "obstacle"]).reshape(-1, 2)
-        if len(self._obstacle_xy) != len(self.obstacle_bodies):  # add_feature added one
-            self._obstacle_xy = np.array([[f.x, f.y] for f in self.plan.features if f.role == "obstacle"]).reshape(-1, 2)
         return bool(np.min(np.hypot(*(self._obstacle_xy - xy).T)) <= reach)
 
     # ------------------------------------------------------------------------- queries
