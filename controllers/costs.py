@@ -6,17 +6,24 @@
 * Track = 1 if the rollout position is off the course (distance to the path polyline >
   course half-width; the last path segment is extended as a ray), on a cell whose
   uncertainty (std channel, physical units) >= ``uncertainty_threshold`` (unknown cells carry
-  std = std_scale), on an obstacle (mean cost >= ``obstacle_threshold``), or off the map;
-  else 0.
+  std = std_scale), on an obstacle (mean cost >= ``obstacle_threshold``; lethal cells are
+  grown by ``obstacle_inflation``), or off the map; else 0 (or, with ``track_edge_ramp`` > 0,
+  a ramp 0 -> 1 over the last ``track_edge_ramp`` m before such a place).
 * Stable = mean-cost channel / cost_scale at the position (bilinear, in [0, 1]).
 * Speed = min(((v - v_target) / v_target)^2, 1).
 
-Map lookups are bilinear (``grid_sample``, ``align_corners=False``) with the cell convention
-of docs/INTERFACES.md: cell (i, j) centre ``x = (H/2 - i - 0.5) res, y = (W/2 - j - 0.5) res``,
-hence the normalised grid coordinates ``gx = -2 y / (W res)`` (columns), ``gy = -2 x / (H res)``
-(rows).  The distance to the path is rasterised once per call on a coarser grid covering the
-same extent (``path_raster_resolution``), upsampled bilinearly to the map grid and looked up
-in the same ``grid_sample`` call as the map channels.
+Both terms come from one bilinear ``grid_sample`` of two fields (``align_corners=False``),
+with the cell convention of docs/INTERFACES.md: cell (i, j) centre
+``x = (H/2 - i - 0.5) res, y = (W/2 - j - 0.5) res``.  The fields are stored transposed
+(W, H), so that the normalised coordinates are simply ``(-x / half_x, -y / half_y)``:
+
+* ``mean``, the Stable field;
+* ``safe``, a signed margin in m, ``min(R (1 - 2 lethal), half_width - dist)`` clipped to
+  [-R, R] (``R = max(1 m, track_edge_ramp)``): > 0 on course and off lethal cells.  Track is
+  ``1[safe <= 0]`` (binary, the paper) or ``clip(1 - safe / track_edge_ramp, 0, 1)``.
+
+The distance to the path is rasterised once per call on a coarser grid covering the same
+extent (``path_raster_resolution``) and upsampled bilinearly to the map grid.
 """
 from __future__ import annotations
 
@@ -67,16 +74,27 @@ def path_distance(points: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
     """Distance (m) from points (N, 2) to the polyline path (P, 2); last segment is a ray."""
     if path.shape[0] == 1:
         return (points - path[0]).norm(dim=-1)
-    a, b = path[:-1], path[1:]  # (S, 2)
-    ab = b - a
-    L2 = (ab * ab).sum(-1).clamp_min(1e-12)
-    ap = points[:, None, :] - a[None]  # (N, S, 2)
-    s = (ap * ab).sum(-1) / L2
-    hi = torch.ones_like(L2)
+    ax, ay = path[:-1, 0], path[:-1, 1]  # (S,)
+    abx, aby = path[1:, 0] - ax, path[1:, 1] - ay
+    inv_l2 = 1.0 / (abx * abx + aby * aby).clamp_min(1e-12)
+    hi = torch.ones_like(inv_l2)
     hi[-1] = math.inf
-    s = torch.minimum(s.clamp_min(0.0), hi)
-    d = ap - s[..., None] * ab
-    return (d * d).sum(-1).min(dim=1).values.sqrt()
+    apx = points[:, :1] - ax  # (N, S)
+    apy = points[:, 1:] - ay
+    s = torch.minimum((apx * abx + apy * aby).mul_(inv_l2).clamp_min_(0.0), hi)
+    dx = apx.sub_(s * abx)
+    dy = apy.sub_(s * aby)
+    return (dx * dx).add_(dy * dy).min(dim=1).values.sqrt_()
+
+
+def dilate(mask: torch.Tensor, radius_cells: int) -> torch.Tensor:
+    """Boolean (H, W) mask grown by a (2r+1) square: two separable 1-D max filters."""
+    if radius_cells <= 0:
+        return mask
+    k, r = 2 * radius_cells + 1, radius_cells
+    m = mask[None, None].float()
+    m = F.max_pool2d(m, (1, k), stride=1, padding=(0, r))
+    return F.max_pool2d(m, (k, 1), stride=1, padding=(r, 0))[0, 0] > 0.5
 
 
 class RunningCost:
@@ -107,10 +125,8 @@ class RunningCost:
             known = cost_map[2] > 0.5
             lethal = lethal & known
             mean = torch.where(known, mean, torch.full_like(mean, c.unknown_cost))
-        if c.obstacle_inflation > 0:
-            # The rollout is a point: grow lethal cells by the vehicle's half-width (+ margin).
-            r = int(math.ceil(c.obstacle_inflation / c.map_resolution))
-            lethal = F.max_pool2d(lethal[None, None].to(dt), 2 * r + 1, stride=1, padding=r)[0, 0] > 0.5
+        # The rollout is a point: grow lethal cells by the vehicle's half-width (+ margin).
+        lethal = dilate(lethal, int(math.ceil(c.obstacle_inflation / c.map_resolution)))
         # distance-to-path raster over the same extent, cell convention as the cost map
         Hd = max(2, round(2 * self.half_x / c.path_raster_resolution))
         Wd = max(2, round(2 * self.half_y / c.path_raster_resolution))
@@ -118,38 +134,42 @@ class RunningCost:
         xs = (Hd / 2 - torch.arange(Hd, device=dev, dtype=dt) - 0.5) * rx
         ys = (Wd / 2 - torch.arange(Wd, device=dev, dtype=dt) - 0.5) * ry
         pts = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), dim=-1).reshape(-1, 2)
-        dist = path_distance(pts, path.to(dev, dt)).reshape(1, 1, Hd, Wd)
-        off = (dist - half_width).clamp(-1.0, 1.0)  # > 0 where off course
-        off = F.interpolate(off, size=(H, W), mode="bilinear", align_corners=False)[0, 0]
-        # signed "safe" field: > 0 where traversable and on course; zero padding makes it 0 off the map
-        safe = torch.minimum(1.0 - 2.0 * lethal.to(dt), -off)
-        # graded edge: Track rises from 0 to 1 over the last ``track_edge_ramp`` m inside the
-        # course, so samples near an edge still rank (a binary Track ties them all at alpha1)
-        edge = ((off + c.track_edge_ramp) / c.track_edge_ramp).clamp(0.0, 1.0) if c.track_edge_ramp > 0 \
-            else torch.zeros_like(off)
-        self.maps = torch.stack((mean, safe, edge), dim=0).unsqueeze(0)  # (1, 3, H, W)
+        R = max(1.0, c.track_edge_ramp)
+        margin = (half_width - path_distance(pts, path.to(dev, dt))).clamp_(-R, R).reshape(1, 1, Hd, Wd)
+        margin = F.interpolate(margin, size=(H, W), mode="bilinear", align_corners=False)[0, 0]
+        safe = torch.minimum(lethal.to(dt).mul_(-2.0 * R).add_(R), margin)
+        # transposed (W, H): grid_sample's x coordinate then runs along the map's rows (x)
+        self.maps = torch.stack((mean, safe), dim=0).transpose(1, 2).contiguous().unsqueeze(0)
         self._pad = "zeros" if c.off_map_is_track else "border"
-        self._gscale = torch.tensor([-1.0 / self.half_y, -1.0 / self.half_x], device=dev, dtype=dt)
+        self._gscale = torch.tensor([-1.0 / self.half_x, -1.0 / self.half_y], device=dev, dtype=dt)
         self.half_width = half_width
         self.v_target = target_speed if (math.isfinite(target_speed) and target_speed > 0) else c.default_target_speed
 
-    def __call__(self, states: torch.Tensor) -> torch.Tensor:
-        """q(x) for states (..., 4) -> (...); non-finite states give a non-finite cost."""
+    def __call__(self, states: torch.Tensor, propagate_nonfinite: bool = True) -> torch.Tensor:
+        """q(x) for states (..., 4) -> (...).  With ``propagate_nonfinite`` a non-finite
+        position gives a non-finite cost (``grid_sample`` alone would hide it)."""
         c = self.config
         shape = states.shape[:-1]
-        s = states.reshape(-1, states.shape[-1])
-        grid = (s[:, :2].flip(-1) * self._gscale).view(1, -1, 1, 2)  # (gx, gy) = (-y / hy, -x / hx)
-        m = F.grid_sample(self.maps, grid, mode="bilinear", padding_mode=self._pad, align_corners=False)
-        m = m.view(3, -1)
-        # Track: 1 where the safe field is <= 0 (off course, lethal cells and, with zero
-        # padding, off the map), else the graded edge term in [0, 1)
-        q = torch.mul(m[0], c.alpha_stable)
-        q.add_(torch.maximum((m[1] <= 0).to(q.dtype), m[2]), alpha=c.alpha_track)
-        speed = s[:, 3].mul(1.0 / self.v_target).sub_(1.0).square_().clamp_max_(1.0)
-        q.add_(speed, alpha=c.alpha_speed)
-        q.add_((s[:, 0] + s[:, 1]).mul_(0.0))  # propagates NaN / inf positions into the cost
-        return q.view(shape)
+        # grid (1, T, K, 2) for (T, K, 4) rollouts, (1, N, 1, 2) otherwise; grid_sample reads
+        # strided grids as fast as contiguous ones, so rollouts in a (T, 4, K) layout stay views
+        g = states[..., :2] * self._gscale
+        g = g.unsqueeze(0) if g.ndim == 3 else g.reshape(1, -1, 1, 2)
+        m = F.grid_sample(self.maps, g, mode="bilinear", padding_mode=self._pad, align_corners=False)
+        m = m.view(2, -1) if m.is_contiguous() else m.reshape(2, -1)
+        if c.track_edge_ramp > 0:
+            track = torch.sub(1.0, m[1], alpha=1.0 / c.track_edge_ramp).clamp_(0.0, 1.0)
+        else:
+            track = (m[1] <= 0).to(m.dtype)
+        q = torch.add(m[0].mul_(c.alpha_stable), track, alpha=c.alpha_track)
+        speed = states[..., 3].mul(1.0 / self.v_target).sub_(1.0).square_().clamp_max_(1.0)
+        q = q.view(shape).add_(speed, alpha=c.alpha_speed)
+        if propagate_nonfinite:
+            q.add_((states[..., 0] + states[..., 1]).mul_(0.0))
+        return q
 
     def total(self, states: torch.Tensor) -> torch.Tensor:
-        """Summed running cost over time: states (T, K, 4) -> (K,)."""
-        return self(states).sum(0)
+        """Summed running cost over time: states (T, K, 4) -> (K,).  Non-finite positions are
+        caught at the last step: every rollout integrates its positions, so a NaN or inf at
+        any step reaches x_T."""
+        q = self(states, propagate_nonfinite=False).sum(0)
+        return q.add_((states[-1, :, 0] + states[-1, :, 1]).mul_(0.0))

@@ -137,45 +137,54 @@ class SMPPI:
             out.append(a)
         return torch.tensor(out, device=self.device, dtype=self.dtype)
 
-    def _sample(self, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Perturbed actions A (T, K, 2), effective noise (T, K, 2), increments a_t - a_{t-1}."""
+    def _sample(self, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Perturbed actions A and the perturbed nominal variable P, both planar (T, 2, K).
+
+        Lifted: ``P = (a_t - a_{t-1}) / dt``, the derivative actually applied after both clips,
+        so the effective noise is ``P - U``.  MPPI: ``P = A``, noise ``A - A_nominal``.
+        Planar layout: every per-channel operation works on contiguous (T, K) rows, and the
+        dynamics get ``A.transpose(1, 2)``, a (T, K, 2) view.
+        """
         c = self.config
-        eps = torch.randn(c.horizon, c.num_samples, 2, generator=self.generator, device=self.device,
-                          dtype=self.dtype).mul_(self.sigma_sqrt)
-        if c.lifted:
-            A = eps.add_(self.U.unsqueeze(1))
+        eps = torch.randn(c.horizon, 2, c.num_samples, generator=self.generator, device=self.device,
+                          dtype=self.dtype)
+        sig = self.sigma_sqrt.view(1, 2, 1)
+        if not c.lifted:
+            A = torch.addcmul(self.A.unsqueeze(2), eps, sig)
             for i in range(2):
-                A[..., i].clamp_(c.derivative_min[i], c.derivative_max[i])
-            # in-place saturated integration: A_t = clip(A_{t-1} + dt v_t)
-            torch.add(a0, A[0], alpha=c.dt, out=A[0])
-            A[0] = torch.maximum(torch.minimum(A[0], self.amax), self.amin)
-            lo, hi = c.action_min[0], c.action_max[0]
-            for t in range(1, c.horizon):
-                At = torch.add(A[t - 1], A[t], alpha=c.dt, out=A[t])
-                if self._a_same:
-                    At.clamp_(lo, hi)
-                else:
-                    torch.maximum(torch.minimum(At, self.amax, out=At), self.amin, out=At)
-            dA = torch.empty_like(A)
-            torch.sub(A[0], a0, out=dA[0])
-            torch.sub(A[1:], A[:-1], out=dA[1:])
-            noise = dA / c.dt - self.U.unsqueeze(1)
-        else:
-            A = torch.clamp(eps.add_(self.A.unsqueeze(1)), self.amin, self.amax)
-            noise = A - self.A.unsqueeze(1)
-            dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
-        return A, noise, dA
+                A[:, i].clamp_(c.action_min[i], c.action_max[i])
+            return A, A
+        V = torch.addcmul(self.U.unsqueeze(2), eps, sig)
+        for i in range(2):
+            V[:, i].clamp_(c.derivative_min[i], c.derivative_max[i])
+        A = torch.empty_like(V)
+        # saturated integration A_t = clip(A_{t-1} + dt v_t)
+        a0c = a0.view(2, 1)
+        torch.add(a0c, V[0], alpha=c.dt, out=A[0])
+        torch.maximum(torch.minimum(A[0], self.amax.view(2, 1), out=A[0]), self.amin.view(2, 1), out=A[0])
+        lo, hi = c.action_min[0], c.action_max[0]
+        amin, amax = self.amin.view(2, 1), self.amax.view(2, 1)
+        for t in range(1, c.horizon):
+            At = torch.add(A[t - 1], V[t], alpha=c.dt, out=A[t])
+            if self._a_same:
+                At.clamp_(lo, hi)
+            else:
+                torch.maximum(torch.minimum(At, amax, out=At), amin, out=At)
+        torch.sub(A[0], a0c, out=V[0])
+        torch.sub(A[1:], A[:-1], out=V[1:])
+        return A, V.mul_(1.0 / c.dt)
 
     def rollout(self, state0: torch.Tensor, actions: torch.Tensor, past: Optional[PastContext]) -> torch.Tensor:
         """states (T, K, 4) of x_1..x_T under actions (T, K, 2) from state0 (4,).
 
-        Uses ``dynamics.rollout`` when the model offers a vectorised one, else steps.
+        Uses ``dynamics.rollout(state0, actions, past=, generator=)`` when the model offers a
+        vectorised one (both models here do), else steps ``dynamics.step``.
         """
         T, K = actions.shape[:2]
         state0 = state0.to(self.device, self.dtype)
         fast = getattr(self.dynamics, "rollout", None)
         if fast is not None:
-            return fast(state0, actions)
+            return fast(state0, actions, past=past, generator=self.generator)
         x = state0.reshape(1, -1).expand(K, -1).contiguous()
         h = self.dynamics.init_history(K, past, self.device, self.generator)
         states = torch.empty(T, K, x.shape[-1], device=self.device, dtype=self.dtype)
@@ -184,29 +193,44 @@ class SMPPI:
             states[t] = x
         return states
 
-    def sample_costs(self, noise: torch.Tensor, dA: torch.Tensor, state_cost: torch.Tensor) -> torch.Tensor:
-        """S^k (see module docstring); non-finite -> +inf."""
+    def sample_costs(self, A: torch.Tensor, P: torch.Tensor, a0: torch.Tensor, state_cost: torch.Tensor) -> torch.Tensor:
+        """S^k of the module docstring from the planar samples (T, 2, K) of :meth:`_sample`;
+        non-finite -> +inf.
+
+        With ``e = P - nominal`` the control cost ``lambda sum_t nominal_t Sigma^-1 e_t`` is
+        ``lambda (sum_t g_t . P_t - sum_t g_t . nominal_t)``, ``g = Sigma^-1 nominal``.  Lifted,
+        ``a_t - a_{t-1} = dt P_t``, so the smoothness term is ``omega dt^2 sum ||P_t||^2`` and
+        both terms are one product ``sum_tn P (lambda g + omega dt^2 P)``.
+        """
         c = self.config
         nominal = self.U if c.lifted else self.A
-        S = state_cost + c.lambda_ * torch.einsum("tn,tkn->k", nominal * self.sigma_inv, noise)
-        if c.smoothness_weight > 0:
-            S = S + c.smoothness_weight * torch.einsum("tkn,tkn->k", dA, dA)
+        g = (nominal * self.sigma_inv).unsqueeze(2)  # (T, 2, 1)
+        const = c.lambda_ * (g.squeeze(2) * nominal).sum()
+        if c.lifted:
+            S = (P * torch.add(g, P, alpha=c.smoothness_weight * c.dt * c.dt / c.lambda_)).sum((0, 1))
+            S = S.mul_(c.lambda_)
+        else:
+            S = (P * g).sum((0, 1)).mul_(c.lambda_)
+            if c.smoothness_weight > 0:
+                dA = torch.cat(((A[0] - a0.view(2, 1)).unsqueeze(0), A[1:] - A[:-1]), dim=0)
+                S.add_((dA * dA).sum((0, 1)), alpha=c.smoothness_weight)
+        S = S.sub_(const).add_(state_cost)
         return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
 
-    def _candidates(self, a0: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        """Noise-free candidate action sequences (T, M, 2) in the sample format of :meth:`_sample`:
-        lifted, their derivative is clamped to the derivative bounds and re-integrated from a0."""
+    def _candidates(self, a0: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Noise-free candidate action sequences (T, M, 2) in the planar sample format
+        (A, P) (T, 2, M) of :meth:`_sample`: lifted, their derivative is clamped to the
+        derivative bounds and re-integrated from a0."""
         c = self.config
         A = candidates.to(self.device, self.dtype).clamp(self.amin, self.amax)
-        dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
         if c.lifted:
+            dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
             V = torch.maximum(torch.minimum(dA / c.dt, self.dmax), self.dmin)
             A = torch.maximum(torch.minimum(a0 + torch.cumsum(V * c.dt, dim=0), self.amax), self.amin)
-            dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
-            noise = dA / c.dt - self.U.unsqueeze(1)
-        else:
-            noise = A - self.A.unsqueeze(1)
-        return A, noise, dA
+            P = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0) / c.dt
+            return A.transpose(1, 2), P.transpose(1, 2)
+        A = A.transpose(1, 2)
+        return A, A
 
     @torch.no_grad()
     def command(self, state0: torch.Tensor, cost_fn: CostFn, past: Optional[PastContext] = None,
@@ -225,24 +249,26 @@ class SMPPI:
             self.a_prev = a_prev.clamp(self.amin, self.amax)
         a0 = self.a_prev
         if c.lifted:  # the nominal action plan is the integral of U from the applied action
-            self.A = self._integrate_nominal(a0, torch.clamp(self.U, self.dmin, self.dmax))
-        A, noise, dA = self._sample(a0)
+            self.U = torch.clamp(self.U, self.dmin, self.dmax)
+            self.A = self._integrate_nominal(a0, self.U)
+        A, P = self._sample(a0)
         if candidates is not None and candidates.numel():
-            Ac, nc, dAc = self._candidates(a0, candidates)
-            A, noise, dA = torch.cat((A, Ac), 1), torch.cat((noise, nc), 1), torch.cat((dA, dAc), 1)
-        states = self.rollout(state0, A, past)
-        S = self.sample_costs(noise, dA, cost_fn(states))
+            Ac, Pc = self._candidates(a0, candidates)
+            A, P = torch.cat((A, Ac), 2), torch.cat((P, Pc), 2)
+        states = self.rollout(state0, A.transpose(1, 2), past)
+        S = self.sample_costs(A, P, a0, cost_fn(states))
         self.last_costs, self.last_states = S, states
         s_min = S.min()
         if torch.isfinite(s_min):
             w = torch.softmax(-(S - s_min) / c.lambda_, dim=0)
             self.last_weights = w
-            dU = torch.einsum("k,tkn->tn", w, noise)
+            # nominal + sum_k w_k (P_k - nominal) = sum_k w_k P_k, as the weights sum to 1
+            new = torch.matmul(P, w)  # (T, 2)
             if c.lifted:
-                self.U = torch.clamp(self.U + dU, self.dmin, self.dmax)
+                self.U = torch.maximum(torch.minimum(new, self.dmax), self.dmin)
                 self.A = self._integrate_nominal(a0, self.U)
             else:
-                self.A = torch.clamp(self.A + dU, self.amin, self.amax)
+                self.A = torch.maximum(torch.minimum(new, self.amax), self.amin)
             action = self.A[0].clone()
         else:
             self.fallback_count += 1

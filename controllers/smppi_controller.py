@@ -10,6 +10,7 @@ controller has seen since ``reset``.
 """
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 from typing import Mapping, Optional
@@ -102,37 +103,54 @@ class SMPPIController:
     def ancillary_plans(self, path: torch.Tensor, speed: float, v_target: float) -> torch.Tensor:
         """Pure-pursuit action plans (T, M, 2) along ``path`` (P, 2, vehicle frame), one per
         fraction in ``ancillary_speeds`` of the target speed, on a kinematic bicycle with the
-        optimiser's wheelbase, steering and speed limits."""
+        optimiser's wheelbase, steering and speed limits.
+
+        The goal point is the first path point at least ``max(v * lookahead, 4 m)`` from the
+        vehicle, searched forward from the nearest point (both indices only move forward).
+        A few plans of T steps: plain Python floats are far cheaper here than array ops.
+        """
         from controllers.dynamics.bicycle import BicycleConfig
 
         c = self.config.smppi
         bc = getattr(self.dynamics, "config", None)
         bc = bc if isinstance(bc, BicycleConfig) else BicycleConfig(dt=c.dt)
-        # a few plans of 40 steps: small numpy arrays are far cheaper than torch ops here
-        fr = np.asarray(self.config.ancillary_speeds, dtype=np.float64)
-        v_cmd = np.clip(fr * (v_target if v_target > 0 else self.config.cost.default_target_speed), 0.0, bc.v_max)
-        lon = np.clip(2.0 * v_cmd / bc.v_max - 1.0, -1.0, 1.0)
-        M = len(fr)
-        x, y, yaw = np.zeros(M), np.zeros(M), np.zeros(M)
-        v = np.full(M, float(speed))
-        pts = path.detach().cpu().numpy().astype(np.float64)
-        idx_p = np.arange(len(pts))
-        out = np.empty((c.horizon, M, 2))
-        out[:, :, 1] = lon
-        for t in range(c.horizon):
-            look = np.maximum(v * self.config.ancillary_lookahead, 4.0)
-            d = np.hypot(pts[None, :, 0] - x[:, None], pts[None, :, 1] - y[:, None])  # (M, P)
-            ahead = (d >= look[:, None]) & (idx_p[None, :] >= d.argmin(1)[:, None])
-            idx = np.where(ahead.any(1), ahead.argmax(1), len(pts) - 1)
-            gx, gy = pts[idx, 0] - x, pts[idx, 1] - y
-            alpha = np.arctan2(gy, gx) - yaw
-            delta = np.arctan2(2.0 * bc.wheelbase * np.sin(alpha), np.maximum(np.hypot(gx, gy), 1e-3))
-            steer = np.clip(delta / bc.delta_max, -1.0, 1.0)
-            out[t, :, 0] = steer
-            dv = np.clip((v_cmd - v) / bc.speed_time_constant, -bc.brake_max, bc.accel_max) * c.dt
-            yaw = yaw + v * np.tan(steer * bc.delta_max) / bc.wheelbase * c.dt
-            x, y, v = x + v * np.cos(yaw) * c.dt, y + v * np.sin(yaw) * c.dt, v + dv
-        return torch.from_numpy(out).to(self.device, torch.float32)
+        v_ref = v_target if v_target > 0 else self.config.cost.default_target_speed
+        pts = path.detach().cpu().tolist()
+        n = len(pts)
+        d0 = [px * px + py * py for px, py in pts]
+        start = min(range(n), key=d0.__getitem__)
+        dt, L, la = c.dt, bc.wheelbase, self.config.ancillary_lookahead
+        plans = []
+        for frac in self.config.ancillary_speeds:
+            v_cmd = min(max(frac * v_ref, 0.0), bc.v_max)
+            lon = min(max(2.0 * v_cmd / bc.v_max - 1.0, -1.0), 1.0)
+            x = y = yaw = 0.0
+            v = float(speed)
+            near = goal = start
+            plan = []
+            for t in range(c.horizon):
+                dn = (pts[near][0] - x) ** 2 + (pts[near][1] - y) ** 2
+                while near + 1 < n:
+                    dnext = (pts[near + 1][0] - x) ** 2 + (pts[near + 1][1] - y) ** 2
+                    if dnext > dn:
+                        break
+                    near, dn = near + 1, dnext
+                look2 = max(v * la, 4.0) ** 2
+                goal = max(goal, near)
+                while goal + 1 < n and (pts[goal][0] - x) ** 2 + (pts[goal][1] - y) ** 2 < look2:
+                    goal += 1
+                gx, gy = pts[goal][0] - x, pts[goal][1] - y
+                alpha = math.atan2(gy, gx) - yaw
+                delta = math.atan2(2.0 * L * math.sin(alpha), max(math.hypot(gx, gy), 1e-3))
+                steer = min(max(delta / bc.delta_max, -1.0), 1.0)
+                plan.append((steer, lon))
+                dv = min(max((v_cmd - v) / bc.speed_time_constant, -bc.brake_max), bc.accel_max) * dt
+                yaw += v * math.tan(steer * bc.delta_max) / L * dt
+                x += v * math.cos(yaw) * dt
+                y += v * math.sin(yaw) * dt
+                v += dv
+            plans.append(plan)
+        return torch.tensor(plans, dtype=torch.float32).transpose(0, 1).to(self.device)
 
     def act(self, observation: Mapping) -> np.ndarray:
         """One control step from the env observation Dict (numpy) or a dict of torch tensors."""

@@ -132,3 +132,25 @@ def test_ensemble_steps_batches_smaller_than_or_not_divisible_by_the_members(bat
     h = model.init_history(batch, None, torch.device("cpu"), torch.Generator().manual_seed(0))
     x, _ = model.step(torch.zeros(batch, 4), torch.zeros(batch, 2), h)
     assert x.shape == (batch, 4) and torch.isfinite(x).all()
+
+
+@pytest.mark.parametrize("activation", ["silu", "hardswish", "relu"])
+@pytest.mark.parametrize("batch", [2, 7, 64])
+def test_ensemble_fast_rollout_matches_steps(activation, batch):
+    """The vectorised ts_inf rollout (folded normalisers, feature buffer) equals stepping."""
+    g = torch.Generator().manual_seed(1)
+    model = ProbabilisticEnsemble(EnsembleConfig(hidden=16, activation=activation), generator=g)
+    model.set_normalisers(torch.rand(16, generator=g), 0.5 + torch.rand(16, generator=g),
+                          0.1 * torch.randn(4, generator=g), 0.05 + 0.1 * torch.rand(4, generator=g))
+    past = PastContext(torch.tensor([3.0, 3.5, 3.8, 4.0]), torch.tensor([0.1, -0.2, 0.1, 0.05]),
+                       torch.rand(4, 2, generator=g) * 2 - 1)
+    A = torch.rand(12, batch, 2, generator=g) * 2 - 1
+    s0 = torch.tensor([1.0, -2.0, 0.3, 4.0])
+    with torch.no_grad():
+        fast = model.rollout(s0, A, past=past)
+        ref = model._rollout_by_steps(s0, A, past, None)
+    assert fast.shape == (12, batch, 4)
+    assert torch.allclose(fast, ref, atol=1e-4), float((fast - ref).abs().max())
+    # the fast path is the mean-propagated ts_inf one: other settings step
+    ts1 = ProbabilisticEnsemble(EnsembleConfig(hidden=16, propagation="ts1"))
+    assert ts1.rollout(s0, A, past=past, generator=torch.Generator().manual_seed(0)).shape == (12, batch, 4)

@@ -7,7 +7,7 @@ so the usual rear-axle form is used with a slip angle ``beta``; units in the con
     v*      = (a1 + 1) / 2 * v_max                             (target speed, m/s)
     vdot    = clip((v* - v) / tau_v, -brake_max, accel_max)    (first-order speed response
                                                                 with accel / brake limits)
-    v'      = max(v + vdot * dt, 0)
+    v'      = v + vdot * dt                                   (>= 0 for v >= 0: dt < tau_v)
     v_m     = (v + v') / 2                                     (speed used over the step)
     beta    = atan(lr / L * tan(delta)),  lr = L / 2
     yaw'    = yaw + v_m / L * cos(beta) * tan(delta) * dt
@@ -44,6 +44,8 @@ class BicycleConfig:
                 raise ValueError(f"BicycleConfig.{name} must be a finite number > 0, got {val!r}")
         if not (math.isfinite(self.delta_max) and 0 < self.delta_max < math.pi / 2):
             raise ValueError(f"BicycleConfig.delta_max must be in (0, pi/2) rad, got {self.delta_max!r}")
+        if self.dt >= self.speed_time_constant:
+            raise ValueError(f"BicycleConfig.dt ({self.dt}) must be < speed_time_constant ({self.speed_time_constant}) s")
 
 
 class KinematicBicycle:
@@ -66,11 +68,12 @@ class KinematicBicycle:
         """state (..., 4) [x, y, yaw, v], action (..., 2) in [-1, 1] -> (next state (..., 4), None)."""
         c = self.config
         x, y, yaw, v = state.unbind(-1)
+        v = v.clamp_min(0.0)  # no reversing: a negative speed estimate counts as standstill
         a = action.clamp(-1.0, 1.0)
         tan_d = torch.tan(a[..., 0] * c.delta_max)
         v_target = (a[..., 1] + 1.0) * self._half_vmax
         vdot = ((v_target - v) * self._inv_tau).clamp(-c.brake_max, c.accel_max)
-        v_next = (v + vdot * c.dt).clamp_min(0.0)
+        v_next = v + vdot * c.dt  # stays >= 0: dt / tau < 1 and v* >= 0
         v_m = 0.5 * (v + v_next)
         # slip angle at the mid-axle reference point (lr = L/2): tan(beta) = tan(delta)/2
         tan_b = 0.5 * tan_d
@@ -81,26 +84,43 @@ class KinematicBicycle:
         nxt = torch.stack((x + ds * torch.cos(heading), y + ds * torch.sin(heading), yaw + dyaw, v_next), dim=-1)
         return nxt, None
 
-    def rollout(self, state0: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        """Vectorised rollout, identical to repeated ``step``: state0 (4,) or (K, 4),
-        actions (T, K, 2) -> states x_1..x_T (T, K, 4).  Only the speed lag is a loop."""
+    def rollout(self, state0: torch.Tensor, actions: torch.Tensor, past: Any = None,
+                generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """Vectorised rollout, identical to repeated ``step`` (to float rounding): state0 (4,) or
+        (K, 4), actions (T, K, 2) -> states x_1..x_T (T, K, 4), a view of a (T, 4, K) tensor.  ``past``/``generator`` are
+        unused (no memory, deterministic).  Only the speed lag is a loop over T.
+
+        With ``tan(beta) = tan(delta) / 2`` the yaw rate factor ``cos(beta) tan(delta)`` equals
+        ``2 sin(beta)``; ``cos(beta) = 1 / sqrt(1 + tan(beta)^2)``, and the heading's cosine and
+        sine come from those of the mid-step yaw by the angle-addition formulas (no ``atan``).  The speed never goes below
+        0 once ``v_0 >= 0``: the lag moves v towards ``v* >= 0`` by at most ``(v - v*) dt/tau``
+        with ``dt/tau < 1`` (hence no clamp in the loop; ``v_0`` is clamped once).
+        """
         c = self.config
         T, K = actions.shape[:2]
         s0 = state0.reshape(-1, 4).expand(K, 4)
-        a = actions.clamp(-1.0, 1.0)
-        vts = (a[..., 1] + 1.0) * (self._half_vmax * self._inv_tau)  # v* / tau
+        out = torch.empty(T, 4, K, device=actions.device, dtype=actions.dtype)
+        steer = actions[..., 0].clamp(-1.0, 1.0)
+        vts = actions[..., 1].clamp(-1.0, 1.0).add_(1.0).mul_(self._half_vmax * self._inv_tau)  # v* / tau
         v = torch.empty(T + 1, K, device=actions.device, dtype=actions.dtype)
-        v[0] = s0[:, 3]
+        v[0] = s0[:, 3].clamp_min(0.0)
+        k = self._inv_tau
         for t in range(T):
-            d = torch.sub(vts[t], v[t], alpha=self._inv_tau).clamp_(-c.brake_max, c.accel_max)
-            torch.add(v[t], d, alpha=c.dt, out=v[t + 1]).clamp_min_(0.0)
-        v_m = 0.5 * (v[:-1] + v[1:])
-        tan_d = torch.tan(a[..., 0] * c.delta_max)
-        tan_b = 0.5 * tan_d
-        dyaw = v_m * torch.rsqrt(1.0 + tan_b * tan_b) * tan_d * (self._inv_L * c.dt)
-        yaw = torch.cumsum(dyaw, 0).add_(s0[:, 2])
-        heading = (yaw - 0.5 * dyaw).add_(torch.atan(tan_b))
-        ds = v_m * c.dt
-        x = torch.cumsum(ds * torch.cos(heading), 0).add_(s0[:, 0])
-        y = torch.cumsum(ds * torch.sin(heading), 0).add_(s0[:, 1])
-        return torch.stack((x, y, yaw, v[1:]), dim=-1)
+            d = torch.sub(vts[t], v[t], alpha=k).clamp_(-c.brake_max, c.accel_max)
+            torch.add(v[t], d, alpha=c.dt, out=v[t + 1])
+        out[:, 3] = v[1:]
+        ds = torch.add(v[:-1], v[1:]).mul_(0.5 * c.dt)  # v_m dt
+        tan_b = torch.tan(steer.mul_(c.delta_max)).mul_(0.5)
+        cos_b = torch.addcmul(torch.ones_like(tan_b), tan_b, tan_b).rsqrt_()
+        sin_b = tan_b.mul_(cos_b)
+        dyaw = (sin_b * ds).mul_(2.0 * self._inv_L)  # v_m / L cos(b) tan(d) dt = 2 sin(b) v_m dt / L
+        yaw = torch.cumsum(dyaw, 0, out=out[:, 2]).add_(s0[:, 2])
+        psi = torch.add(yaw, dyaw, alpha=-0.5)  # mid-step yaw; heading = psi + beta
+        cp, sp = torch.cos(psi), torch.sin(psi)
+        dx = (cp * cos_b).addcmul_(sp, sin_b, value=-1.0).mul_(ds)  # ds cos(psi + beta)
+        dy = (sp.mul_(cos_b)).addcmul_(cp, sin_b).mul_(ds)  # ds sin(psi + beta)
+        torch.cumsum(dx, 0, out=out[:, 0]).add_(s0[:, 0])
+        torch.cumsum(dy, 0, out=out[:, 1]).add_(s0[:, 1])
+        # returned as a transposed view of (T, 4, K): an interleaving stack(dim=-1) costs ~10x
+        # more, and the consumers here read the components (states[..., i])
+        return out.transpose(1, 2)

@@ -1,7 +1,7 @@
 """Probabilistic ensemble dynamics (PETS, Chua et al. 2018; Kim et al., RSS 2023).
 
 ``E`` members, each an MLP of ``n_layers`` linear layers (``n_layers - 1`` hidden layers of
-``hidden`` units, SiLU), stored as batched weight tensors ``W_l (E, d_in, d_out)`` so that all
+``hidden`` units; SiLU as in PETS, or its cheap approximation hardswish, or ReLU), stored as batched weight tensors ``W_l (E, d_in, d_out)`` so that all
 members run in one ``torch.baddbmm`` per layer.  Each member outputs a Gaussian over the
 normalised one-step increment: mean ``mu`` and a log-variance bounded softly (PETS eq. A.1):
 
@@ -33,6 +33,7 @@ from torch.nn import functional as F
 
 from controllers.dynamics.base import PastContext
 
+ACTIVATIONS = {"silu": F.silu, "hardswish": F.hardswish, "relu": F.relu}
 FEAT_DIM = 4  # [v, omega, a0, a1] per history entry
 OUT_DIM = 4  # [dx_b, dy_b, dyaw, dv]
 
@@ -42,6 +43,9 @@ class EnsembleConfig:
     n_members: int = 5  # E, ensemble size
     hidden: int = 64  # units per hidden layer
     n_layers: int = 4  # linear layers per member (n_layers - 1 hidden layers)
+    # hidden activation: "silu" (PETS' swish), "hardswish" (its piecewise-quadratic
+    # approximation, ~10x cheaper on CPU) or "relu"
+    activation: str = "silu"
     history: int = 4  # H, (state, action) pairs fed to the network, current one included
     dt: float = 0.1  # s, step of the data and of the rollouts (10 Hz)
     propagation: str = "ts_inf"  # "ts_inf" (member fixed per particle) or "ts1" (re-drawn per step)
@@ -57,6 +61,8 @@ class EnsembleConfig:
             raise ValueError(f"EnsembleConfig.n_layers must be an int >= 2, got {self.n_layers!r}")
         if not (math.isfinite(self.dt) and self.dt > 0):
             raise ValueError(f"EnsembleConfig.dt must be > 0 s, got {self.dt!r}")
+        if self.activation not in ACTIVATIONS:
+            raise ValueError(f"EnsembleConfig.activation must be one of {sorted(ACTIVATIONS)}, got {self.activation!r}")
         if self.propagation not in ("ts_inf", "ts1"):
             raise ValueError(f"EnsembleConfig.propagation must be 'ts_inf' or 'ts1', got {self.propagation!r}")
         if not self.init_min_logvar < self.init_max_logvar:
@@ -85,6 +91,7 @@ class ProbabilisticEnsemble(nn.Module):
         super().__init__()
         self.config = config
         self.dt = config.dt
+        self._act = ACTIVATIONS[config.activation]
         E, h = config.n_members, config.hidden
         dims = [config.in_dim] + [h] * (config.n_layers - 1) + [2 * OUT_DIM]
         self.weights = nn.ParameterList()
@@ -106,7 +113,7 @@ class ProbabilisticEnsemble(nn.Module):
         h = x_norm
         for w, b in zip(self.weights[:-1], self.biases[:-1]):
             h = torch.baddbmm(b, h, w)
-            h = F.silu(h, inplace=not torch.is_grad_enabled())
+            h = self._act(h, inplace=not torch.is_grad_enabled())
         return h
 
     def mean(self, x_norm: torch.Tensor) -> torch.Tensor:
@@ -193,6 +200,88 @@ class ProbabilisticEnsemble(nn.Module):
         nxt = torch.stack((x + c * dxb - s * dyb, y + s * dxb + c * dyb, yaw + dyaw, (v + dv).clamp_min(0.0)), -1)
         new_past = torch.cat((history.past[:, 1:], now.unsqueeze(1)), dim=1) if cfg.history > 1 else history.past
         return nxt, EnsembleHistory(new_past, dyaw / cfg.dt, history.generator)
+
+    def rollout(self, state0: torch.Tensor, actions: torch.Tensor, past: Optional[PastContext] = None,
+                generator: Optional[torch.Generator] = None) -> torch.Tensor:
+        """Mean-propagated ``ts_inf`` rollout, equal to repeated :meth:`step` (to float rounding)
+        but built for speed: state0 (4,) or (B, 4), actions (T, B, 2) -> states (T, B, 4), a
+        view of a (T, 4, B) tensor.  Other propagation settings fall back to stepping.
+
+        * particles are laid out as (E, B/E) from the start (member ``k // ceil(B/E)``, as in
+          ``step``), so no per-step reshuffle;
+        * the input normaliser is folded into the first layer and the output normaliser into
+          the mean head (``W' = W / std_in``, ``b' = b - (mean_in / std_in) W``, ...);
+        * the features of all steps live in one buffer (E, B/E, H - 1 + T, 4): the network
+          input of step t is the window ``[t, t + H)`` of it, a strided view, and each step
+          writes only its new speed and yaw increment; the yaw-rate feature is stored as
+          ``omega dt`` (its first-layer rows are scaled by ``1 / dt`` to match);
+        * positions are integrated after the loop from the body-frame increments (cumsum).
+        """
+        cfg = self.config
+        if cfg.propagation != "ts_inf" or cfg.sample_outputs:
+            return self._rollout_by_steps(state0, actions, past, generator)
+        T, B = actions.shape[:2]
+        E, H, dev, dt = cfg.n_members, cfg.history, actions.device, cfg.dt
+        per = -(-B // E)
+        Bp = per * E
+        s0 = state0.reshape(-1, 4).to(device=dev, dtype=torch.float32).expand(B, 4)
+        rows = torch.arange(Bp, device=dev) % B  # padding repeats rows cyclically, as ``step``
+        hist = self.init_history(1, past, dev)
+        buf = torch.empty(E, per, H - 1 + T, FEAT_DIM, device=dev)
+        if H > 1:
+            old = hist.past[0].clone()  # (H - 1, 4)
+            old[:, 1] *= dt
+            buf[:, :, :H - 1] = old
+        act = actions[:, rows] if Bp != B else actions
+        buf[:, :, H - 1:, 2:] = act.reshape(T, E, per, 2).permute(1, 2, 0, 3)
+        buf[:, :, H - 1, 0] = s0[rows, 3].reshape(E, per)
+        buf[:, :, H - 1, 1] = float(hist.omega[0]) * dt
+        # folded first layer and mean head
+        scale = torch.ones(FEAT_DIM, device=dev)
+        scale[1] = 1.0 / dt
+        w_in = self.weights[0] * (scale.repeat(H) / self.in_std).view(1, -1, 1)
+        b_in = self.biases[0] - torch.einsum("d,edh->eh", self.in_mean / self.in_std, self.weights[0]).unsqueeze(1)
+        w_out = self.weights[-1][..., :OUT_DIM] * self.out_std
+        b_out = self.biases[-1][..., :OUT_DIM] * self.out_std + self.out_mean
+        inc = torch.empty(T, E, per, OUT_DIM, device=dev)  # [dx_b, dy_b, dyaw, dv] per step
+        hid = [torch.empty(E, per, self.config.hidden, device=dev) for _ in range(2)]
+        act = self._act
+        for t in range(T):
+            x = buf[:, :, t:t + H].reshape(E, per, H * FEAT_DIM)
+            h = act(torch.baddbmm(b_in, x, w_in, out=hid[0]), inplace=True)
+            for i, (w, b) in enumerate(zip(self.weights[1:-1], self.biases[1:-1])):
+                h = act(torch.baddbmm(b, h, w, out=hid[(i + 1) % 2]), inplace=True)
+            d = torch.baddbmm(b_out, h, w_out, out=inc[t])
+            if t + 1 < T:
+                nxt = buf[:, :, H + t]
+                torch.add(buf[:, :, H - 1 + t, 0], d[..., 3], out=nxt[..., 0]).clamp_min_(0.0)
+                nxt[..., 1] = d[..., 2]
+        inc = inc.reshape(T, Bp, OUT_DIM)[:, :B]
+        out = torch.empty(T, 4, B, device=dev)
+        v = buf[:, :, H - 1:, 0].permute(2, 0, 1).reshape(T, Bp)[:, :B]  # v_0 .. v_{T-1}
+        out[:, 3] = v
+        out[-1, 3] = (v[-1] + inc[-1, :, 3]).clamp_min(0.0)
+        if T > 1:
+            out[:-1, 3] = v[1:]
+        dyaw = inc[..., 2]
+        yaw = torch.cumsum(dyaw, 0, out=out[:, 2]).add_(s0[:, 2])
+        start_yaw = yaw - dyaw
+        c, s = torch.cos(start_yaw), torch.sin(start_yaw)
+        dxb, dyb = inc[..., 0], inc[..., 1]
+        torch.cumsum((c * dxb).addcmul_(s, dyb, value=-1.0), 0, out=out[:, 0]).add_(s0[:, 0])
+        torch.cumsum((s * dxb).addcmul_(c, dyb), 0, out=out[:, 1]).add_(s0[:, 1])
+        return out.transpose(1, 2)
+
+    def _rollout_by_steps(self, state0: torch.Tensor, actions: torch.Tensor, past: Optional[PastContext],
+                          generator: Optional[torch.Generator]) -> torch.Tensor:
+        T, B = actions.shape[:2]
+        x = state0.reshape(-1, 4).expand(B, 4).contiguous()
+        h = self.init_history(B, past, actions.device, generator)
+        states = torch.empty(T, B, 4, device=actions.device)
+        for t in range(T):
+            x, h = self.step(x, actions[t], h)
+            states[t] = x
+        return states
 
     def config_dict(self) -> dict:
         return asdict(self.config)

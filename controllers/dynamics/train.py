@@ -380,6 +380,7 @@ def main(argv: Optional[list[str]] = None) -> None:
     ap.add_argument("--out", type=Path, default=Path(__file__).resolve().parent / "weights" / "ensemble")
     ap.add_argument("--epochs", type=int, default=150)
     ap.add_argument("--hidden", type=int, default=EnsembleConfig.hidden)
+    ap.add_argument("--activation", default=EnsembleConfig.activation, choices=("silu", "hardswish", "relu"))
     ap.add_argument("--batch-size", type=int, default=TrainConfig.batch_size)
     ap.add_argument("--holdout", type=float, default=0.2, help="fraction of episodes held out (the last by name)")
     ap.add_argument("--seed", type=int, default=0)
@@ -394,7 +395,7 @@ def main(argv: Optional[list[str]] = None) -> None:
         tr3, va3 = tr3 + t, va3 + v
     if not tr3 or not va3:
         raise SystemExit(f"{' '.join(map(str, args.data))}: no usable sequences in the train or held-out episodes")
-    cfg = TrainConfig(ensemble=EnsembleConfig(hidden=args.hidden), bicycle=REPORT_BICYCLE, epochs=args.epochs,
+    cfg = TrainConfig(ensemble=EnsembleConfig(hidden=args.hidden, activation=args.activation), bicycle=REPORT_BICYCLE, epochs=args.epochs,
                       batch_size=args.batch_size)
     model, report = train_ensemble([(s, a) for s, a, _ in tr3], cfg, torch.Generator().manual_seed(args.seed),
                                    val_sequences=[(s, a) for s, a, _ in va3])
