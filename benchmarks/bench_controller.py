@@ -1,15 +1,16 @@
 """ms per control step of SMPPI (K = 5000, T = 40) with the kinematic bicycle and with the
 ensemble, side by side with pytorch_mppi's SMPPI on the same dynamics, cost, K and T; plus the
-closed-loop mean running cost each reaches on the toy course, and the accuracy / time cost of
-the ensemble width.  Median of several runs.  Run:
+closed-loop mean running cost each reaches on the toy course, and the time of act() with each
+trained ensemble given (default: the shipped weights) beside its held-out accuracy (read from the
+weights' JSON, written by ``python -m controllers.dynamics.train``).  Median of several runs.
 
-    .venv/bin/python benchmarks/bench_controller.py [--threads 2] [--repeats 15]
+    .venv/bin/python benchmarks/bench_controller.py [--threads 1] [--repeats 15] [--weights A.pt B.pt]
 """
 from __future__ import annotations
 
 import argparse
+import json
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -20,12 +21,13 @@ from _timing import median_seconds  # noqa: E402
 
 from controllers.costs import CostConfig, RunningCost
 from controllers.dynamics.bicycle import KinematicBicycle
-from controllers.dynamics.ensemble import EnsembleConfig
-from controllers.dynamics.synthetic import synthetic_sequences
-from controllers.dynamics.train import TrainConfig, train_ensemble
+from controllers.dynamics.train import load_ensemble
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from controllers.toy_course import ToyCourse, run_closed_loop
+
+
+SHIPPED = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
 
 
 def median_ms(fn, repeats: int, warmup: int = 3) -> float:
@@ -59,9 +61,10 @@ class PytorchMppiController:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (the example drives with 1)")
     ap.add_argument("--repeats", type=int, default=15)
     ap.add_argument("--steps", type=int, default=60, help="closed-loop steps")
+    ap.add_argument("--weights", type=Path, nargs="*", default=[SHIPPED], help="trained ensembles to time")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
@@ -81,18 +84,16 @@ def main() -> None:
     rows["ours optimiser only"] = median_ms(lambda: ours.optimizer.command(s0, ours.last_cost.total), args.repeats)
     rows["pytorch_mppi command only"] = median_ms(lambda: theirs.ctrl.command(s0), args.repeats)
 
-    seqs = synthetic_sequences(60, 120, np.random.default_rng(0))
     width_rows = []
-    for width in (64, 128):
-        t0 = time.perf_counter()
-        model, rep = train_ensemble(seqs, TrainConfig(ensemble=EnsembleConfig(hidden=width), epochs=60,
-                                                      progress=False), torch.Generator().manual_seed(0))
-        train_s = time.perf_counter() - t0
+    for path in args.weights:
+        model = load_ensemble(path)
+        meta = json.loads(path.with_suffix(".json").read_text())
         ctl = SMPPIController(ControllerConfig(smppi=sc, cost=ccfg), model, generator=torch.Generator().manual_seed(0))
-        with torch.no_grad():
-            ms = median_ms(lambda: ctl.act(obs), max(5, args.repeats // 2))
-        width_rows.append((width, ms, rep, train_s))
-        rows[f"ours act() ensemble 5x(4 layers, width {width})"] = ms
+        ms = median_ms(lambda: ctl.act(obs), max(5, args.repeats // 2))
+        cfg = model.config
+        name = f"ours act() ensemble {cfg.n_members}x({cfg.n_layers} layers, width {cfg.hidden}, {cfg.activation})"
+        rows[name] = ms
+        width_rows.append((path.name, cfg, ms, meta.get("training", {})))
 
     print("\n| configuration (K=5000, T=40) | ms per call (median) |\n|---|---|")
     for k, v in rows.items():
@@ -102,12 +103,15 @@ def main() -> None:
     print(f"time ratio ours / pytorch_mppi (optimiser only): "
           f"{rows['ours optimiser only'] / rows['pytorch_mppi command only']:.2f}")
 
-    print("\n| width | act() ms | held-out NLL | 1-step pos err m | 40-step final pos err m "
-          "| 40-step mean pos err m | bicycle 40-step final m | train s |\n|---|---|---|---|---|---|---|---|")
-    for w, ms, r, ts in width_rows:
-        print(f"| {w} | {ms:.1f} | {r.val_nll:.3f} | {r.one_step_pos_err_ensemble:.4f} | "
-              f"{r.open_loop_final_pos_err_ensemble:.3f} | {r.open_loop_mean_pos_err_ensemble:.3f} | "
-              f"{r.open_loop_final_pos_err_bicycle:.2f} | {ts:.1f} |")
+    print("\n| weights | width | activation | act() ms | held-out val NLL | 1-step pos err m (ens / bicycle) "
+          "| 40-step pos err m (ens / bicycle) | rough 40-step m | train s |\n|---|---|---|---|---|---|---|---|---|")
+    for name, cfg, ms, tr in width_rows:
+        rep, tab = tr.get("report", {}), tr.get("heldout_table", {})
+        al, ro = tab.get("all", {}), tab.get("rough", {})
+        print(f"| {name} | {cfg.hidden} | {cfg.activation} | {ms:.1f} | {rep.get('val_nll', float('nan')):.3f} | "
+              f"{al.get('pos_e_1', float('nan')):.4f} / {al.get('pos_b_1', float('nan')):.4f} | "
+              f"{al.get('pos_e_40', float('nan')):.3f} / {al.get('pos_b_40', float('nan')):.3f} | "
+              f"{ro.get('pos_e_40', float('nan')):.3f} | {rep.get('train_seconds', float('nan')):.0f} |")
 
     print(f"\nclosed loop, straight course with a mean-cost-0.9 blob, {args.steps} steps, kinematic plant:")
     print("| controller | mean q per step | mean abs(delta a) | max blob cost driven over | final speed m/s |"

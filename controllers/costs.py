@@ -88,13 +88,20 @@ def path_distance(points: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
 
 
 def dilate(mask: torch.Tensor, radius_cells: int) -> torch.Tensor:
-    """Boolean (H, W) mask grown by a (2r+1) square: two separable 1-D max filters."""
-    if radius_cells <= 0:
+    """Boolean (H, W) mask grown by a (2r+1) square: ORs of shifted copies, rows then columns
+    (on CPU ~5x faster than a separable ``max_pool2d`` of the float mask)."""
+    r = int(radius_cells)
+    if r <= 0:
         return mask
-    k, r = 2 * radius_cells + 1, radius_cells
-    m = mask[None, None].float()
-    m = F.max_pool2d(m, (1, k), stride=1, padding=(0, r))
-    return F.max_pool2d(m, (k, 1), stride=1, padding=(r, 0))[0, 0] > 0.5
+    H, W = mask.shape
+    p = F.pad(mask.to(torch.uint8).view(1, H, W), (r, r, r, r)).view(H + 2 * r, W + 2 * r)
+    rows = p[:, :W].clone()
+    for i in range(1, 2 * r + 1):
+        rows.bitwise_or_(p[:, i:i + W])
+    out = rows[:H].clone()
+    for i in range(1, 2 * r + 1):
+        out.bitwise_or_(rows[i:i + H])
+    return out.bool()
 
 
 class RunningCost:
@@ -135,8 +142,9 @@ class RunningCost:
         ys = (Wd / 2 - torch.arange(Wd, device=dev, dtype=dt) - 0.5) * ry
         pts = torch.stack(torch.meshgrid(xs, ys, indexing="ij"), dim=-1).reshape(-1, 2)
         R = max(1.0, c.track_edge_ramp)
-        margin = (half_width - path_distance(pts, path.to(dev, dt))).clamp_(-R, R).reshape(1, 1, Hd, Wd)
-        margin = F.interpolate(margin, size=(H, W), mode="bilinear", align_corners=False)[0, 0]
+        margin = (half_width - path_distance(pts, path.to(dev, dt))).reshape(1, 1, Hd, Wd)
+        # clipped after the upsampling: the distance is close to linear between raster nodes
+        margin = F.interpolate(margin, size=(H, W), mode="bilinear", align_corners=False)[0, 0].clamp_(-R, R)
         safe = torch.minimum(lethal.to(dt).mul_(-2.0 * R).add_(R), margin)
         # transposed (W, H): grid_sample's x coordinate then runs along the map's rows (x)
         self.maps = torch.stack((mean, safe), dim=0).transpose(1, 2).contiguous().unsqueeze(0)

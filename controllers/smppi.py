@@ -137,34 +137,46 @@ class SMPPI:
             out.append(a)
         return torch.tensor(out, device=self.device, dtype=self.dtype)
 
-    def _sample(self, a0: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Perturbed actions A and the perturbed nominal variable P, both planar (T, 2, K).
+    def _sample(self, a0: torch.Tensor, candidates: Optional[torch.Tensor] = None) -> tuple[torch.Tensor, torch.Tensor]:
+        """Perturbed actions A and the perturbed nominal variable P, both planar (T, 2, K + M).
 
         Lifted: ``P = (a_t - a_{t-1}) / dt``, the derivative actually applied after both clips,
         so the effective noise is ``P - U``.  MPPI: ``P = A``, noise ``A - A_nominal``.
+        ``candidates`` (T, M, 2), noise-free action sequences, fill the last M columns: lifted,
+        their derivative (from a0) goes through the same clips and saturated integration.
         Planar layout: every per-channel operation works on contiguous (T, K) rows, and the
-        dynamics get ``A.transpose(1, 2)``, a (T, K, 2) view.
+        dynamics get ``A.transpose(1, 2)``, a (T, K + M, 2) view.
         """
         c = self.config
-        eps = torch.randn(c.horizon, 2, c.num_samples, generator=self.generator, device=self.device,
-                          dtype=self.dtype)
+        T, K = c.horizon, c.num_samples
+        M = 0 if candidates is None else candidates.shape[1]
+        eps = torch.randn(T, 2, K, generator=self.generator, device=self.device, dtype=self.dtype)
         sig = self.sigma_sqrt.view(1, 2, 1)
+        nominal = self.U if c.lifted else self.A
+        V = torch.empty(T, 2, K + M, device=self.device, dtype=self.dtype)
+        torch.addcmul(nominal.unsqueeze(2), eps, sig, out=V[..., :K])
+        if M:
+            cand = candidates.to(self.device, self.dtype).transpose(1, 2)  # (T, 2, M)
+            if c.lifted:
+                torch.sub(cand[0], a0.view(2, 1), out=V[0, :, K:])
+                torch.sub(cand[1:], cand[:-1], out=V[1:, :, K:])
+                V[..., K:] *= 1.0 / c.dt
+            else:
+                V[..., K:] = cand
         if not c.lifted:
-            A = torch.addcmul(self.A.unsqueeze(2), eps, sig)
             for i in range(2):
-                A[:, i].clamp_(c.action_min[i], c.action_max[i])
-            return A, A
-        V = torch.addcmul(self.U.unsqueeze(2), eps, sig)
+                V[:, i].clamp_(c.action_min[i], c.action_max[i])
+            return V, V
         for i in range(2):
             V[:, i].clamp_(c.derivative_min[i], c.derivative_max[i])
         A = torch.empty_like(V)
         # saturated integration A_t = clip(A_{t-1} + dt v_t)
         a0c = a0.view(2, 1)
-        torch.add(a0c, V[0], alpha=c.dt, out=A[0])
-        torch.maximum(torch.minimum(A[0], self.amax.view(2, 1), out=A[0]), self.amin.view(2, 1), out=A[0])
-        lo, hi = c.action_min[0], c.action_max[0]
         amin, amax = self.amin.view(2, 1), self.amax.view(2, 1)
-        for t in range(1, c.horizon):
+        torch.add(a0c, V[0], alpha=c.dt, out=A[0])
+        torch.maximum(torch.minimum(A[0], amax, out=A[0]), amin, out=A[0])
+        lo, hi = c.action_min[0], c.action_max[0]
+        for t in range(1, T):
             At = torch.add(A[t - 1], V[t], alpha=c.dt, out=A[t])
             if self._a_same:
                 At.clamp_(lo, hi)
@@ -217,21 +229,6 @@ class SMPPI:
         S = S.sub_(const).add_(state_cost)
         return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
 
-    def _candidates(self, a0: torch.Tensor, candidates: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Noise-free candidate action sequences (T, M, 2) in the planar sample format
-        (A, P) (T, 2, M) of :meth:`_sample`: lifted, their derivative is clamped to the
-        derivative bounds and re-integrated from a0."""
-        c = self.config
-        A = candidates.to(self.device, self.dtype).clamp(self.amin, self.amax)
-        if c.lifted:
-            dA = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0)
-            V = torch.maximum(torch.minimum(dA / c.dt, self.dmax), self.dmin)
-            A = torch.maximum(torch.minimum(a0 + torch.cumsum(V * c.dt, dim=0), self.amax), self.amin)
-            P = torch.cat(((A[0] - a0).unsqueeze(0), A[1:] - A[:-1]), dim=0) / c.dt
-            return A.transpose(1, 2), P.transpose(1, 2)
-        A = A.transpose(1, 2)
-        return A, A
-
     @torch.no_grad()
     def command(self, state0: torch.Tensor, cost_fn: CostFn, past: Optional[PastContext] = None,
                 a_prev: Optional[torch.Tensor] = None, candidates: Optional[torch.Tensor] = None) -> torch.Tensor:
@@ -251,10 +248,10 @@ class SMPPI:
         if c.lifted:  # the nominal action plan is the integral of U from the applied action
             self.U = torch.clamp(self.U, self.dmin, self.dmax)
             self.A = self._integrate_nominal(a0, self.U)
-        A, P = self._sample(a0)
-        if candidates is not None and candidates.numel():
-            Ac, Pc = self._candidates(a0, candidates)
-            A, P = torch.cat((A, Ac), 2), torch.cat((P, Pc), 2)
+        if candidates is not None and (candidates.ndim != 3 or candidates.shape[0] != c.horizon
+                                       or candidates.shape[2] != 2):
+            raise ValueError(f"candidates must be (T={c.horizon}, M, 2), got {tuple(candidates.shape)}")
+        A, P = self._sample(a0, candidates if candidates is not None and candidates.numel() else None)
         states = self.rollout(state0, A.transpose(1, 2), past)
         S = self.sample_costs(A, P, a0, cost_fn(states))
         self.last_costs, self.last_states = S, states

@@ -3,7 +3,8 @@
     python examples/benchmark_navigation.py --providers privileged elevation --seeds 0 1 2 3
                                             [--dynamics ensemble] [--out outputs/navigation]
 
-Each (provider, seed) is one lap attempt of `examples/smppi_offroad.py` (no video); a trial fails
+Trials whose ``summary.json`` exists are reused (``--force`` re-runs them), so a killed run
+resumes where it stopped.  Each (provider, seed) is one lap attempt of `examples/smppi_offroad.py` (no video); a trial fails
 when the vehicle leaves the course, rolls over or hits an obstacle before completing the lap, as
 in the paper. Prints one row per provider: success rate and the six motion statistics (mean of
 the per-trial means, max of the per-trial maxima), and writes ``results.json``.
@@ -33,6 +34,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument("--preset", default=None)
     parser.add_argument("--out", default="outputs/navigation")
+    parser.add_argument("--force", action="store_true",
+                        help="re-run trials whose summary.json exists (default: reuse them, so a killed run resumes)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -44,6 +47,13 @@ def main(argv: list[str] | None = None) -> dict:
                    str(args.samples), "--no-video", "--out", str(run_dir)]
             if args.preset:
                 cli += ["--preset", args.preset]
+            done = run_dir / "summary.json"
+            if done.exists() and not args.force:
+                summary = json.loads(done.read_text())
+                if summary.get("samples", args.samples) == args.samples:
+                    print(f"{run_dir}: reusing summary.json", file=sys.stderr)
+                    results.setdefault(provider, []).append(summary)
+                    continue
             results.setdefault(provider, []).append(smppi_offroad.main(cli))
     print(format_header())
     rows = {}

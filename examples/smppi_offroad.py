@@ -135,6 +135,7 @@ def main(argv: list[str] | None = None) -> dict:
         "act_ms_median": float(np.median(act_ms)), "fallbacks": controller.fallback_count,
         "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)] or ["time"],
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
+        "samples": args.samples, "seed": args.seed,
     }
     save_plot(env, np.asarray(trail), np.asarray(accel), out / "trajectory.png")
     if frames:

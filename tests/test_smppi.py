@@ -130,6 +130,35 @@ def test_cost_cell_convention_and_terms():
     assert rc(torch.tensor([3.25, -0.75, 0.0, 5.0])) < 10000.0  # 2 m away: free
 
 
+def test_track_edge_ramp_and_total_over_layouts():
+    H, W, res = 40, 40, 0.5
+    cm = torch.zeros(3, H, W)
+    cm[2] = 1.0
+    path = torch.tensor([[-20.0, 0.0], [20.0, 0.0]])  # distance = |y| all over the map
+    cfg = CostConfig(map_resolution=res, track_edge_ramp=0.5, obstacle_inflation=0.0, alpha_speed=0.0)
+    rc = RunningCost(cfg, cm, path, half_width=4.0, target_speed=5.0)
+    y = torch.tensor([0.0, 3.0, 3.6, 3.75, 3.9, 4.2])
+    q = rc(torch.stack((torch.zeros(6), y, torch.zeros(6), torch.full((6,), 5.0)), -1)) / cfg.alpha_track
+    assert q[0] == pytest.approx(0.0, abs=1e-4) and q[1] == pytest.approx(0.0, abs=1e-4)
+    assert q[2] == pytest.approx(0.2, abs=0.05)  # 0.4 m inside the edge: 1 - 0.4 / 0.5
+    assert q[3] == pytest.approx(0.5, abs=0.05)
+    assert q[4] == pytest.approx(0.8, abs=0.05)
+    assert q[5] == pytest.approx(1.0, abs=1e-4)  # off course
+    # total() over (T, K, 4) is the same for an interleaved tensor and a planar (T, 4, K) view,
+    # and a non-finite position at any step makes the sample's total non-finite
+    g = torch.Generator().manual_seed(0)
+    planar = torch.rand(6, 4, 9, generator=g) * torch.tensor([8.0, 8.0, 1.0, 6.0]).view(1, 4, 1) - \
+        torch.tensor([4.0, 4.0, 0.0, 0.0]).view(1, 4, 1)
+    planar = torch.cumsum(planar * 0.2, 0)  # integrated positions, like every rollout here
+    view = planar.transpose(1, 2)
+    assert torch.allclose(rc.total(view), rc.total(view.contiguous()), atol=1e-4)
+    bad = planar.clone()
+    bad[2, 0, 4] = math.nan
+    bad = torch.cumsum(torch.diff(bad, dim=0, prepend=torch.zeros(1, 4, 9)), 0).transpose(1, 2)
+    tot = rc.total(bad)
+    assert not torch.isfinite(tot[4]) and torch.isfinite(tot[torch.arange(9) != 4]).all()
+
+
 def test_unknown_cells_cost_but_are_not_lethal():
     cm = torch.zeros(3, 20, 30)
     cm[1] = 1.0  # unknown cells carry maximal std (docs/INTERFACES.md) ...

@@ -114,13 +114,14 @@ class KinematicBicycle:
         cos_b = torch.addcmul(torch.ones_like(tan_b), tan_b, tan_b).rsqrt_()
         sin_b = tan_b.mul_(cos_b)
         dyaw = (sin_b * ds).mul_(2.0 * self._inv_L)  # v_m / L cos(b) tan(d) dt = 2 sin(b) v_m dt / L
-        yaw = torch.cumsum(dyaw, 0, out=out[:, 2]).add_(s0[:, 2])
+        yaw = torch.cumsum(dyaw, 0).add_(s0[:, 2])
+        out[:, 2] = yaw  # (cumsum into a strided out= is slower than this copy)
         psi = torch.add(yaw, dyaw, alpha=-0.5)  # mid-step yaw; heading = psi + beta
         cp, sp = torch.cos(psi), torch.sin(psi)
         dx = (cp * cos_b).addcmul_(sp, sin_b, value=-1.0).mul_(ds)  # ds cos(psi + beta)
         dy = (sp.mul_(cos_b)).addcmul_(cp, sin_b).mul_(ds)  # ds sin(psi + beta)
-        torch.cumsum(dx, 0, out=out[:, 0]).add_(s0[:, 0])
-        torch.cumsum(dy, 0, out=out[:, 1]).add_(s0[:, 1])
+        out[:, 0] = torch.cumsum(dx, 0).add_(s0[:, 0])
+        out[:, 1] = torch.cumsum(dy, 0).add_(s0[:, 1])
         # returned as a transposed view of (T, 4, K): an interleaving stack(dim=-1) costs ~10x
         # more, and the consumers here read the components (states[..., i])
         return out.transpose(1, 2)

@@ -264,12 +264,13 @@ class ProbabilisticEnsemble(nn.Module):
         if T > 1:
             out[:-1, 3] = v[1:]
         dyaw = inc[..., 2]
-        yaw = torch.cumsum(dyaw, 0, out=out[:, 2]).add_(s0[:, 2])
+        yaw = torch.cumsum(dyaw, 0).add_(s0[:, 2])
+        out[:, 2] = yaw
         start_yaw = yaw - dyaw
         c, s = torch.cos(start_yaw), torch.sin(start_yaw)
         dxb, dyb = inc[..., 0], inc[..., 1]
-        torch.cumsum((c * dxb).addcmul_(s, dyb, value=-1.0), 0, out=out[:, 0]).add_(s0[:, 0])
-        torch.cumsum((s * dxb).addcmul_(c, dyb), 0, out=out[:, 1]).add_(s0[:, 1])
+        out[:, 0] = torch.cumsum((c * dxb).addcmul_(s, dyb, value=-1.0), 0).add_(s0[:, 0])
+        out[:, 1] = torch.cumsum((s * dxb).addcmul_(c, dyb), 0).add_(s0[:, 1])
         return out.transpose(1, 2)
 
     def _rollout_by_steps(self, state0: torch.Tensor, actions: torch.Tensor, past: Optional[PastContext],
