@@ -21,8 +21,10 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 
 install: $(VENV)/.installed
 
+# The oracle `privileged` map stands in for the METAVerse map until it lands: the rule-based
+# `elevation` map (OffRoad-v0's default) takes tall grass for obstacles and walls off grassland.
 demo: install
-	$(BIN)/python examples/smppi_offroad.py
+	$(BIN)/python examples/smppi_offroad.py --provider privileged
 
 test: install
 	$(BIN)/python -m pytest

@@ -197,3 +197,24 @@ def test_act_accepts_torch_dict_and_rejects_bad_observation():
         ctl.act(bad)
     with pytest.raises(ValueError, match="path"):
         ctl.act({"cost_map": obs["cost_map"], "state": obs["state"]})
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
+@pytest.mark.parametrize("model", ["bicycle", "ensemble"])
+def test_controller_runs_on_cuda_like_on_cpu(model):
+    """Same code path on CUDA: finite actions in bounds, and the same plan as on CPU to within
+    the sampling noise (different generators) on the toy course."""
+    from controllers.dynamics.ensemble import EnsembleConfig, ProbabilisticEnsemble
+
+    course = ToyCourse.straight_with_blob(**SMALL_MAP)
+    obs = course.observe(np.zeros(3), 6.0, 0.0, np.zeros(2))
+    cfg = ControllerConfig(smppi=SMPPIConfig.fast(), cost=CostConfig(map_resolution=course.map_resolution))
+    dyn = KinematicBicycle() if model == "bicycle" else \
+        ProbabilisticEnsemble(EnsembleConfig(hidden=16), generator=torch.Generator().manual_seed(0))
+    actions = {}
+    for dev in ("cpu", "cuda"):
+        m = dyn.to(dev) if model == "ensemble" else dyn
+        ctl = SMPPIController(cfg, m, device=dev)
+        actions[dev] = np.stack([ctl.act(obs) for _ in range(5)])
+    assert np.isfinite(actions["cuda"]).all() and np.abs(actions["cuda"]).max() <= 1.0
+    assert np.abs(actions["cuda"] - actions["cpu"]).max() < 0.5

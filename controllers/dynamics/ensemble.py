@@ -41,11 +41,11 @@ OUT_DIM = 4  # [dx_b, dy_b, dyaw, dv]
 @dataclass(frozen=True)
 class EnsembleConfig:
     n_members: int = 5  # E, ensemble size
-    hidden: int = 64  # units per hidden layer
+    hidden: int = 32  # units per hidden layer (32: act() <= 100 ms on 1 CPU thread, docs/CONTROLLER.md)
     n_layers: int = 4  # linear layers per member (n_layers - 1 hidden layers)
     # hidden activation: "silu" (PETS' swish), "hardswish" (its piecewise-quadratic
     # approximation, ~10x cheaper on CPU) or "relu"
-    activation: str = "silu"
+    activation: str = "relu"
     history: int = 4  # H, (state, action) pairs fed to the network, current one included
     dt: float = 0.1  # s, step of the data and of the rollouts (10 Hz)
     propagation: str = "ts_inf"  # "ts_inf" (member fixed per particle) or "ts1" (re-drawn per step)
