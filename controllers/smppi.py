@@ -143,7 +143,8 @@ class SMPPI:
         Lifted: ``P = (a_t - a_{t-1}) / dt``, the derivative actually applied after both clips,
         so the effective noise is ``P - U``.  MPPI: ``P = A``, noise ``A - A_nominal``.
         ``candidates`` (T, M, 2), noise-free action sequences, fill the last M columns: lifted,
-        their derivative (from a0) goes through the same clips and saturated integration.
+        the derivative that tracks them from a0 within the derivative bounds
+        (:meth:`_track_candidates`), which then goes through the same clips and integration.
         Planar layout: every per-channel operation works on contiguous (T, K) rows, and the
         dynamics get ``A.transpose(1, 2)``, a (T, K + M, 2) view.
         """
@@ -156,13 +157,10 @@ class SMPPI:
         V = torch.empty(T, 2, K + M, device=self.device, dtype=self.dtype)
         torch.addcmul(nominal.unsqueeze(2), eps, sig, out=V[..., :K])
         if M:
-            cand = candidates.to(self.device, self.dtype).transpose(1, 2)  # (T, 2, M)
             if c.lifted:
-                torch.sub(cand[0], a0.view(2, 1), out=V[0, :, K:])
-                torch.sub(cand[1:], cand[:-1], out=V[1:, :, K:])
-                V[..., K:] *= 1.0 / c.dt
+                V[..., K:] = self._track_candidates(a0, candidates).transpose(1, 2)
             else:
-                V[..., K:] = cand
+                V[..., K:] = candidates.to(self.device, self.dtype).transpose(1, 2)
         if not c.lifted:
             for i in range(2):
                 V[:, i].clamp_(c.action_min[i], c.action_max[i])
@@ -185,6 +183,25 @@ class SMPPI:
         torch.sub(A[0], a0c, out=V[0])
         torch.sub(A[1:], A[:-1], out=V[1:])
         return A, V.mul_(1.0 / c.dt)
+
+    def _track_candidates(self, a0: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
+        """Derivative sequences (T, M, 2) that follow the candidate action sequences (T, M, 2)
+        from a0 as closely as the bounds allow: ``v_t = clip((c_t - a_{t-1}) / dt, du_min, du_max)``,
+        ``a_t = clip(a_{t-1} + dt v_t)``.  (Differencing the candidates instead would keep any
+        initial offset that the derivative bound cut, for the whole horizon.)  A few short
+        sequences: a host-side loop on Python floats."""
+        c = self.config
+        dt = c.dt
+        out = []
+        for seq in candidates.detach().transpose(0, 1).tolist():  # M sequences of T (a0, a1)
+            a = a0.tolist()
+            vs = []
+            for target in seq:
+                v = [min(max((target[i] - a[i]) / dt, c.derivative_min[i]), c.derivative_max[i]) for i in range(2)]
+                a = [min(max(a[i] + dt * v[i], c.action_min[i]), c.action_max[i]) for i in range(2)]
+                vs.append(v)
+            out.append(vs)
+        return torch.tensor(out, device=self.device, dtype=self.dtype).transpose(0, 1)
 
     def rollout(self, state0: torch.Tensor, actions: torch.Tensor, past: Optional[PastContext]) -> torch.Tensor:
         """states (T, K, 4) of x_1..x_T under actions (T, K, 2) from state0 (4,).

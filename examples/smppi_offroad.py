@@ -47,8 +47,13 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
         model = load_ensemble(ENSEMBLE_WEIGHTS)
     else:
         model = KinematicBicycle(bicycle)
+    # The privileged maps mark obstacles by their uncertainty (std = std_scale), and a saturated
+    # mean there is a hard but drivable bump: only the rule-based maps, which have no other way to
+    # say "obstacle", make a saturated mean lethal (obstacle_threshold = cost_scale).
+    mean_is_lethal = cfg.provider not in ("privileged", "fast")
     cost = CostConfig(map_resolution=cfg.cost_map.resolution, cost_scale=cfg.cost_map.cost_scale,
                       std_scale=cfg.cost_map.std_scale, off_map_is_track=False, unknown_cost=0.0, track_edge_ramp=0.5,
+                      obstacle_threshold=cfg.cost_map.cost_scale * (1.0 if mean_is_lethal else 2.0),
                       default_target_speed=cfg.target_speed)
     smppi = SMPPIConfig(num_samples=samples) if samples != SMPPIConfig().num_samples else SMPPIConfig()
     gen = torch.Generator().manual_seed(seed)
@@ -92,6 +97,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", default="outputs/smppi")
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (pybullet ray casts use the rest)")
+    parser.add_argument("--stall-seconds", type=float, default=30.0,
+                        help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     # fields are overridden on the config itself: gym.make would take max_episode_steps for its
@@ -107,7 +114,8 @@ def main(argv: list[str] | None = None) -> dict:
     controller = build_controller(env, args.dynamics, args.samples, args.seed)
     obs, info = env.reset(seed=args.seed)
     controller.reset()
-    frames, trail, accel, act_ms = [], [], [], []
+    frames, trail, accel, act_ms, progress_log = [], [], [], [], []
+    stalled = False
     t_start = time.perf_counter()
     while True:
         t0 = time.perf_counter()
@@ -123,7 +131,10 @@ def main(argv: list[str] | None = None) -> dict:
         if len(trail) % 50 == 0:
             print(f"step {len(trail):4d}  progress {info['progress']:6.1f} / {info['course_length']:.0f} m  "
                   f"speed {obs['state'][0]:4.1f} m/s  act {np.median(act_ms[-50:]):.0f} ms", file=sys.stderr)
-        if terminated or truncated:
+        progress_log.append(info["progress"])
+        window = int(round(args.stall_seconds * env.unwrapped.config.control_rate))
+        stalled = len(progress_log) > window and progress_log[-1] - progress_log[-1 - window] < 1.0
+        if terminated or truncated or stalled:
             break
     wall = time.perf_counter() - t_start
     stats = info["motion_episode"]
@@ -133,7 +144,8 @@ def main(argv: list[str] | None = None) -> dict:
         "success": bool(info.get("success", False)), "progress_m": info["progress"],
         "course_length_m": info["course_length"], "steps": len(trail), "wall_s": wall,
         "act_ms_median": float(np.median(act_ms)), "fallbacks": controller.fallback_count,
-        "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)] or ["time"],
+        "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)]
+        or (["stalled"] if stalled else ["time"]),
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
         "samples": args.samples, "seed": args.seed,
     }

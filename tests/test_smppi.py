@@ -218,3 +218,18 @@ def test_controller_runs_on_cuda_like_on_cpu(model):
         actions[dev] = np.stack([ctl.act(obs) for _ in range(5)])
     assert np.isfinite(actions["cuda"]).all() and np.abs(actions["cuda"]).max() <= 1.0
     assert np.abs(actions["cuda"] - actions["cpu"]).max() < 0.5
+
+
+def test_candidates_are_tracked_from_the_applied_action():
+    """A candidate far from the applied action is reached within the derivative bound and then
+    followed, not shifted by the offset that the bound cut on the first step."""
+    opt = SMPPI(SMPPIConfig.fast(), KinematicBicycle())
+    a0 = torch.tensor([-0.9, -0.9])
+    cand = torch.zeros(opt.config.horizon, 1, 2)
+    cand[..., 0] = 0.3  # steer a little left, hold the speed command at 0
+    A, _ = opt._sample(a0, cand)
+    a = A[:, :, -1]  # (T, 2) of the candidate column
+    step = opt.config.dt * torch.tensor(opt.config.derivative_max)
+    assert torch.allclose(a[0], a0 + step, atol=1e-5)  # first step: as far as the bound allows
+    assert torch.allclose(a[-1], torch.tensor([0.3, 0.0]), atol=1e-5)  # then on the candidate
+    assert (torch.diff(a, dim=0).abs() <= step + 1e-5).all()
