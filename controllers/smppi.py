@@ -222,9 +222,13 @@ class SMPPI:
             states[t] = x
         return states
 
-    def sample_costs(self, A: torch.Tensor, P: torch.Tensor, a0: torch.Tensor, state_cost: torch.Tensor) -> torch.Tensor:
+    def sample_costs(self, A: torch.Tensor, P: torch.Tensor, a0: torch.Tensor, state_cost: torch.Tensor,
+                     n_noisy: Optional[int] = None) -> torch.Tensor:
         """S^k of the module docstring from the planar samples (T, 2, K) of :meth:`_sample`;
-        non-finite -> +inf.
+        non-finite -> +inf.  Columns from ``n_noisy`` on are candidates: they were not drawn
+        from the sampling distribution, so the control cost (its importance-sampling term,
+        linear and unbounded below in the deviation from the nominal) is left out for them and
+        they are ranked by their state cost and smoothness alone.
 
         With ``e = P - nominal`` the control cost ``lambda sum_t nominal_t Sigma^-1 e_t`` is
         ``lambda (sum_t g_t . P_t - sum_t g_t . nominal_t)``, ``g = Sigma^-1 nominal``.  Lifted,
@@ -244,6 +248,8 @@ class SMPPI:
                 dA = torch.cat(((A[0] - a0.view(2, 1)).unsqueeze(0), A[1:] - A[:-1]), dim=0)
                 S.add_((dA * dA).sum((0, 1)), alpha=c.smoothness_weight)
         S = S.sub_(const).add_(state_cost)
+        if n_noisy is not None and n_noisy < S.shape[0]:
+            S[n_noisy:] -= c.lambda_ * ((P[..., n_noisy:] * g).sum((0, 1)) - const / c.lambda_)
         return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
 
     @torch.no_grad()
@@ -270,7 +276,7 @@ class SMPPI:
             raise ValueError(f"candidates must be (T={c.horizon}, M, 2), got {tuple(candidates.shape)}")
         A, P = self._sample(a0, candidates if candidates is not None and candidates.numel() else None)
         states = self.rollout(state0, A.transpose(1, 2), past)
-        S = self.sample_costs(A, P, a0, cost_fn(states))
+        S = self.sample_costs(A, P, a0, cost_fn(states), n_noisy=c.num_samples)
         self.last_costs, self.last_states = S, states
         s_min = S.min()
         if torch.isfinite(s_min):

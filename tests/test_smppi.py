@@ -14,9 +14,10 @@ torch.set_num_threads(2)
 SMALL_MAP = dict(map_shape=(100, 100), map_resolution=0.8)
 
 
-def _controller(seed: int, lifted: bool = True, **kw) -> SMPPIController:
+def _controller(seed: int, lifted: bool = True, ancillary: bool = True, **kw) -> SMPPIController:
     sc = SMPPIConfig.fast(lifted=lifted, noise_sigma=(1.6, 0.4) if lifted else (0.1, 0.05), **kw)
-    cfg = ControllerConfig(smppi=sc, cost=CostConfig(map_resolution=SMALL_MAP["map_resolution"]))
+    cfg = ControllerConfig(smppi=sc, cost=CostConfig(map_resolution=SMALL_MAP["map_resolution"]),
+                           ancillary_speeds=ControllerConfig.ancillary_speeds if ancillary else ())
     return SMPPIController(cfg, KinematicBicycle(), generator=torch.Generator().manual_seed(seed))
 
 
@@ -56,7 +57,8 @@ def test_smppi_smoother_than_mppi_at_comparable_cost():
     stats = {True: [], False: []}
     for seed in range(3):
         for lifted in (True, False):
-            res = run_closed_loop(_controller(seed, lifted), course, 45)
+            # the optimisers alone: the ancillary pure-pursuit candidates would smooth both
+            res = run_closed_loop(_controller(seed, lifted, ancillary=False), course, 45)
             stats[lifted].append((np.abs(np.diff(res.actions, axis=0)).mean(), res.stage_costs.mean(),
                                   res.max_blob_cost))
     s, m = np.array(stats[True]), np.array(stats[False])
@@ -233,3 +235,21 @@ def test_candidates_are_tracked_from_the_applied_action():
     assert torch.allclose(a[0], a0 + step, atol=1e-5)  # first step: as far as the bound allows
     assert torch.allclose(a[-1], torch.tensor([0.3, 0.0]), atol=1e-5)  # then on the candidate
     assert (torch.diff(a, dim=0).abs() <= step + 1e-5).all()
+
+
+def test_candidates_are_ranked_without_the_control_cost():
+    """The control cost is an importance-sampling term of the noisy samples; a candidate far
+    from the nominal would otherwise get an unbounded bonus from it."""
+    opt = SMPPI(SMPPIConfig.fast(), KinematicBicycle())
+    opt.U = torch.full_like(opt.U, 1.5)
+    a0 = torch.zeros(2)
+    cand = torch.full((opt.config.horizon, 2, 2), -1.0)
+    A, P = opt._sample(a0, cand)
+    K = opt.config.num_samples
+    zero = torch.zeros(A.shape[2])
+    S = opt.sample_costs(A, P, a0, zero, n_noisy=K)
+    c = opt.config
+    smooth = c.smoothness_weight * c.dt ** 2 * (P[..., K:] ** 2).sum((0, 1))
+    assert torch.allclose(S[K:], smooth, atol=1e-3)
+    full = opt.sample_costs(A, P, a0, zero)
+    assert torch.allclose(S[:K], full[:K]) and (full[K:] < S[K:] - 1.0).all()  # the bonus it would get
