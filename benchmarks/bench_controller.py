@@ -80,6 +80,10 @@ def main() -> None:
     rows = {}
     rows["ours act() kinematic"] = median_ms(lambda: ours.act(obs), args.repeats)
     rows["pytorch_mppi SMPPI act() kinematic"] = median_ms(lambda: theirs.act(obs), args.repeats)
+    plain = SMPPIController(ControllerConfig(smppi=sc, cost=ccfg, ancillary_speeds=()), bike,
+                            generator=torch.Generator().manual_seed(0))
+    rows["ours act() kinematic, no ancillary candidates (plain SMPPI, like pytorch_mppi)"] = \
+        median_ms(lambda: plain.act(obs), args.repeats)
     s0 = torch.tensor([0.0, 0.0, 0.0, 8.0])
     rows["ours optimiser only"] = median_ms(lambda: ours.optimizer.command(s0, ours.last_cost.total), args.repeats)
     rows["pytorch_mppi command only"] = median_ms(lambda: theirs.ctrl.command(s0), args.repeats)
@@ -100,6 +104,8 @@ def main() -> None:
         print(f"| {k} | {v:.1f} |")
     ratio = rows["ours act() kinematic"] / rows["pytorch_mppi SMPPI act() kinematic"]
     print(f"\ntime ratio ours / pytorch_mppi (act, kinematic): {ratio:.2f}")
+    print(f"time ratio ours / pytorch_mppi (act, kinematic, no candidates): "
+          f"{rows['ours act() kinematic, no ancillary candidates (plain SMPPI, like pytorch_mppi)'] / rows['pytorch_mppi SMPPI act() kinematic']:.2f}")
     print(f"time ratio ours / pytorch_mppi (optimiser only): "
           f"{rows['ours optimiser only'] / rows['pytorch_mppi command only']:.2f}")
 

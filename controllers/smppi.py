@@ -191,15 +191,20 @@ class SMPPI:
         initial offset that the derivative bound cut, for the whole horizon.)  A few short
         sequences: a host-side loop on Python floats."""
         c = self.config
-        dt = c.dt
+        inv_dt, dt = 1.0 / c.dt, c.dt
+        (dl0, dl1), (dh0, dh1) = c.derivative_min, c.derivative_max
+        (al0, al1), (ah0, ah1) = c.action_min, c.action_max
+        start = a0.tolist()
         out = []
         for seq in candidates.detach().transpose(0, 1).tolist():  # M sequences of T (a0, a1)
-            a = a0.tolist()
+            x0, x1 = start
             vs = []
-            for target in seq:
-                v = [min(max((target[i] - a[i]) / dt, c.derivative_min[i]), c.derivative_max[i]) for i in range(2)]
-                a = [min(max(a[i] + dt * v[i], c.action_min[i]), c.action_max[i]) for i in range(2)]
-                vs.append(v)
+            for g0, g1 in seq:
+                v0 = min(max((g0 - x0) * inv_dt, dl0), dh0)
+                v1 = min(max((g1 - x1) * inv_dt, dl1), dh1)
+                x0 = min(max(x0 + dt * v0, al0), ah0)
+                x1 = min(max(x1 + dt * v1, al1), ah1)
+                vs.append((v0, v1))
             out.append(vs)
         return torch.tensor(out, device=self.device, dtype=self.dtype).transpose(0, 1)
 
@@ -226,9 +231,11 @@ class SMPPI:
                      n_noisy: Optional[int] = None) -> torch.Tensor:
         """S^k of the module docstring from the planar samples (T, 2, K) of :meth:`_sample`;
         non-finite -> +inf.  Columns from ``n_noisy`` on are candidates: they were not drawn
-        from the sampling distribution, so the control cost (its importance-sampling term,
-        linear and unbounded below in the deviation from the nominal) is left out for them and
-        they are ranked by their state cost and smoothness alone.
+        from the sampling distribution, and the control cost (the importance-sampling term,
+        linear in the deviation from the nominal) is unbounded below for them.  They pay it
+        when it is positive (which keeps the plan from jumping to a candidate that turns
+        against the nominal) and get no bonus when it is negative (with the bonus, a centreline
+        candidate outbid every sample that avoided a high-cost blob on the toy course).
 
         With ``e = P - nominal`` the control cost ``lambda sum_t nominal_t Sigma^-1 e_t`` is
         ``lambda (sum_t g_t . P_t - sum_t g_t . nominal_t)``, ``g = Sigma^-1 nominal``.  Lifted,
@@ -249,7 +256,8 @@ class SMPPI:
                 S.add_((dA * dA).sum((0, 1)), alpha=c.smoothness_weight)
         S = S.sub_(const).add_(state_cost)
         if n_noisy is not None and n_noisy < S.shape[0]:
-            S[n_noisy:] -= c.lambda_ * ((P[..., n_noisy:] * g).sum((0, 1)) - const / c.lambda_)
+            ctrl = c.lambda_ * (P[..., n_noisy:] * g).sum((0, 1)) - const
+            S[n_noisy:] -= ctrl.clamp(max=0.0)  # keep a penalty, drop a bonus
         return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
 
     @torch.no_grad()

@@ -237,19 +237,22 @@ def test_candidates_are_tracked_from_the_applied_action():
     assert (torch.diff(a, dim=0).abs() <= step + 1e-5).all()
 
 
-def test_candidates_are_ranked_without_the_control_cost():
+def test_candidates_pay_the_control_cost_but_get_no_bonus_from_it():
     """The control cost is an importance-sampling term of the noisy samples; a candidate far
     from the nominal would otherwise get an unbounded bonus from it."""
     opt = SMPPI(SMPPIConfig.fast(), KinematicBicycle())
-    opt.U = torch.full_like(opt.U, 1.5)
+    opt.U = torch.full_like(opt.U, 0.3)
     a0 = torch.zeros(2)
-    cand = torch.full((opt.config.horizon, 2, 2), -1.0)
+    T = opt.config.horizon
+    cand = torch.full((T, 2, 2), -1.0)  # candidate 0 turns against the nominal: a bonus
+    cand[:, 1] = (0.06 * torch.arange(1, T + 1)).clamp(max=1.0).unsqueeze(1)  # 1: faster along it: a penalty
     A, P = opt._sample(a0, cand)
     K = opt.config.num_samples
     zero = torch.zeros(A.shape[2])
     S = opt.sample_costs(A, P, a0, zero, n_noisy=K)
+    full = opt.sample_costs(A, P, a0, zero)
     c = opt.config
     smooth = c.smoothness_weight * c.dt ** 2 * (P[..., K:] ** 2).sum((0, 1))
-    assert torch.allclose(S[K:], smooth, atol=1e-3)
-    full = opt.sample_costs(A, P, a0, zero)
-    assert torch.allclose(S[:K], full[:K]) and (full[K:] < S[K:] - 1.0).all()  # the bonus it would get
+    assert torch.allclose(S[:K], full[:K])
+    assert full[K] < smooth[0] - 1.0 and S[K] == pytest.approx(float(smooth[0]), abs=1e-3)  # no bonus
+    assert full[K + 1] > smooth[1] + 1.0 and S[K + 1] == pytest.approx(float(full[K + 1]), abs=1e-3)  # penalty kept
