@@ -191,20 +191,15 @@ class SMPPI:
         initial offset that the derivative bound cut, for the whole horizon.)  A few short
         sequences: a host-side loop on Python floats."""
         c = self.config
-        inv_dt, dt = 1.0 / c.dt, c.dt
-        (dl0, dl1), (dh0, dh1) = c.derivative_min, c.derivative_max
-        (al0, al1), (ah0, ah1) = c.action_min, c.action_max
-        start = a0.tolist()
+        dt = c.dt
         out = []
         for seq in candidates.detach().transpose(0, 1).tolist():  # M sequences of T (a0, a1)
-            x0, x1 = start
+            a = a0.tolist()
             vs = []
-            for g0, g1 in seq:
-                v0 = min(max((g0 - x0) * inv_dt, dl0), dh0)
-                v1 = min(max((g1 - x1) * inv_dt, dl1), dh1)
-                x0 = min(max(x0 + dt * v0, al0), ah0)
-                x1 = min(max(x1 + dt * v1, al1), ah1)
-                vs.append((v0, v1))
+            for target in seq:
+                v = [min(max((target[i] - a[i]) / dt, c.derivative_min[i]), c.derivative_max[i]) for i in range(2)]
+                a = [min(max(a[i] + dt * v[i], c.action_min[i]), c.action_max[i]) for i in range(2)]
+                vs.append(v)
             out.append(vs)
         return torch.tensor(out, device=self.device, dtype=self.dtype).transpose(0, 1)
 
@@ -227,15 +222,9 @@ class SMPPI:
             states[t] = x
         return states
 
-    def sample_costs(self, A: torch.Tensor, P: torch.Tensor, a0: torch.Tensor, state_cost: torch.Tensor,
-                     n_noisy: Optional[int] = None) -> torch.Tensor:
+    def sample_costs(self, A: torch.Tensor, P: torch.Tensor, a0: torch.Tensor, state_cost: torch.Tensor) -> torch.Tensor:
         """S^k of the module docstring from the planar samples (T, 2, K) of :meth:`_sample`;
-        non-finite -> +inf.  Columns from ``n_noisy`` on are candidates: they were not drawn
-        from the sampling distribution, and the control cost (the importance-sampling term,
-        linear in the deviation from the nominal) is unbounded below for them.  They pay it
-        when it is positive (which keeps the plan from jumping to a candidate that turns
-        against the nominal) and get no bonus when it is negative (with the bonus, a centreline
-        candidate outbid every sample that avoided a high-cost blob on the toy course).
+        non-finite -> +inf.
 
         With ``e = P - nominal`` the control cost ``lambda sum_t nominal_t Sigma^-1 e_t`` is
         ``lambda (sum_t g_t . P_t - sum_t g_t . nominal_t)``, ``g = Sigma^-1 nominal``.  Lifted,
@@ -255,9 +244,6 @@ class SMPPI:
                 dA = torch.cat(((A[0] - a0.view(2, 1)).unsqueeze(0), A[1:] - A[:-1]), dim=0)
                 S.add_((dA * dA).sum((0, 1)), alpha=c.smoothness_weight)
         S = S.sub_(const).add_(state_cost)
-        if n_noisy is not None and n_noisy < S.shape[0]:
-            ctrl = c.lambda_ * (P[..., n_noisy:] * g).sum((0, 1)) - const
-            S[n_noisy:] -= ctrl.clamp(max=0.0)  # keep a penalty, drop a bonus
         return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
 
     @torch.no_grad()
@@ -284,7 +270,7 @@ class SMPPI:
             raise ValueError(f"candidates must be (T={c.horizon}, M, 2), got {tuple(candidates.shape)}")
         A, P = self._sample(a0, candidates if candidates is not None and candidates.numel() else None)
         states = self.rollout(state0, A.transpose(1, 2), past)
-        S = self.sample_costs(A, P, a0, cost_fn(states), n_noisy=c.num_samples)
+        S = self.sample_costs(A, P, a0, cost_fn(states))
         self.last_costs, self.last_states = S, states
         s_min = S.min()
         if torch.isfinite(s_min):

@@ -235,24 +235,3 @@ def test_candidates_are_tracked_from_the_applied_action():
     assert torch.allclose(a[0], a0 + step, atol=1e-5)  # first step: as far as the bound allows
     assert torch.allclose(a[-1], torch.tensor([0.3, 0.0]), atol=1e-5)  # then on the candidate
     assert (torch.diff(a, dim=0).abs() <= step + 1e-5).all()
-
-
-def test_candidates_pay_the_control_cost_but_get_no_bonus_from_it():
-    """The control cost is an importance-sampling term of the noisy samples; a candidate far
-    from the nominal would otherwise get an unbounded bonus from it."""
-    opt = SMPPI(SMPPIConfig.fast(), KinematicBicycle())
-    opt.U = torch.full_like(opt.U, 0.3)
-    a0 = torch.zeros(2)
-    T = opt.config.horizon
-    cand = torch.full((T, 2, 2), -1.0)  # candidate 0 turns against the nominal: a bonus
-    cand[:, 1] = (0.06 * torch.arange(1, T + 1)).clamp(max=1.0).unsqueeze(1)  # 1: faster along it: a penalty
-    A, P = opt._sample(a0, cand)
-    K = opt.config.num_samples
-    zero = torch.zeros(A.shape[2])
-    S = opt.sample_costs(A, P, a0, zero, n_noisy=K)
-    full = opt.sample_costs(A, P, a0, zero)
-    c = opt.config
-    smooth = c.smoothness_weight * c.dt ** 2 * (P[..., K:] ** 2).sum((0, 1))
-    assert torch.allclose(S[:K], full[:K])
-    assert full[K] < smooth[0] - 1.0 and S[K] == pytest.approx(float(smooth[0]), abs=1e-3)  # no bonus
-    assert full[K + 1] > smooth[1] + 1.0 and S[K + 1] == pytest.approx(float(full[K + 1]), abs=1e-3)  # penalty kept
