@@ -117,14 +117,14 @@ def test_cli_trains_on_episodes(tiny_data, tmp_path, capsys):
     meta = json.loads((tmp_path / "w" / "ens.json").read_text())
     assert meta["training"]["episodes_heldout"] == [str(tiny_data / "ep00001.h5")]
     assert "all" in meta["training"]["heldout_table"]
-    assert model.config.n_members == 5 and model.config.hidden == 64
+    assert model.config.n_members == 5 and model.config.hidden == 32 and model.config.activation == "relu"
 
 
 def test_shipped_weights_roll_out():
     assert WEIGHTS.exists() and WEIGHTS.stat().st_size < 2_000_000
     model = load_ensemble(WEIGHTS)
     c = model.config
-    assert (c.n_members, c.n_layers, c.hidden, c.dt) == (5, 4, 64, 0.1)
+    assert (c.n_members, c.n_layers, c.hidden, c.activation, c.dt) == (5, 4, 32, "relu", 0.1)
     B = 64
     g = torch.Generator().manual_seed(0)
     hist = model.init_history(B, None, torch.device("cpu"), g)

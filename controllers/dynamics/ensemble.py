@@ -1,7 +1,8 @@
 """Probabilistic ensemble dynamics (PETS, Chua et al. 2018; Kim et al., RSS 2023).
 
 ``E`` members, each an MLP of ``n_layers`` linear layers (``n_layers - 1`` hidden layers of
-``hidden`` units; SiLU as in PETS, or its cheap approximation hardswish, or ReLU), stored as batched weight tensors ``W_l (E, d_in, d_out)`` so that all
+``hidden`` units; SiLU as in PETS, its cheap approximation hardswish, or ReLU, the default),
+stored as batched weight tensors ``W_l (E, d_in, d_out)`` so that all
 members run in one ``torch.baddbmm`` per layer.  Each member outputs a Gaussian over the
 normalised one-step increment: mean ``mu`` and a log-variance bounded softly (PETS eq. A.1):
 
