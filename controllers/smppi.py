@@ -32,7 +32,7 @@ from typing import Any, Callable, Optional
 
 import torch
 
-from controllers.dynamics.base import PastContext, RolloutDynamics
+from controllers.dynamics.base import PastContext, RolloutDynamics, rollout_by_steps
 
 
 def _pair(name: str, v) -> tuple[float, float]:
@@ -209,18 +209,11 @@ class SMPPI:
         Uses ``dynamics.rollout(state0, actions, past=, generator=)`` when the model offers a
         vectorised one (both models here do), else steps ``dynamics.step``.
         """
-        T, K = actions.shape[:2]
         state0 = state0.to(self.device, self.dtype)
         fast = getattr(self.dynamics, "rollout", None)
         if fast is not None:
             return fast(state0, actions, past=past, generator=self.generator)
-        x = state0.reshape(1, -1).expand(K, -1).contiguous()
-        h = self.dynamics.init_history(K, past, self.device, self.generator)
-        states = torch.empty(T, K, x.shape[-1], device=self.device, dtype=self.dtype)
-        for t in range(T):
-            x, h = self.dynamics.step(x, actions[t], h)
-            states[t] = x
-        return states
+        return rollout_by_steps(self.dynamics, state0, actions, past, self.generator)
 
     def sample_costs(self, A: torch.Tensor, P: torch.Tensor, a0: torch.Tensor, state_cost: torch.Tensor) -> torch.Tensor:
         """S^k of the module docstring from the planar samples (T, 2, K) of :meth:`_sample`;

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from controllers.dynamics.base import PastContext, RolloutDynamics
+from controllers.dynamics.base import PastContext, RolloutDynamics, rollout_by_steps
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
 from controllers.dynamics.ensemble import EnsembleConfig, ProbabilisticEnsemble
 from controllers.dynamics.synthetic import synthetic_sequences
@@ -148,7 +148,7 @@ def test_ensemble_fast_rollout_matches_steps(activation, batch):
     s0 = torch.tensor([1.0, -2.0, 0.3, 4.0])
     with torch.no_grad():
         fast = model.rollout(s0, A, past=past)
-        ref = model._rollout_by_steps(s0, A, past, None)
+        ref = rollout_by_steps(model, s0, A, past)
     assert fast.shape == (12, batch, 4)
     assert torch.allclose(fast, ref, atol=1e-4), float((fast - ref).abs().max())
     # the fast path is the mean-propagated ts_inf one: other settings step

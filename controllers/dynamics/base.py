@@ -48,6 +48,21 @@ class RolloutDynamics(Protocol):
              history: Any) -> tuple[torch.Tensor, Any]: ...
 
 
+def rollout_by_steps(model: RolloutDynamics, state0: torch.Tensor, actions: torch.Tensor,
+                     past: Optional[PastContext] = None,
+                     generator: Optional[torch.Generator] = None) -> torch.Tensor:
+    """Reference rollout by repeated ``model.step``: state0 (4,) or (K, 4), actions (T, K, 2)
+    -> states x_1..x_T (T, K, 4)."""
+    T, K = actions.shape[:2]
+    x = state0.reshape(-1, STATE_DIM).expand(K, STATE_DIM).contiguous()
+    h = model.init_history(K, past, actions.device, generator)
+    states = torch.empty(T, K, STATE_DIM, device=actions.device, dtype=actions.dtype)
+    for t in range(T):
+        x, h = model.step(x, actions[t], h)
+        states[t] = x
+    return states
+
+
 def wrap_angle(a: torch.Tensor) -> torch.Tensor:
     """Wrap radians to [-pi, pi)."""
     return torch.remainder(a + torch.pi, 2.0 * torch.pi) - torch.pi

@@ -32,7 +32,7 @@ import torch
 from torch import nn
 from torch.nn import functional as F
 
-from controllers.dynamics.base import PastContext
+from controllers.dynamics.base import PastContext, rollout_by_steps
 
 ACTIVATIONS = {"silu": F.silu, "hardswish": F.hardswish, "relu": F.relu}
 FEAT_DIM = 4  # [v, omega, a0, a1] per history entry
@@ -220,7 +220,7 @@ class ProbabilisticEnsemble(nn.Module):
         """
         cfg = self.config
         if cfg.propagation != "ts_inf" or cfg.sample_outputs:
-            return self._rollout_by_steps(state0, actions, past, generator)
+            return rollout_by_steps(self, state0, actions, past, generator)
         T, B = actions.shape[:2]
         E, H, dev, dt = cfg.n_members, cfg.history, actions.device, cfg.dt
         per = -(-B // E)
@@ -273,17 +273,6 @@ class ProbabilisticEnsemble(nn.Module):
         out[:, 0] = torch.cumsum((c * dxb).addcmul_(s, dyb, value=-1.0), 0).add_(s0[:, 0])
         out[:, 1] = torch.cumsum((s * dxb).addcmul_(c, dyb), 0).add_(s0[:, 1])
         return out.transpose(1, 2)
-
-    def _rollout_by_steps(self, state0: torch.Tensor, actions: torch.Tensor, past: Optional[PastContext],
-                          generator: Optional[torch.Generator]) -> torch.Tensor:
-        T, B = actions.shape[:2]
-        x = state0.reshape(-1, 4).expand(B, 4).contiguous()
-        h = self.init_history(B, past, actions.device, generator)
-        states = torch.empty(T, B, 4, device=actions.device)
-        for t in range(T):
-            x, h = self.step(x, actions[t], h)
-            states[t] = x
-        return states
 
     def config_dict(self) -> dict:
         return asdict(self.config)
