@@ -116,6 +116,7 @@ def main(argv: list[str] | None = None) -> dict:
     controller.reset()
     frames, trail, accel, act_ms, progress_log = [], [], [], [], []
     stalled = False
+    window = int(round(args.stall_seconds * env.unwrapped.config.control_rate))  # steps
     t_start = time.perf_counter()
     while True:
         t0 = time.perf_counter()
@@ -132,7 +133,6 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"step {len(trail):4d}  progress {info['progress']:6.1f} / {info['course_length']:.0f} m  "
                   f"speed {obs['state'][0]:4.1f} m/s  act {np.median(act_ms[-50:]):.0f} ms", file=sys.stderr)
         progress_log.append(info["progress"])
-        window = int(round(args.stall_seconds * env.unwrapped.config.control_rate))
         stalled = len(progress_log) > window and progress_log[-1] - progress_log[-1 - window] < 1.0
         if terminated or truncated or stalled:
             break

@@ -86,15 +86,17 @@ class KinematicBicycle:
 
     def rollout(self, state0: torch.Tensor, actions: torch.Tensor, past: Any = None,
                 generator: Optional[torch.Generator] = None) -> torch.Tensor:
-        """Vectorised rollout, identical to repeated ``step`` (to float rounding): state0 (4,) or
-        (K, 4), actions (T, K, 2) -> states x_1..x_T (T, K, 4), a view of a (T, 4, K) tensor.  ``past``/``generator`` are
-        unused (no memory, deterministic).  Only the speed lag is a loop over T.
+        """Vectorised rollout, identical to repeated ``step`` (to float rounding): state0 (4,)
+        or (K, 4), actions (T, K, 2) -> states x_1..x_T (T, K, 4), a view of a (T, 4, K) tensor.
+        ``past`` / ``generator`` are unused (no memory, deterministic).  Only the speed lag is a
+        loop over T.
 
         With ``tan(beta) = tan(delta) / 2`` the yaw rate factor ``cos(beta) tan(delta)`` equals
         ``2 sin(beta)``; ``cos(beta) = 1 / sqrt(1 + tan(beta)^2)``, and the heading's cosine and
-        sine come from those of the mid-step yaw by the angle-addition formulas (no ``atan``).  The speed never goes below
-        0 once ``v_0 >= 0``: the lag moves v towards ``v* >= 0`` by at most ``(v - v*) dt/tau``
-        with ``dt/tau < 1`` (hence no clamp in the loop; ``v_0`` is clamped once).
+        sine come from those of the mid-step yaw by the angle-addition formulas (no ``atan``).
+        The speed never goes below 0 once ``v_0 >= 0``: the lag moves v towards ``v* >= 0`` by
+        at most ``(v - v*) dt / tau`` with ``dt / tau < 1`` (hence no clamp in the loop; ``v_0``
+        is clamped once).
         """
         c = self.config
         T, K = actions.shape[:2]

@@ -212,7 +212,7 @@ class ProbabilisticEnsemble(nn.Module):
           ``step``), so no per-step reshuffle;
         * the input normaliser is folded into the first layer and the output normaliser into
           the mean head (``W' = W / std_in``, ``b' = b - (mean_in / std_in) W``, ...);
-        * the features of all steps live in one buffer (E, B/E, H - 1 + T, 4): the network
+        * the features of all steps live in one buffer (E, B/E, H + T, 4): the network
           input of step t is the window ``[t, t + H)`` of it, a strided view, and each step
           writes only its new speed and yaw increment; the yaw-rate feature is stored as
           ``omega dt`` (its first-layer rows are scaled by ``1 / dt`` to match);
@@ -228,13 +228,13 @@ class ProbabilisticEnsemble(nn.Module):
         s0 = state0.reshape(-1, 4).to(device=dev, dtype=torch.float32).expand(B, 4)
         rows = torch.arange(Bp, device=dev) % B  # padding repeats rows cyclically, as ``step``
         hist = self.init_history(1, past, dev)
-        buf = torch.empty(E, per, H - 1 + T, FEAT_DIM, device=dev)
+        buf = torch.empty(E, per, H + T, FEAT_DIM, device=dev)  # slot H - 1 + t: step t's features
         if H > 1:
             old = hist.past[0].clone()  # (H - 1, 4)
             old[:, 1] *= dt
             buf[:, :, :H - 1] = old
         act = actions[:, rows] if Bp != B else actions
-        buf[:, :, H - 1:, 2:] = act.reshape(T, E, per, 2).permute(1, 2, 0, 3)
+        buf[:, :, H - 1:-1, 2:] = act.reshape(T, E, per, 2).permute(1, 2, 0, 3)
         buf[:, :, H - 1, 0] = s0[rows, 3].reshape(E, per)
         buf[:, :, H - 1, 1] = float(hist.omega[0]) * dt
         # folded first layer and mean head
@@ -253,17 +253,12 @@ class ProbabilisticEnsemble(nn.Module):
             for i, (w, b) in enumerate(zip(self.weights[1:-1], self.biases[1:-1])):
                 h = act(torch.baddbmm(b, h, w, out=hid[(i + 1) % 2]), inplace=True)
             d = torch.baddbmm(b_out, h, w_out, out=inc[t])
-            if t + 1 < T:
-                nxt = buf[:, :, H + t]
-                torch.add(buf[:, :, H - 1 + t, 0], d[..., 3], out=nxt[..., 0]).clamp_min_(0.0)
-                nxt[..., 1] = d[..., 2]
+            nxt = buf[:, :, H + t]  # the last step's slot only holds v_T
+            torch.add(buf[:, :, H - 1 + t, 0], d[..., 3], out=nxt[..., 0]).clamp_min_(0.0)
+            nxt[..., 1] = d[..., 2]
         inc = inc.reshape(T, Bp, OUT_DIM)[:, :B]
         out = torch.empty(T, 4, B, device=dev)
-        v = buf[:, :, H - 1:, 0].permute(2, 0, 1).reshape(T, Bp)[:, :B]  # v_0 .. v_{T-1}
-        out[:, 3] = v
-        out[-1, 3] = (v[-1] + inc[-1, :, 3]).clamp_min(0.0)
-        if T > 1:
-            out[:-1, 3] = v[1:]
+        out[:, 3] = buf[:, :, H:, 0].permute(2, 0, 1).reshape(T, Bp)[:, :B]  # v_1 .. v_T
         dyaw = inc[..., 2]
         yaw = torch.cumsum(dyaw, 0).add_(s0[:, 2])
         out[:, 2] = yaw
