@@ -33,6 +33,8 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
+from controllers.scratch import ScratchBuffers
+
 
 @dataclass(frozen=True)
 class CostConfig:
@@ -111,8 +113,11 @@ class RunningCost:
     """
 
     def __init__(self, config: CostConfig, cost_map: torch.Tensor, path: torch.Tensor,
-                 half_width: float, target_speed: float) -> None:
+                 half_width: float, target_speed: float, scratch: ScratchBuffers | None = None) -> None:
         c = config
+        # buffers for the (T, K) intermediates of a rollout's cost, shared between calls when
+        # the caller passes its own (controllers/scratch.py)
+        self.scratch = scratch if scratch is not None else ScratchBuffers()
         if cost_map.ndim != 3 or cost_map.shape[0] < 2:
             raise ValueError(f"cost_map must be (C>=2, H, W), got {tuple(cost_map.shape)}")
         if path.ndim != 2 or path.shape[1] != 2 or path.shape[0] < 1:
@@ -160,16 +165,22 @@ class RunningCost:
         shape = states.shape[:-1]
         # grid (1, T, K, 2) for (T, K, 4) rollouts, (1, N, 1, 2) otherwise; grid_sample reads
         # strided grids as fast as contiguous ones, so rollouts in a (T, 4, K) layout stay views
-        g = states[..., :2] * self._gscale
-        g = g.unsqueeze(0) if g.ndim == 3 else g.reshape(1, -1, 1, 2)
+        xy = states[..., :2]
+        if xy.ndim == 3:  # (T, K, 2) rollouts: the scaled positions go to a scratch (T, 2, K) buffer
+            g = self.scratch.get("grid", (xy.shape[0], 2, xy.shape[1]), xy.device, xy.dtype).transpose(1, 2)
+            g = torch.mul(xy, self._gscale, out=g).unsqueeze(0)
+        else:
+            g = (xy * self._gscale).reshape(1, -1, 1, 2)
         m = F.grid_sample(self.maps, g, mode="bilinear", padding_mode=self._pad, align_corners=False)
         m = m.view(2, -1) if m.is_contiguous() else m.reshape(2, -1)
         if c.track_edge_ramp > 0:
-            track = torch.sub(1.0, m[1], alpha=1.0 / c.track_edge_ramp).clamp_(0.0, 1.0)
+            track = torch.sub(1.0, m[1], alpha=1.0 / c.track_edge_ramp, out=m[1]).clamp_(0.0, 1.0)
         else:
             track = (m[1] <= 0).to(m.dtype)
-        q = torch.add(m[0].mul_(c.alpha_stable), track, alpha=c.alpha_track)
-        speed = states[..., 3].mul(1.0 / self.v_target).sub_(1.0).square_().clamp_max_(1.0)
+        q = torch.add(m[0].mul_(c.alpha_stable), track, alpha=c.alpha_track, out=m[0])
+        v = states[..., 3]
+        speed = torch.mul(v, 1.0 / self.v_target, out=m[1].view(v.shape)) if m.is_contiguous() else v.mul(1.0 / self.v_target)
+        speed = speed.sub_(1.0).square_().clamp_max_(1.0)
         q = q.view(shape).add_(speed, alpha=c.alpha_speed)
         if propagate_nonfinite:
             q.add_((states[..., 0] + states[..., 1]).mul_(0.0))

@@ -33,6 +33,7 @@ from typing import Any, Callable, Optional
 import torch
 
 from controllers.dynamics.base import PastContext, RolloutDynamics, rollout_by_steps
+from controllers.scratch import ScratchBuffers
 
 
 def _pair(name: str, v) -> tuple[float, float]:
@@ -111,6 +112,7 @@ class SMPPI:
         # scalar clamps are ~4x faster than tensor clamps on CPU: use them where the bounds allow
         self._a_same = config.action_min[0] == config.action_min[1] and config.action_max[0] == config.action_max[1]
         self.fallback_count = 0
+        self.scratch = ScratchBuffers()  # the samples (~1.6 MB each at K = 5000, T = 40)
         self.last_costs: Optional[torch.Tensor] = None
         self.last_weights: Optional[torch.Tensor] = None
         self.last_states: Optional[torch.Tensor] = None
@@ -151,10 +153,10 @@ class SMPPI:
         c = self.config
         T, K = c.horizon, c.num_samples
         M = 0 if candidates is None else candidates.shape[1]
-        eps = torch.randn(T, 2, K, generator=self.generator, device=self.device, dtype=self.dtype)
+        eps = self._buffer("eps", (T, 2, K)).normal_(generator=self.generator)
         sig = self.sigma_sqrt.view(1, 2, 1)
         nominal = self.U if c.lifted else self.A
-        V = torch.empty(T, 2, K + M, device=self.device, dtype=self.dtype)
+        V = self._buffer("V", (T, 2, K + M))
         torch.addcmul(nominal.unsqueeze(2), eps, sig, out=V[..., :K])
         if M:
             if c.lifted:
@@ -167,7 +169,7 @@ class SMPPI:
             return V, V
         for i in range(2):
             V[:, i].clamp_(c.derivative_min[i], c.derivative_max[i])
-        A = torch.empty_like(V)
+        A = self._buffer("A", (T, 2, K + M))
         # saturated integration A_t = clip(A_{t-1} + dt v_t)
         a0c = a0.view(2, 1)
         amin, amax = self.amin.view(2, 1), self.amax.view(2, 1)
@@ -183,6 +185,10 @@ class SMPPI:
         torch.sub(A[0], a0c, out=V[0])
         torch.sub(A[1:], A[:-1], out=V[1:])
         return A, V.mul_(1.0 / c.dt)
+
+    def _buffer(self, name: str, shape: tuple[int, ...]) -> torch.Tensor:
+        """Scratch tensor of this optimiser (:mod:`controllers.scratch`), overwritten each call."""
+        return self.scratch.get(name, shape, self.device, self.dtype)
 
     def _track_candidates(self, a0: torch.Tensor, candidates: torch.Tensor) -> torch.Tensor:
         """Derivative sequences (T, M, 2) that follow the candidate action sequences (T, M, 2)
@@ -229,7 +235,8 @@ class SMPPI:
         g = (nominal * self.sigma_inv).unsqueeze(2)  # (T, 2, 1)
         const = c.lambda_ * (g.squeeze(2) * nominal).sum()
         if c.lifted:
-            S = (P * torch.add(g, P, alpha=c.smoothness_weight * c.dt * c.dt / c.lambda_)).sum((0, 1))
+            prod = torch.add(g, P, alpha=c.smoothness_weight * c.dt * c.dt / c.lambda_, out=self._buffer("prod", P.shape))
+            S = prod.mul_(P).sum((0, 1))
             S = S.mul_(c.lambda_)
         else:
             S = (P * g).sum((0, 1)).mul_(c.lambda_)

@@ -20,6 +20,7 @@ import torch
 
 from controllers.costs import CostConfig, RunningCost
 from controllers.dynamics.base import PastContext, RolloutDynamics
+from controllers.scratch import ScratchBuffers
 from controllers.smppi import MPPI, SMPPI, SMPPIConfig
 
 STATE_LEN = 10  # docs/INTERFACES.md observation "state"
@@ -71,6 +72,7 @@ class SMPPIController:
         self.optimizer = cls(config.smppi, dynamics, device=self.device, generator=generator)
         self.dynamics = dynamics
         self.last_cost: Optional[RunningCost] = None
+        self._cost_scratch = ScratchBuffers()  # the running cost's buffers, reused every act()
         self.reset()
 
     @property
@@ -157,7 +159,7 @@ class SMPPIController:
         cm, st, path = self.parse(observation)
         s = st.tolist()
         speed, yaw_rate, prev_a, half_width, v_target = s[0], s[1], s[6:8], s[8], s[9]
-        cost = RunningCost(self.config.cost, cm, path, half_width, v_target)
+        cost = RunningCost(self.config.cost, cm, path, half_width, v_target, scratch=self._cost_scratch)
         self.last_cost = cost
         # history for models with memory: entry -1 is now (its action slot is a placeholder)
         self._actions.append((prev_a[0], prev_a[1]))

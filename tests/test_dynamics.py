@@ -45,6 +45,19 @@ def test_bicycle_vectorised_rollout_matches_steps():
     assert torch.allclose(m.rollout(s0, A), _rollout_steps(m, s0, A), atol=1e-4)
 
 
+def test_bicycle_rollout_results_survive_the_next_rollout():
+    """The rollout reuses scratch buffers between calls: what it returned must not change."""
+    model = KinematicBicycle()
+    g = torch.Generator().manual_seed(3)
+    a1, a2 = torch.rand(12, 50, 2, generator=g) * 2 - 1, torch.rand(12, 50, 2, generator=g) * 2 - 1
+    s0 = torch.tensor([0.5, -1.0, 0.3, 4.0])
+    first = model.rollout(s0, a1)
+    kept = first.clone()
+    second = model.rollout(s0, a2)
+    assert torch.equal(first, kept) and not torch.equal(first, second)
+    assert torch.equal(model.rollout(s0, a1), kept)  # same input, same floats, scratch or not
+
+
 @pytest.mark.parametrize("field,kw", [("wheelbase", {"wheelbase": 0.0}), ("delta_max", {"delta_max": 2.0}),
                                       ("dt", {"dt": float("nan")})])
 def test_bicycle_bad_config(field, kw):

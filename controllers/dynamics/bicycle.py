@@ -25,6 +25,7 @@ from typing import Any, Optional
 import torch
 
 from controllers.dynamics.base import PastContext
+from controllers.scratch import ScratchBuffers
 
 
 @dataclass(frozen=True)
@@ -59,6 +60,7 @@ class KinematicBicycle:
         self._half_vmax = 0.5 * c.v_max
         self._inv_tau = 1.0 / c.speed_time_constant
         self._inv_L = 1.0 / c.wheelbase
+        self.scratch = ScratchBuffers()  # intermediates of rollout()
 
     def init_history(self, batch: int, past: Optional[PastContext], device: torch.device,
                      generator: Optional[torch.Generator] = None) -> Any:
@@ -102,28 +104,36 @@ class KinematicBicycle:
         T, K = actions.shape[:2]
         s0 = state0.reshape(-1, 4).expand(K, 4)
         out = torch.empty(T, 4, K, device=actions.device, dtype=actions.dtype)
-        steer = actions[..., 0].clamp(-1.0, 1.0)
-        vts = actions[..., 1].clamp(-1.0, 1.0).add_(1.0).mul_(self._half_vmax * self._inv_tau)  # v* / tau
-        v = torch.empty(T + 1, K, device=actions.device, dtype=actions.dtype)
-        v[0] = s0[:, 3].clamp_min(0.0)
+        # Every (T, K) intermediate goes into a scratch row kept between calls (hence one rollout
+        # at a time per model instance): on CPU a fresh 0.8 MB tensor per formula costs more in
+        # page faults than its arithmetic (docs/PERFORMANCE.md).  The operations, their order
+        # and their operands' layouts are those of the allocating form, so the result is
+        # bit-identical to it (closed-loop runs stay reproducible seed by seed).
+        w = self.scratch.get("rollout", (9, T, K), actions.device, actions.dtype)
+        steer = torch.clamp(actions[..., 0], -1.0, 1.0, out=w[1])
+        vts = torch.clamp(actions[..., 1], -1.0, 1.0, out=w[0]).add_(1.0).mul_(self._half_vmax * self._inv_tau)  # v*/tau
+        v = out[:, 3]
+        v_prev = s0[:, 3].clamp_min(0.0)
         k = self._inv_tau
         for t in range(T):
-            d = torch.sub(vts[t], v[t], alpha=k).clamp_(-c.brake_max, c.accel_max)
-            torch.add(v[t], d, alpha=c.dt, out=v[t + 1])
-        out[:, 3] = v[1:]
-        ds = torch.add(v[:-1], v[1:]).mul_(0.5 * c.dt)  # v_m dt
-        tan_b = torch.tan(steer.mul_(c.delta_max)).mul_(0.5)
-        cos_b = torch.addcmul(torch.ones_like(tan_b), tan_b, tan_b).rsqrt_()
+            d = torch.sub(vts[t], v_prev, alpha=k).clamp_(-c.brake_max, c.accel_max)
+            v_prev = torch.add(v_prev, d, alpha=c.dt, out=v[t])
+        ds = vts  # v_m dt, over the v* / tau rows (no longer needed)
+        torch.add(s0[:, 3].clamp_min(0.0), v[0], out=ds[0])
+        torch.add(v[:-1], v[1:], out=ds[1:])
+        ds.mul_(0.5 * c.dt)
+        tan_b = torch.tan(steer.mul_(c.delta_max), out=steer).mul_(0.5)
+        cos_b = torch.addcmul(w[2].fill_(1.0), tan_b, tan_b, out=w[2]).rsqrt_()
         sin_b = tan_b.mul_(cos_b)
-        dyaw = (sin_b * ds).mul_(2.0 * self._inv_L)  # v_m / L cos(b) tan(d) dt = 2 sin(b) v_m dt / L
-        yaw = torch.cumsum(dyaw, 0).add_(s0[:, 2])
+        dyaw = torch.mul(sin_b, ds, out=w[3]).mul_(2.0 * self._inv_L)  # v_m / L cos(b) tan(d) dt = 2 sin(b) v_m dt / L
+        yaw = torch.cumsum(dyaw, 0, out=w[4]).add_(s0[:, 2])
         out[:, 2] = yaw  # (cumsum into a strided out= is slower than this copy)
-        psi = torch.add(yaw, dyaw, alpha=-0.5)  # mid-step yaw; heading = psi + beta
-        cp, sp = torch.cos(psi), torch.sin(psi)
-        dx = (cp * cos_b).addcmul_(sp, sin_b, value=-1.0).mul_(ds)  # ds cos(psi + beta)
+        psi = torch.add(yaw, dyaw, alpha=-0.5, out=w[5])  # mid-step yaw; heading = psi + beta
+        cp, sp = torch.cos(psi, out=w[6]), torch.sin(psi, out=w[7])
+        dx = torch.mul(cp, cos_b, out=w[8]).addcmul_(sp, sin_b, value=-1.0).mul_(ds)  # ds cos(psi + beta)
         dy = (sp.mul_(cos_b)).addcmul_(cp, sin_b).mul_(ds)  # ds sin(psi + beta)
-        out[:, 0] = torch.cumsum(dx, 0).add_(s0[:, 0])
-        out[:, 1] = torch.cumsum(dy, 0).add_(s0[:, 1])
+        out[:, 0] = torch.cumsum(dx, 0, out=w[4]).add_(s0[:, 0])
+        out[:, 1] = torch.cumsum(dy, 0, out=w[3]).add_(s0[:, 1])
         # returned as a transposed view of (T, 4, K): an interleaving stack(dim=-1) costs ~10x
         # more, and the consumers here read the components (states[..., i])
         return out.transpose(1, 2)
