@@ -1,7 +1,8 @@
 """Drive OffRoad-v0 for a lap with SMPPI, print the paper-style row, save a plot and a video.
 
     python examples/smppi_offroad.py [--dynamics ensemble|bicycle] [--provider elevation]
-                                     [--samples 5000] [--seed 0] [--out outputs/smppi]
+                                     [--samples 5000] [--seed 0] [--controller-seed N]
+                                     [--out outputs/smppi]
 
 The controller sees only the observation (cost map, estimated state, course path), the same
 thing an RL policy gets. The cost map is the env's 64 m square (128 x 128 at 0.5 m) so that the
@@ -27,7 +28,7 @@ from controllers.costs import CostConfig
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
-from offroad_env.costmaps import CostMapSpec
+from offroad_env.costmaps import CostMapSpec, saturated_mean_is_obstacle
 from offroad_env.metrics import format_header, format_row
 
 ENSEMBLE_WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
@@ -47,10 +48,9 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
         model = load_ensemble(ENSEMBLE_WEIGHTS)
     else:
         model = KinematicBicycle(bicycle)
-    # The privileged maps mark obstacles by their uncertainty (std = std_scale), and a saturated
-    # mean there is a hard but drivable bump: only the rule-based maps, which have no other way to
-    # say "obstacle", make a saturated mean lethal (obstacle_threshold = cost_scale).
-    mean_is_lethal = cfg.provider not in ("privileged", "fast")
+    # A saturated mean is lethal (obstacle_threshold = cost_scale) only where the provider says
+    # it marks obstacles (the rule-based maps); the privileged maps mark them by std = std_scale.
+    mean_is_lethal = saturated_mean_is_obstacle(env.unwrapped.provider)
     cost = CostConfig(map_resolution=cfg.cost_map.resolution, cost_scale=cfg.cost_map.cost_scale,
                       std_scale=cfg.cost_map.std_scale, off_map_is_track=False, unknown_cost=0.0, track_edge_ramp=0.5,
                       obstacle_threshold=cfg.cost_map.cost_scale * (1.0 if mean_is_lethal else 2.0),
@@ -91,7 +91,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
     parser.add_argument("--provider", default=None, help="cost-map provider (default: the env's)")
     parser.add_argument("--samples", type=int, default=5000, help="SMPPI sampled trajectories K")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0, help="world and episode seed (env.reset)")
+    parser.add_argument("--controller-seed", type=int, default=None,
+                        help="seed of the controller's sampling generator (default: --seed)")
     parser.add_argument("--max-steps", type=int, default=1200)
     parser.add_argument("--preset", default=None, help="env preset instead of the id's (e.g. tiny)")
     parser.add_argument("--out", default="outputs/smppi")
@@ -111,7 +113,8 @@ def main(argv: list[str] | None = None) -> dict:
     env = gym.make(args.env, config=config, render_mode=None if args.no_video else "rgb_array")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    controller = build_controller(env, args.dynamics, args.samples, args.seed)
+    controller_seed = args.seed if args.controller_seed is None else args.controller_seed
+    controller = build_controller(env, args.dynamics, args.samples, controller_seed)
     obs, info = env.reset(seed=args.seed)
     controller.reset()
     frames, trail, accel, act_ms, progress_log = [], [], [], [], []
@@ -147,7 +150,7 @@ def main(argv: list[str] | None = None) -> dict:
         "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)]
         or (["stalled"] if stalled else ["time"]),
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
-        "samples": args.samples, "seed": args.seed,
+        "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
     }
     save_plot(env, np.asarray(trail), np.asarray(accel), out / "trajectory.png")
     if frames:

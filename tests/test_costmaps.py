@@ -122,6 +122,26 @@ def test_registry():
         ElevationCostConfig(step_window=4)
 
 
+def test_providers_declare_how_they_mark_obstacles():
+    """Rule-based maps mark obstacles by a saturated mean, the privileged ones by std."""
+    from offroad_env.costmaps import saturated_mean_is_obstacle
+
+    assert saturated_mean_is_obstacle(make_provider("elevation", SPEC))
+    assert saturated_mean_is_obstacle(make_provider("slope", SPEC))
+    assert not saturated_mean_is_obstacle(make_provider("privileged", SPEC))
+    assert not saturated_mean_is_obstacle(make_provider("fast", SPEC))
+
+    class Undeclared:
+        spec = SPEC
+
+    class Bad:
+        saturated_mean_is_obstacle = "yes"
+
+    assert saturated_mean_is_obstacle(Undeclared())  # the safe default: saturated = lethal
+    with pytest.raises(ValueError, match="Bad.saturated_mean_is_obstacle"):
+        saturated_mean_is_obstacle(Bad())
+
+
 @pytest.mark.parametrize("name", ["elevation", "slope"])
 def test_inputs_rejected(name):
     p = make_provider(name, SPEC)

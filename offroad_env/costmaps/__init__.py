@@ -14,6 +14,7 @@ from .base import (
     encode,
     make_provider,
     register_provider,
+    saturated_mean_is_obstacle,
     world_to_cell,
 )
 from .elevation import ElevationCostConfig, ElevationProvider
@@ -23,7 +24,7 @@ from . import privileged  # noqa: F401  registers "privileged" and "fast"
 
 __all__ = [
     "CostMap", "CostMapProvider", "CostMapSpec", "available_providers", "cell_centres", "decode",
-    "encode", "make_provider", "register_provider", "world_to_cell", "ElevationCostConfig",
+    "encode", "make_provider", "register_provider", "saturated_mean_is_obstacle", "world_to_cell", "ElevationCostConfig",
     "ElevationProvider", "ElevationGrid", "ElevationGridConfig", "GridCostProvider",
     "SlopeCostConfig", "SlopeProvider",
 ]

@@ -29,6 +29,7 @@ __all__ = [
     "register_provider",
     "make_provider",
     "available_providers",
+    "saturated_mean_is_obstacle",
 ]
 
 
@@ -161,7 +162,14 @@ def decode(obs: np.ndarray, spec: CostMapSpec) -> CostMap:
 
 @runtime_checkable
 class CostMapProvider(Protocol):
-    """Anything that turns a LiDAR sweep into a :class:`CostMap`."""
+    """Anything that turns a LiDAR sweep into a :class:`CostMap`.
+
+    A provider may also set ``saturated_mean_is_obstacle`` (bool, read with
+    :func:`saturated_mean_is_obstacle`, default True): whether a mean cost at ``cost_scale``
+    marks an obstacle. The rule-based maps have no other way to say "obstacle"; the privileged
+    maps mark obstacles by std = ``std_scale``, and a saturated mean there is a hard but drivable
+    cell. Consumers (the SMPPI example's Track term) make such cells lethal only when it is True.
+    """
 
     spec: CostMapSpec
 
@@ -177,6 +185,14 @@ class CostMapProvider(Protocol):
         speed: estimated speed [m/s].
         """
         ...
+
+
+def saturated_mean_is_obstacle(provider: Any) -> bool:
+    """The provider's declaration (see :class:`CostMapProvider`); True when it declares none."""
+    flag = getattr(provider, "saturated_mean_is_obstacle", True)
+    if not isinstance(flag, (bool, np.bool_)):
+        raise ValueError(f"{type(provider).__name__}.saturated_mean_is_obstacle must be a bool, got {flag!r}")
+    return bool(flag)
 
 
 ProviderFactory = Callable[..., CostMapProvider]

@@ -236,6 +236,8 @@ class GridCostProvider:
     :meth:`_world_cost` returning ``(cost, std, valid)`` arrays of the grid's shape.
     """
 
+    saturated_mean_is_obstacle = True  # a rule-based map says "obstacle" only by a saturated cost
+
     def __init__(self, spec: CostMapSpec, grid_config: ElevationGridConfig | None = None):
         if not isinstance(spec, CostMapSpec):
             raise ValueError(f"spec must be a CostMapSpec, got {type(spec).__name__}")

@@ -88,6 +88,8 @@ def terrain_raster(world: Any, resolution: float = 0.5) -> TerrainRaster:
 class PrivilegedProvider:
     """The true cost around the vehicle's true pose; bind a world with :meth:`bind_world`."""
 
+    saturated_mean_is_obstacle = False  # obstacles are the std = std_scale cells; mean 1 is a hard bump
+
     def __init__(self, spec: CostMapSpec, resolution: float = 0.5, visible_only: bool = False,
                  sensor_range: float = 51.2, known_std: float = 0.05) -> None:
         self.spec, self.resolution, self.visible_only = spec, resolution, visible_only
