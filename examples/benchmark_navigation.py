@@ -1,10 +1,13 @@
 """Table III analogue: SMPPI laps of OffRoad-v0 over several seeds, per cost-map provider.
 
     python examples/benchmark_navigation.py --providers privileged elevation --seeds 0 1 2 3
-                                            [--dynamics ensemble] [--out outputs/navigation]
+                                            [--controller-seeds 0 1] [--dynamics ensemble]
+                                            [--out outputs/navigation]
 
 Trials whose ``summary.json`` exists are reused (``--force`` re-runs them), so a killed run
-resumes where it stopped.  Each (provider, seed) is one lap attempt of `examples/smppi_offroad.py` (no video); a trial fails
+resumes where it stopped.  Each (provider, seed, controller seed) is one lap attempt of
+`examples/smppi_offroad.py` (no video): the seed picks the world and the episode, the controller
+seed the sampler's random stream (by default the world's seed, one trial per world); a trial fails
 when the vehicle leaves the course, rolls over or hits an obstacle before completing the lap, as
 in the paper. Prints one row per provider: success rate and the six motion statistics (mean of
 the per-trial means, max of the per-trial maxima), and writes ``results.json``.
@@ -30,6 +33,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--providers", nargs="+", default=["privileged", "elevation", "slope"])
     parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
+    parser.add_argument("--controller-seeds", nargs="+", type=int, default=None,
+                        help="sampler seeds tried on every world (default: one trial, the world's seed)")
     parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
     parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument("--preset", default=None)
@@ -41,16 +46,17 @@ def main(argv: list[str] | None = None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict]] = {}
     for provider in args.providers:
-        for seed in args.seeds:
-            run_dir = out / f"{provider}_{args.dynamics}_{seed}"
-            cli = ["--provider", provider, "--dynamics", args.dynamics, "--seed", str(seed), "--samples",
-                   str(args.samples), "--no-video", "--out", str(run_dir)]
+        trials = [(seed, cs) for seed in args.seeds for cs in (args.controller_seeds or [seed])]
+        for seed, cs in trials:
+            run_dir = out / (f"{provider}_{args.dynamics}_{seed}" + ("" if cs == seed else f"_c{cs}"))
+            cli = ["--provider", provider, "--dynamics", args.dynamics, "--seed", str(seed), "--controller-seed",
+                   str(cs), "--samples", str(args.samples), "--no-video", "--out", str(run_dir)]
             if args.preset:
                 cli += ["--preset", args.preset]
             done = run_dir / "summary.json"
             if done.exists() and not args.force:
                 summary = json.loads(done.read_text())
-                if summary.get("samples", args.samples) == args.samples:
+                if summary.get("samples", args.samples) == args.samples and summary.get("controller_seed", seed) == cs:
                     print(f"{run_dir}: reusing summary.json", file=sys.stderr)
                     results.setdefault(provider, []).append(summary)
                     continue

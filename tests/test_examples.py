@@ -33,3 +33,23 @@ def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["steps"] == summary["steps"] and saved["fallbacks"] == 0
     assert summary["success"] and summary["ended_by"] == ["lap_complete"], summary
+
+
+def test_benchmark_navigation_runs_trials_and_resumes(tmp_path, capsys) -> None:
+    """One world, two sampler seeds: two trial folders, a results.json, and a second call that
+    reuses the saved summaries instead of driving again."""
+    import benchmark_navigation
+
+    args = ["--providers", "elevation", "--seeds", "0", "--controller-seeds", "0", "1", "--dynamics", "bicycle",
+            "--samples", "300", "--preset", "tiny-easy", "--out", str(tmp_path)]
+    rows = benchmark_navigation.main(args)
+    runs = rows["elevation"]["runs"]
+    assert [r["controller_seed"] for r in runs] == [0, 1] and all(r["seed"] == 0 for r in runs)
+    assert (tmp_path / "elevation_bicycle_0" / "summary.json").exists()
+    assert (tmp_path / "elevation_bicycle_0_c1" / "summary.json").exists()
+    assert rows["elevation"]["success_rate"] == sum(r["success"] for r in runs) / 2
+    capsys.readouterr()
+    again = benchmark_navigation.main(args)
+    assert capsys.readouterr().err.count("reusing summary.json") == 2
+    assert again["elevation"]["success_rate"] == rows["elevation"]["success_rate"]
+    assert json.loads((tmp_path / "results.json").read_text())["elevation"]["success_rate"] == rows["elevation"]["success_rate"]
