@@ -178,9 +178,8 @@ class RunningCost:
         else:
             track = (m[1] <= 0).to(m.dtype)
         q = torch.add(m[0].mul_(c.alpha_stable), track, alpha=c.alpha_track, out=m[0])
-        v = states[..., 3]
-        speed = torch.mul(v, 1.0 / self.v_target, out=m[1].view(v.shape)) if m.is_contiguous() else v.mul(1.0 / self.v_target)
-        speed = speed.sub_(1.0).square_().clamp_max_(1.0)
+        v = states[..., 3]  # the speed term goes into row 1, free once q holds the track term
+        speed = torch.mul(v, 1.0 / self.v_target, out=m[1].view(v.shape)).sub_(1.0).square_().clamp_max_(1.0)
         q = q.view(shape).add_(speed, alpha=c.alpha_speed)
         if propagate_nonfinite:
             q.add_((states[..., 0] + states[..., 1]).mul_(0.0))

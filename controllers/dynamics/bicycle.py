@@ -113,13 +113,13 @@ class KinematicBicycle:
         steer = torch.clamp(actions[..., 0], -1.0, 1.0, out=w[1])
         vts = torch.clamp(actions[..., 1], -1.0, 1.0, out=w[0]).add_(1.0).mul_(self._half_vmax * self._inv_tau)  # v*/tau
         v = out[:, 3]
-        v_prev = s0[:, 3].clamp_min(0.0)
-        k = self._inv_tau
+        v0 = s0[:, 3].clamp_min(0.0)
+        v_prev, k = v0, self._inv_tau
         for t in range(T):
             d = torch.sub(vts[t], v_prev, alpha=k).clamp_(-c.brake_max, c.accel_max)
             v_prev = torch.add(v_prev, d, alpha=c.dt, out=v[t])
         ds = vts  # v_m dt, over the v* / tau rows (no longer needed)
-        torch.add(s0[:, 3].clamp_min(0.0), v[0], out=ds[0])
+        torch.add(v0, v[0], out=ds[0])
         torch.add(v[:-1], v[1:], out=ds[1:])
         ds.mul_(0.5 * c.dt)
         tan_b = torch.tan(steer.mul_(c.delta_max), out=steer).mul_(0.5)
