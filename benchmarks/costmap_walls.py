@@ -18,15 +18,11 @@ import argparse
 import sys
 from pathlib import Path
 
-import gymnasium as gym
 import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import smppi_offroad  # noqa: E402
-
-import offroad_env  # noqa: E402,F401
-from offroad_env.costmaps import CostMapSpec  # noqa: E402
 
 
 def main() -> None:
@@ -37,10 +33,8 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=70)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    spec = CostMapSpec(size=128, resolution=0.5)
-    config = offroad_env.env_preset("default").with_overrides(cost_map=spec, max_episode_steps=1200,
-                                                             provider=args.provider)
-    env = gym.make("OffRoad-v0", config=config)
+    env = smppi_offroad.make_env(provider=args.provider)
+    spec = env.unwrapped.config.cost_map
     cs = args.seed if args.controller_seed is None else args.controller_seed
     ctl = smppi_offroad.build_controller(env, "ensemble", 5000, cs)
     obs, info = env.reset(seed=args.seed)

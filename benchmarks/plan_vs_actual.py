@@ -24,9 +24,6 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import smppi_offroad  # noqa: E402
 
-import offroad_env  # noqa: E402,F401
-from offroad_env.costmaps import CostMapSpec  # noqa: E402
-
 
 def true_pose(env: gym.Env) -> np.ndarray:
     vs = env.unwrapped.world.vehicle_state()
@@ -44,9 +41,7 @@ def main() -> None:
     ap.add_argument("--print-from", type=int, default=0, help="first step whose row is printed")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    config = offroad_env.env_preset("default").with_overrides(
-        cost_map=CostMapSpec(size=128, resolution=0.5), max_episode_steps=1200, provider=args.provider)
-    env = gym.make("OffRoad-v0", config=config)
+    env = smppi_offroad.make_env(provider=args.provider)
     cs = args.seed if args.controller_seed is None else args.controller_seed
     ctl = smppi_offroad.build_controller(env, args.dynamics, 5000, cs)
     obs, info = env.reset(seed=args.seed)

@@ -60,6 +60,19 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
     return SMPPIController(ControllerConfig(smppi=smppi, cost=cost), model, generator=gen)
 
 
+def make_env(env_id: str = "OffRoad-v0", provider: str | None = None, max_steps: int = 1200,
+             preset: str | None = None, video: bool = False) -> gym.Env:
+    """The env this example drives: the id's preset (or ``preset``) with the 64 m cost map
+    (128 x 128 at 0.5 m), ``max_steps`` and, if given, ``provider`` (default: the preset's)."""
+    # fields are overridden on the config itself: gym.make would take max_episode_steps for its
+    # own TimeLimit wrapper and never pass it to the env
+    overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": max_steps}
+    if provider:
+        overrides["provider"] = provider
+    config = offroad_env.env_preset(preset or offroad_env.ENV_IDS.get(env_id, "default")).with_overrides(**overrides)
+    return gym.make(env_id, config=config, render_mode="rgb_array" if video else None)
+
+
 def save_plot(env: gym.Env, trail: np.ndarray, accel: np.ndarray, path: Path) -> None:
     import matplotlib
 
@@ -103,14 +116,7 @@ def main(argv: list[str] | None = None) -> dict:
                         help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    # fields are overridden on the config itself: gym.make would take max_episode_steps for its
-    # own TimeLimit wrapper and never pass it to the env
-    preset = args.preset or offroad_env.ENV_IDS.get(args.env, "default")
-    overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": args.max_steps}
-    if args.provider:
-        overrides["provider"] = args.provider
-    config = offroad_env.env_preset(preset).with_overrides(**overrides)
-    env = gym.make(args.env, config=config, render_mode=None if args.no_video else "rgb_array")
+    env = make_env(args.env, args.provider, args.max_steps, args.preset, video=not args.no_video)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     controller_seed = args.seed if args.controller_seed is None else args.controller_seed
