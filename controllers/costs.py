@@ -172,7 +172,7 @@ class RunningCost:
         else:
             g = (xy * self._gscale).reshape(1, -1, 1, 2)
         m = F.grid_sample(self.maps, g, mode="bilinear", padding_mode=self._pad, align_corners=False)
-        m = m.view(2, -1) if m.is_contiguous() else m.reshape(2, -1)
+        m = m.reshape(2, -1)  # a view: grid_sample's output is contiguous
         if c.track_edge_ramp > 0:
             track = torch.sub(1.0, m[1], alpha=1.0 / c.track_edge_ramp, out=m[1]).clamp_(0.0, 1.0)
         else:

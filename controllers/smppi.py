@@ -128,14 +128,17 @@ class SMPPI:
         self.A = self.a_prev.expand(T, 2).clone()
 
     # ------------------------------------------------------------------ pieces of one call
+    def _action_step(self, a: list[float], v: list[float]) -> list[float]:
+        """One saturated-integration step on host floats: ``clip(a + dt v, a_min, a_max)``."""
+        c = self.config
+        return [min(max(a[i] + c.dt * v[i], c.action_min[i]), c.action_max[i]) for i in range(2)]
+
     def _integrate_nominal(self, a0: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
         """a_t = clip(a_{t-1} + dt v_t) for the nominal V (T, 2) -> A (T, 2) (host-side loop)."""
-        dt = self.config.dt
-        lo, hi = self.config.action_min, self.config.action_max
         a = a0.tolist()
         out = []
         for v in V.tolist():
-            a = [min(max(a[i] + dt * v[i], lo[i]), hi[i]) for i in range(2)]
+            a = self._action_step(a, v)
             out.append(a)
         return torch.tensor(out, device=self.device, dtype=self.dtype)
 
@@ -204,7 +207,7 @@ class SMPPI:
             vs = []
             for target in seq:
                 v = [min(max((target[i] - a[i]) / dt, c.derivative_min[i]), c.derivative_max[i]) for i in range(2)]
-                a = [min(max(a[i] + dt * v[i], c.action_min[i]), c.action_max[i]) for i in range(2)]
+                a = self._action_step(a, v)
                 vs.append(v)
             out.append(vs)
         return torch.tensor(out, device=self.device, dtype=self.dtype).transpose(0, 1)

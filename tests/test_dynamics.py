@@ -12,15 +12,6 @@ from controllers.dynamics.synthetic import synthetic_sequences
 from controllers.dynamics.train import TrainConfig, load_ensemble, save_ensemble, train_ensemble
 
 
-def _rollout_steps(model, s0, A):
-    x = s0.expand(A.shape[1], 4)
-    out = []
-    for t in range(A.shape[0]):
-        x, _ = model.step(x, A[t])
-        out.append(x)
-    return torch.stack(out)
-
-
 def test_bicycle_straight_turn_and_speed_lag():
     m = KinematicBicycle()
     assert isinstance(m, RolloutDynamics)
@@ -29,7 +20,7 @@ def test_bicycle_straight_turn_and_speed_lag():
     A[:, 1, 0] = 0.5  # left turn
     A[:, 2, 0] = -0.5  # right turn
     A[:, :, 1] = (2 * 6.0 / 15.0) - 1.0  # v* = 6 m/s
-    traj = _rollout_steps(m, torch.tensor([0.0, 0.0, 0.0, 2.0]), A)
+    traj = rollout_by_steps(m, torch.tensor([0.0, 0.0, 0.0, 2.0]), A)
     assert torch.allclose(traj[:, 0, 1], torch.zeros(T), atol=1e-5)
     assert traj[-1, 1, 2] > 0.5 and traj[-1, 2, 2] < -0.5
     assert abs(float(traj[-1, 0, 3]) - 6.0) < 0.05
@@ -42,7 +33,7 @@ def test_bicycle_vectorised_rollout_matches_steps():
     g = torch.Generator().manual_seed(0)
     A = torch.rand(40, 64, 2, generator=g) * 2 - 1
     s0 = torch.tensor([0.0, 0.0, 0.0, 7.0])
-    assert torch.allclose(m.rollout(s0, A), _rollout_steps(m, s0, A), atol=1e-4)
+    assert torch.allclose(m.rollout(s0, A), rollout_by_steps(m, s0, A), atol=1e-4)
 
 
 def test_bicycle_rollout_results_survive_the_next_rollout():
