@@ -36,6 +36,7 @@ import numpy as np
 from tqdm import tqdm
 
 from offroad_env.sim.config import TERRAIN_CLASSES, SimConfig, VehicleConfig, sim_preset, with_overrides
+from offroad_env.sim.terrain import feature_footprints
 from offroad_env.sim.world import World
 
 from .dataset import FORMAT_NAME, EpisodeMeta, EpisodeWriter
@@ -201,6 +202,7 @@ def run_episode(out_dir: str | os.PathLike, cfg: CollectConfig, index: int, work
             vehicle=dataclasses.asdict(vc), geometry=VehicleGeometry(wheelbase=vc.wheelbase, track=vc.track))
         driver = CollectionDriver(world, drv_rng, cfg.driver)
         writer = EpisodeWriter(episode_path(out_dir, index), meta, compression=cfg.compression)
+        writer.add_footprints(*feature_footprints(world.plan.features))  # ground truth, evaluation only
         reason, frames, sim_s = "full", 0, 0.0
         try:
             for k in range(n_total):

@@ -32,6 +32,7 @@ from .labels import (CostConfig, LabelConfig, LabelPoints, VehicleGeometry, cost
 FORMAT_NAME = "offroad-metaverse-episode"
 FORMAT_VERSION = 1
 EVAL_CATEGORIES = ("unpaved", "grassland", "profiled_road", "rough")
+FOOTPRINT_ROLES = ("bump", "vegetation", "obstacle", "puddle")  # ground-truth body roles (world/role)
 
 
 class DatasetFormatError(ValueError):
@@ -89,6 +90,8 @@ class EpisodeWriter:
         self._traj_pose: list[np.ndarray] = []
         self._ctrl_t: list[np.ndarray] = []
         self._ctrl: list[np.ndarray] = []
+        self._footprints: np.ndarray | None = None
+        self._footprint_roles: np.ndarray | None = None
 
     def add_frame(self, t: float, pose: np.ndarray, velocity: np.ndarray, points: np.ndarray,
                   terrain_class: int, speed: float | None = None) -> None:
@@ -135,6 +138,24 @@ class EpisodeWriter:
         self._ctrl_t.append(t)
         self._ctrl.append(a)
 
+    def add_footprints(self, footprints: np.ndarray, roles: Sequence[str]) -> None:
+        """Ground truth of the world's bodies, for evaluation only (never a network input):
+        ``(n, 7)`` world-frame footprints ``[x, y, yaw, a, b, height, ellipse]`` -- centre [m],
+        heading [rad], half-extents along the body's own x and y [m], height above ground [m],
+        1.0 for an ellipse footprint and 0.0 for a rectangle -- and each body's role, one of
+        :data:`FOOTPRINT_ROLES`. Stored under ``world/`` (optional; one call per episode)."""
+        fp = _finite("footprints", np.asarray(footprints, np.float64).reshape(-1, 7), (-1, 7))
+        roles = list(roles)
+        if len(roles) != len(fp):
+            raise ValueError(f"footprint roles: {len(roles)} roles for {len(fp)} footprints")
+        unknown = sorted(set(roles) - set(FOOTPRINT_ROLES))
+        if unknown:
+            raise ValueError(f"footprint roles {unknown} not in {FOOTPRINT_ROLES}")
+        if np.any(fp[:, 3:5] <= 0):
+            raise ValueError("footprint half-extents (columns 3, 4) must be > 0")
+        self._footprints = fp
+        self._footprint_roles = np.array([FOOTPRINT_ROLES.index(r) for r in roles], np.int8)
+
     @property
     def is_open(self) -> bool:
         return self._f.id.valid
@@ -180,6 +201,9 @@ class EpisodeWriter:
         if self._ctrl_t:
             f["control/t"], f["control/action"] = np.concatenate(self._ctrl_t), np.concatenate(self._ctrl).astype(np.float32)
         f["labels/xy"], f["labels/cost"], f["labels/t"], f["labels/speed"] = lab.xy, lab.cost, lab.t, lab.speed
+        if self._footprints is not None:
+            f["world/footprints"], f["world/role"] = self._footprints, self._footprint_roles
+            f["world"].attrs["roles"] = json.dumps(list(FOOTPRINT_ROLES))
         m = self.meta
         for k, v in (("format", FORMAT_NAME), ("version", FORMAT_VERSION), ("seed", int(m.seed)),
                      ("scene", m.scene), ("terrain_classes", json.dumps(list(m.terrain_classes))),
@@ -272,6 +296,13 @@ class Episode:
         if self.control.shape != (len(self.control_t), 2):
             raise DatasetFormatError(f"{self.path}: control/action shape {self.control.shape} does not match "
                                      f"control/t {self.control_t.shape}")
+        # optional ground-truth footprints of the world's bodies (evaluation only)
+        self.footprints = f["world/footprints"][:] if "world/footprints" in f else np.empty((0, 7))
+        self.footprint_role = f["world/role"][:].astype(np.int64) if "world/role" in f else np.empty(0, np.int64)
+        if "world/footprints" in f:
+            roles = json.loads(f["world"].attrs.get("roles", "[]"))
+            if tuple(roles) != FOOTPRINT_ROLES or self.footprints.shape != (len(self.footprint_role), 7):
+                raise DatasetFormatError(f"{self.path}: world/footprints or world/role malformed")
         n = len(self.t)
         ok = (self.pose.shape == (n, 6) and self.offsets.shape == (n + 1,) and self.offsets[0] == 0
               and np.all(np.diff(self.offsets) >= 0) and self.offsets[-1] == f["lidar/points"].shape[0]

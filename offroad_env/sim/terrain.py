@@ -386,3 +386,31 @@ def plan_terrain(config: TerrainConfig, course: Course, rng: np.random.Generator
 def class_id(name: str) -> int:
     """Index of a terrain class name in :data:`TERRAIN_CLASSES`."""
     return TERRAIN_CLASSES.index(name)
+
+
+def feature_footprints(features: list[FeatureSpec]) -> tuple[np.ndarray, list[str]]:
+    """Ground-truth footprints of the feature bodies, for evaluating learned maps.
+
+    Returns ``(n, 7)`` world-frame rows ``[x, y, yaw, a, b, height, ellipse]``: centre [m], heading
+    [rad], half-extents along the body's own x and y [m], height above its ground [m], and 1.0 for an
+    ellipse footprint (caps, cylinders) or 0.0 for a rectangle (boxes, prisms, humps); and each
+    body's role ("bump", "vegetation", "obstacle", "puddle").
+    """
+    rows, roles = [], []
+    for f in features:
+        d = f.dims
+        if f.kind == "cap":
+            a, b, h, ell = d[0], d[1], d[2], 1.0
+        elif f.kind == "cylinder":
+            a, b, h, ell = d[0], d[0], d[1], 1.0
+        elif f.kind == "box":
+            a, b, h, ell = d[0] / 2, d[1] / 2, d[2], 0.0
+        elif f.kind == "prism":
+            a, b, h, ell = d[0] / 2, d[2] / 2, d[3], 0.0
+        elif f.kind == "hump":
+            a, b, h, ell = d[0] / 2, d[1] / 2, d[2], 0.0
+        else:
+            raise ValueError(f"FeatureSpec.kind: unknown kind {f.kind!r}")
+        rows.append([f.x, f.y, f.yaw, a, b, h - f.sink, ell])
+        roles.append(f.role)
+    return np.asarray(rows, np.float64).reshape(-1, 7), roles

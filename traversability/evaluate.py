@@ -1,0 +1,289 @@
+"""Offline evaluation of the METAVerse network (metaverse.tex Sec. IV-A: Table II, Fig. 4).
+
+    python -m traversability.evaluate --data data/sim --baseline B.pt --meta M.pt --out outputs/metaverse/eval
+
+On the held-out (``test``) episodes of the checkpoints' split:
+
+* **Table II analogue** (``table2.md`` / ``table2.csv``): per category (the terrain class of each
+  meta-eval frame) the MSE of the predicted cost on the meta-eval window's labelled cells, for the
+  baseline, METAVerse without adaptation and METAVerse after ``N_A`` inner steps on the meta-train
+  window (the trained alpha). MSE in squared label units (eq. 1 with the dataset's rectification),
+  beside the labels' own variance (the MSE of predicting each category's mean).
+* **Fig. 4a analogue** (``fig4a.png``): MSE over all categories against adaptation steps 0..S for
+  METAVerse and for the baseline adapted the same way.
+* **Non-traversability** (``nontrav.md`` / ``.csv``): on observed cells of test frames, the share of
+  cells of each ground-truth role (obstacle, vegetation, bump, puddle, bare ground) marked
+  non-traversable at probability >= ``threshold``.
+* ``frame.png``: one frame's ground truth, predicted mean, sigma and non-traversability.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import os
+import sys
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .adapt import adapt, parameters_of
+from .dataset import EVAL_CATEGORIES, FOOTPRINT_ROLES, Episode, WindowConfig, WindowDataset, open_dataset
+from .ground_truth import GROUND, role_grid
+from .model.batch import FrameBatch, make_batch
+from .model.checkpoint import load_checkpoint
+from .model.network import MetaVerseNet
+
+ROLES = ("obstacle", "vegetation", "bump", "puddle", "ground")
+
+
+@dataclass(frozen=True)
+class EvalConfig:
+    max_steps: int = 10  # adaptation steps of the Fig. 4a curve
+    stride_s: float = 8.0  # s between reference times of the evaluated windows
+    max_windows: int = 60  # windows evaluated (evenly spread over the test split)
+    nontrav_frames: int = 80  # frames scored for non-traversability
+    threshold: float = 0.5  # non-traversability probability at or above which a cell is marked
+
+
+def _batch(fs, model: MetaVerseNet, scale: float) -> FrameBatch:
+    return make_batch(fs.points, fs.speed, fs.cost, fs.mask, model.cfg, scale)
+
+
+def _sq_err(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:
+    from torch.func import functional_call
+
+    with torch.no_grad():
+        mu, _, _ = functional_call(model, {**params, **dict(model.named_buffers())}, (batch.pillars, batch.speed))
+    return (mu - batch.cost) ** 2
+
+
+def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Sequence[Episode], n_frames: int,
+                      cfg: EvalConfig, progress: bool = True) -> dict:
+    """Per model, step and category: summed squared error [label units^2] and labelled-cell count."""
+    wc = WindowConfig(n_train=n_frames, n_eval=n_frames, stride_s=cfg.stride_s)
+    any_model = next(iter(models.values()))[0]
+    ds = WindowDataset(episodes, wc, any_model.cfg.grid, augment=None)
+    idx = np.unique(np.linspace(0, len(ds) - 1, min(cfg.max_windows, len(ds))).astype(int)) if len(ds) else []
+    cats = list(EVAL_CATEGORIES)
+    acc = {name: np.zeros((cfg.max_steps + 1, len(cats), 2)) for name in models}
+    label_sum = np.zeros((len(cats), 3))  # count, sum, sum of squares of labels (label units)
+    for w in tqdm(idx, desc="adaptation", disable=not progress):
+        sup_fs, qry_fs = ds.load(int(w), np.random.default_rng(0))
+        ep = ds.episodes[qry_fs.episode]
+        frame_cat = [ep.class_names[c] for c in ep.terrain_class[qry_fs.frames]]
+        for name, (model, payload) in models.items():
+            scale, lr = float(payload["label_scale"]), float(payload["train_config"]["config"]["inner_lr"])
+            sup, qry = _batch(sup_fs, model, scale), _batch(qry_fs, model, scale)
+            params = {n: p.detach() for n, p in parameters_of(model).items()}
+            for step in range(cfg.max_steps + 1):
+                if step:
+                    params = adapt(model, params, sup, 1, lr, "all")
+                se = _sq_err(model, params, qry) * scale ** 2
+                for f, cat in enumerate(frame_cat):
+                    if cat in cats:
+                        m = qry.mask[f]
+                        acc[name][step, cats.index(cat)] += (float(se[f][m].sum()), int(m.sum()))
+        for f, cat in enumerate(frame_cat):
+            if cat in cats:
+                c = qry_fs.cost[f][qry_fs.mask[f]].astype(np.float64)
+                label_sum[cats.index(cat)] += (c.size, c.sum(), (c ** 2).sum())
+    return {"acc": acc, "labels": label_sum, "categories": cats, "windows": len(idx)}
+
+
+def nontrav_rates(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig) -> dict[str, dict[str, float]]:
+    """Share of observed cells of each role marked non-traversable (threshold ``cfg.threshold``)."""
+    frames = [(e, k) for e, ep in enumerate(episodes) if len(ep.footprints) for k in range(ep.n_frames)]
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(cfg.nontrav_frames, len(frames))).astype(int)) if frames else []
+    marked, total = {r: 0 for r in ROLES}, {r: 0 for r in ROLES}
+    for i in pick:
+        e, k = frames[int(i)]
+        ep = episodes[e]
+        pred = model.predict([ep.points(k)], [float(ep.speed[k])])
+        flag = (pred.nontrav_prob[0] >= cfg.threshold).numpy()
+        obs = pred.occupied[0].numpy()
+        roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], model.cfg.grid)
+        for r in ROLES:
+            sel = obs & (roles == (GROUND if r == "ground" else FOOTPRINT_ROLES.index(r)))
+            total[r] += int(sel.sum())
+            marked[r] += int((flag & sel).sum())
+    return {r: {"cells": total[r], "marked": marked[r], "rate": marked[r] / total[r] if total[r] else float("nan")}
+            for r in ROLES} | {"_frames": {"cells": len(pick), "marked": 0, "rate": float("nan")}}
+
+
+def _mse(acc_row: np.ndarray) -> float:
+    return float(acc_row[0] / acc_row[1]) if acc_row[1] else float("nan")
+
+
+def write_table2(res: dict, n_steps: int, out: Path) -> list[list[str]]:
+    cats, acc, lab = res["categories"], res["acc"], res["labels"]
+    rows = [["Method", "Adaptation"] + cats + ["all"]]
+
+    def row(name: str, label: str, adapt_flag: str, step: int) -> None:
+        per = [_mse(acc[name][step, c]) for c in range(len(cats))]
+        tot = acc[name][step].sum(axis=0)
+        rows.append([label, adapt_flag] + [f"{v:.3f}" for v in per] + [f"{_mse(tot):.3f}"])
+
+    row("baseline", "Baseline", "no", 0)
+    row("metaverse", "METAVerse", "no", 0)
+    row("metaverse", "METAVerse", f"yes ({n_steps} steps)", n_steps)
+    var = [(s2 / n - (s / n) ** 2) if n else float("nan") for n, s, s2 in lab]
+    n_all, s_all, s2_all = lab.sum(axis=0)
+    rows.append(["(label variance)", "-"] + [f"{v:.3f}" for v in var]
+                + [f"{(s2_all / n_all - (s_all / n_all) ** 2) if n_all else float('nan'):.3f}"])
+    rows.append(["(labelled cells)", "-"] + [str(int(n)) for n, _, _ in lab] + [str(int(n_all))])
+    _write_rows(rows, out / "table2")
+    return rows
+
+
+def _write_rows(rows: list[list[str]], stem: Path) -> None:
+    md = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
+    md += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    _atomic_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
+    tmp = stem.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as fh:
+        csv.writer(fh).writerows(rows)
+    os.replace(tmp, stem.with_suffix(".csv"))
+
+
+def _atomic_text(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def plot_fig4a(res: dict, out: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.4))
+    for name, label in (("metaverse", "METAVerse"), ("baseline", "Baseline")):
+        a = res["acc"][name].sum(axis=1)
+        ax.plot(np.arange(len(a)), [_mse(r) for r in a], marker="o", label=label)
+    ax.set_xlabel("adaptation steps on tau(t-M, t)")
+    ax.set_ylabel("MSE on tau(t, t+K) [label units$^2$]")
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(out / "fig4a.png", dpi=120)
+    plt.close(fig)
+
+
+def plot_frame(model: MetaVerseNet, ep: Episode, k: int, label_scale: float, path: Path) -> None:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import ListedColormap
+
+    g = model.cfg.grid
+    pred = model.predict([ep.points(k)], [float(ep.speed[k])])
+    roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], g)
+    pts = ep.points(k)
+    hmax = np.full(g.H * g.W, np.nan)
+    i, j, v = g.cell_index(pts)
+    np.fmax.at(hmax, (i * g.W + j)[v], pts[v, 2])
+    ext = (g.y_max, g.y_min, g.x_min, g.x_max)  # y to the left, x up
+    fig, axes = plt.subplots(1, 4, figsize=(15, 4))
+    panels = [
+        (np.where(roles == GROUND, np.nan, roles), "ground truth: " + ", ".join(f"{n}={c}" for n, c in
+         zip(FOOTPRINT_ROLES, "brgy")), ListedColormap(["tab:blue", "tab:red", "tab:green", "gold"]), (0, 3)),
+        (np.where(pred.occupied[0].numpy(), pred.mu[0].numpy() * label_scale, np.nan), "mean cost [label units]",
+         "viridis", None),
+        (np.where(pred.occupied[0].numpy(), pred.std[0].numpy() * label_scale, np.nan), "sqrt(sigma) [label units]",
+         "magma", None),
+        (np.where(pred.occupied[0].numpy(), pred.nontrav_prob[0].numpy(), np.nan), "non-traversability", "inferno",
+         (0, 1)),
+    ]
+    for ax, (img, title, cmap, lim) in zip(axes, panels):
+        kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
+        h = ax.imshow(img, origin="lower", extent=ext, cmap=cmap, interpolation="nearest", **kw)
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("y [m] (left)")
+        fig.colorbar(h, ax=ax, fraction=0.046)
+    axes[0].imshow(hmax.reshape(g.shape), origin="lower", extent=ext, cmap="Greys", alpha=0.35)
+    axes[0].set_ylabel("x [m] (forward)")
+    fig.suptitle(f"{ep.path.name} frame {k}, {ep.class_names[ep.terrain_class[k]]}, speed {ep.speed[k]:.1f} m/s")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | os.PathLike, out: str | os.PathLike,
+             cfg: EvalConfig = EvalConfig(), threads: int = 0, progress: bool = True, split: str = "test") -> dict:
+    """Write every output above to ``out``; returns the summary (also ``out/eval.json``).
+    ``split``: which part of the checkpoints' split to score ("test"; "val" for tiny collections)."""
+    t0 = time.perf_counter()
+    if threads:
+        torch.set_num_threads(threads)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    b_model, b_pay = load_checkpoint(baseline, kind="baseline")
+    m_model, m_pay = load_checkpoint(meta, kind="metaverse")
+    parts = m_pay["train_config"].get("split", {})
+    if parts.get(split) != b_pay["train_config"].get("split", {}).get(split):
+        warnings.warn("baseline and METAVerse checkpoints were trained on different splits", stacklevel=2)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        opened = open_dataset(data)
+    test = [ep for ep in opened.episodes if ep.path.name in set(parts.get(split, []))]
+    if not test:
+        raise ValueError(f"{data}: none of the checkpoint's {split} episodes {parts.get(split)} are there")
+    mcfg = m_pay["train_config"]["config"]
+    n_steps = int(mcfg["inner_steps"])
+    res = adaptation_curves({"baseline": (b_model, b_pay), "metaverse": (m_model, m_pay)}, test,
+                            int(mcfg["n_frames"]), cfg, progress)
+    rows = write_table2(res, n_steps, out)
+    plot_fig4a(res, out)
+    nt = {name: nontrav_rates(mdl, test, cfg) for name, mdl in (("metaverse", m_model), ("baseline", b_model))}
+    nt_rows = [["Model", "threshold"] + [f"{r} marked" for r in ROLES] + ["frames"]]
+    for name, rates in nt.items():
+        nt_rows.append([name, f"{cfg.threshold:.2f}"] + [f"{rates[r]['rate']:.3f} ({rates[r]['cells']})" for r in ROLES]
+                       + [str(rates["_frames"]["cells"])])
+    _write_rows(nt_rows, out / "nontrav")
+    # a frame with obstacles and vegetation in view for the picture
+    best, best_n = (test[0], 0), -1
+    for ep in test:
+        if not len(ep.footprints):
+            continue
+        for k in range(0, ep.n_frames, max(1, ep.n_frames // 10)):
+            r = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], m_model.cfg.grid)
+            n = min(int((r == FOOTPRINT_ROLES.index("obstacle")).sum()), int((r == FOOTPRINT_ROLES.index("vegetation")).sum()))
+            if n > best_n:
+                best, best_n = (ep, k), n
+    plot_frame(m_model, best[0], best[1], float(m_pay["label_scale"]), out / "frame.png")
+    summary = {"table2": rows, "nontrav": nt, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
+               "curves": {n: [_mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
+               "wall_s": time.perf_counter() - t0, "config": cfg.__dict__}
+    _atomic_text(out / "eval.json", json.dumps(summary, indent=1))
+    return summary
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m traversability.evaluate", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--baseline", required=True, help="baseline checkpoint (final.pt)")
+    ap.add_argument("--meta", required=True, help="METAVerse checkpoint (final.pt)")
+    ap.add_argument("--out", required=True)
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--split", default="test", choices=["test", "val", "train"])
+    ap.add_argument("--no-progress", action="store_true")
+    for name, default in EvalConfig().__dict__.items():
+        ap.add_argument("--" + name.replace("_", "-"), type=type(default), default=default)
+    a = ap.parse_args(argv)
+    cfg = EvalConfig(**{k: getattr(a, k) for k in EvalConfig().__dict__})
+    s = evaluate(a.data, a.baseline, a.meta, a.out, cfg, a.threads, not a.no_progress, a.split)
+    print((Path(a.out) / "table2.md").read_text())
+    print((Path(a.out) / "nontrav.md").read_text())
+    print(f"wall {s['wall_s']:.0f} s")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

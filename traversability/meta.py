@@ -1,0 +1,109 @@
+"""MAML for METAVerse (metaverse.tex eq. 4, Algorithm 1).
+
+A task is one local trajectory segment: its meta-train window tau(t-M, t) and meta-eval window
+tau(t, t+K). Per task the parameters are adapted by :func:`traversability.adapt.adapt` (``N_A``
+steps at ``alpha``) on the meta-train window, and the adapted parameters' loss on the meta-eval
+window is the task loss; the meta-gradient is the mean of the task losses' gradients with respect
+to the initial parameters, applied by Adam at ``beta`` (:class:`torch.optim.Adam` in the caller).
+
+* **Second order** (default): the task loss is differentiated through the inner steps with
+  ``torch.func.grad`` nested in ``torch.func.grad``.
+* **First order** (``first_order=True``): the gradient of the meta-eval loss at the adapted
+  parameters stands in for the meta-gradient (Finn et al. 2017, Sec. 5.2).
+
+Tasks are processed one after another (``vmap`` over tasks is ruled out: the pillar scatter-max has
+no batching rule), so memory grows with one task, not N. Under ``torch.distributed`` every rank
+runs its own share of the tasks and the meta-gradients are all-reduced here (DDP's hooks never
+see a functional inner loop).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+import torch.distributed as dist
+from torch.func import grad
+
+from .adapt import Params, adapt, frame_loss, parameters_of
+from .model.batch import FrameBatch
+from .model.loss import LossConfig
+from .model.network import MetaVerseNet
+
+
+@dataclass(frozen=True)
+class MetaConfig:
+    inner_steps: int = 3  # N_A
+    inner_lr: float = 1e-4  # alpha
+    first_order: bool = False  # first-order MAML instead of second order
+    scope: str = "all"  # adapted parameters in the inner loop: "all" (paper) or "head"
+
+    def __post_init__(self) -> None:
+        if self.inner_steps < 0:
+            raise ValueError(f"MetaConfig.inner_steps must be >= 0, got {self.inner_steps}")
+        if not self.inner_lr >= 0:
+            raise ValueError(f"MetaConfig.inner_lr must be >= 0, got {self.inner_lr}")
+
+
+@dataclass
+class MetaStepStats:
+    query_loss: float  # mean meta-eval loss after adaptation over this rank's tasks
+    support_loss: float  # mean meta-train loss before adaptation
+    tasks: int
+
+
+def task_loss(model: MetaVerseNet, params: Params, support: FrameBatch, query: FrameBatch, cfg: MetaConfig,
+              loss_cfg: LossConfig, create_graph: bool) -> torch.Tensor:
+    """Eq. 4's inner objective for one task: loss on ``query`` after adapting on ``support``."""
+    fast = adapt(model, params, support, cfg.inner_steps, cfg.inner_lr, cfg.scope, loss_cfg, create_graph)
+    return frame_loss(model, fast, query, loss_cfg, nontrav=True)
+
+
+def meta_gradient(model: MetaVerseNet, tasks: Sequence[tuple[FrameBatch, FrameBatch]], cfg: MetaConfig,
+                  loss_cfg: LossConfig = LossConfig()) -> tuple[Params, MetaStepStats]:
+    """Mean meta-gradient over ``tasks`` (this rank's), all-reduced over ranks when distributed."""
+    params = {n: p.detach() for n, p in parameters_of(model).items()}
+    total = {n: torch.zeros_like(p) for n, p in params.items()}
+    q_sum, s_sum = 0.0, 0.0
+    for support, query in tasks:
+        with torch.no_grad():
+            s_sum += float(frame_loss(model, params, support, loss_cfg, loss_cfg.inner_nontrav))
+        if cfg.first_order:
+            fast = adapt(model, params, support, cfg.inner_steps, cfg.inner_lr, cfg.scope, loss_cfg, False)
+            g, q = grad(lambda p: frame_loss(model, p, query, loss_cfg, nontrav=True), has_aux=False)(fast), None
+            with torch.no_grad():
+                q = frame_loss(model, fast, query, loss_cfg, nontrav=True)
+        else:
+            def f(p: Params) -> tuple[torch.Tensor, torch.Tensor]:
+                loss = task_loss(model, p, support, query, cfg, loss_cfg, create_graph=True)
+                return loss, loss.detach()
+            g, q = grad(f, has_aux=True)(params)
+        if not torch.isfinite(q):
+            raise FloatingPointError("meta_gradient: non-finite meta-eval loss")
+        q_sum += float(q)
+        for n in total:
+            total[n] += g[n]
+    n_tasks = len(tasks)
+    stats = torch.tensor([q_sum, s_sum, float(n_tasks)])
+    if dist.is_available() and dist.is_initialized():
+        flat = torch.cat([t.reshape(-1) for t in total.values()])
+        dist.all_reduce(flat)
+        dist.all_reduce(stats)
+        off = 0
+        for n, t in total.items():
+            total[n] = flat[off:off + t.numel()].view_as(t)
+            off += t.numel()
+    count = max(float(stats[2]), 1.0)
+    mean = {n: t / count for n, t in total.items()}
+    return mean, MetaStepStats(float(stats[0]) / count, float(stats[1]) / count, int(stats[2]))
+
+
+def meta_step(model: MetaVerseNet, optimizer: torch.optim.Optimizer, tasks: Sequence[tuple[FrameBatch, FrameBatch]],
+              cfg: MetaConfig, loss_cfg: LossConfig = LossConfig()) -> MetaStepStats:
+    """One outer update (Algorithm 1's last line) with ``optimizer`` (Adam at beta in the paper)."""
+    g, stats = meta_gradient(model, tasks, cfg, loss_cfg)
+    optimizer.zero_grad(set_to_none=True)
+    for n, p in model.named_parameters():
+        p.grad = g[n].clone()
+    optimizer.step()
+    return stats

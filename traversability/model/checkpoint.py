@@ -1,0 +1,92 @@
+"""Checkpoints of the METAVerse network: one file carries weights, the model config, its preset
+name, the label scale (normalised cost unit), the training config and, while training, the
+optimiser and progress to resume from.
+
+Writes are atomic (temporary file, fsync, ``os.replace``). Loading uses
+``torch.load(weights_only=True)``; a truncated, foreign or mismatched file raises
+:class:`CheckpointError` (a ``ValueError``) whose message starts with the path and says what is wrong.
+"""
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from .config import ModelConfig, model_preset
+from .network import MetaVerseNet
+
+FORMAT = "offroad-metaverse-model"
+VERSION = 1
+KINDS = ("baseline", "metaverse")
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the message starts with the file's path."""
+
+
+def save_checkpoint(path: str | os.PathLike, model: MetaVerseNet, *, kind: str, preset: str, label_scale: float,
+                    train_config: dict | None = None, extra: dict[str, Any] | None = None) -> Path:
+    """Atomically write ``model`` and its metadata to ``path``. ``extra`` (e.g. optimiser state,
+    step, epoch) must be loadable with ``weights_only=True`` (tensors, numbers, str, lists, dicts)."""
+    if kind not in KINDS:
+        raise ValueError(f"checkpoint kind must be one of {KINDS}, got {kind!r}")
+    if not label_scale > 0:
+        raise ValueError(f"label_scale must be > 0, got {label_scale}")
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    payload = {"format": FORMAT, "version": VERSION, "kind": kind, "preset": preset,
+               "model_config": model.cfg.to_dict(), "label_scale": float(label_scale),
+               "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
+               "train_config": train_config or {}, "extra": extra or {}}
+    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            torch.save(payload, fh)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_checkpoint(path: str | os.PathLike, *, preset: str | None = None, kind: str | None = None,
+                    map_location: str | torch.device = "cpu") -> tuple[MetaVerseNet, dict]:
+    """Load ``(model, payload)``. ``preset`` / ``kind``, if given, must match the file's."""
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        payload = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as e:  # truncated zip, pickle of a foreign class, not a torch file at all
+        raise CheckpointError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") from e
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError(f"{path}: not an {FORMAT} checkpoint (foreign file)")
+    if payload.get("version") != VERSION:
+        raise CheckpointError(f"{path}: unsupported checkpoint version {payload.get('version')!r}")
+    for key in ("kind", "preset", "model_config", "label_scale", "state_dict"):
+        if key not in payload:
+            raise CheckpointError(f"{path}: checkpoint lacks {key!r}")
+    if preset is not None and payload["preset"] != preset:
+        raise CheckpointError(f"{path}: checkpoint of preset {payload['preset']!r}, expected {preset!r}")
+    if kind is not None and payload["kind"] != kind:
+        raise CheckpointError(f"{path}: checkpoint of kind {payload['kind']!r}, expected {kind!r}")
+    try:
+        cfg = ModelConfig.from_dict(payload["model_config"])
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: bad model config ({e})") from e
+    if payload["preset"] in ("paper", "cpu", "tiny") and cfg != model_preset(payload["preset"]):
+        raise CheckpointError(f"{path}: model config differs from preset {payload['preset']!r}")
+    model = MetaVerseNet(cfg)
+    try:
+        model.load_state_dict(payload["state_dict"], strict=True)
+    except RuntimeError as e:
+        raise CheckpointError(f"{path}: weights do not fit the model config ({e})") from e
+    bad = [k for k, v in payload["state_dict"].items() if v.is_floating_point() and not torch.isfinite(v).all()]
+    if bad:
+        raise CheckpointError(f"{path}: non-finite weights in {bad[:3]}")
+    return model.to(map_location), payload

@@ -1,0 +1,60 @@
+"""Training losses: eq. 3 on labelled cells, and positive-unlabelled learning of non-traversability.
+
+``gaussian_nll`` is eq. 3, ``1/2 (log sigma_i + (mu_i - c_i)^2 / sigma_i)``, restricted to labelled
+cells (the vehicle drove there) and averaged over them (the paper sums; a mean keeps one learning
+rate right for windows with few or many driven cells).
+
+``nnpu_loss`` is the non-negative PU risk of Kiryo et al. (2017) with the sigmoid loss, the recipe
+behind ScaTE (Seo et al., 2023): cells the vehicle drove are *positive* (traversable), cells the
+LiDAR observed but the vehicle never drove are *unlabelled*, a mix of traversable ground (prior
+``prior``) and non-traversable bodies. The network's ``nontrav`` output is the logit of the
+negative class.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+@dataclass(frozen=True)
+class LossConfig:
+    nontrav_weight: float = 1.0  # weight of the PU term beside eq. 3 (outer loss / baseline loss)
+    prior: float = 0.95  # share of traversable cells among observed, never-driven cells
+    inner_nontrav: bool = False  # include the PU term in MAML's inner loop / online adaptation
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.prior < 1.0:
+            raise ValueError(f"LossConfig.prior must be in (0, 1), got {self.prior}")
+        if not self.nontrav_weight >= 0:
+            raise ValueError(f"LossConfig.nontrav_weight must be >= 0, got {self.nontrav_weight}")
+
+
+def gaussian_nll(mu: torch.Tensor, sigma: torch.Tensor, cost: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+    """Eq. 3 averaged over labelled cells ``mask``; unlabelled cells contribute nothing (not even
+    their gradient). An all-unlabelled batch gives 0 (connected to the graph)."""
+    m = mask.to(torch.bool)
+    n = m.sum()
+    if int(n) == 0:
+        return (mu * 0.0).sum() + (sigma * 0.0).sum()
+    mu_m, s_m, c_m = mu[m], sigma[m], cost[m]
+    return 0.5 * (torch.log(s_m) + (mu_m - c_m) ** 2 / s_m).sum() / n
+
+
+def nnpu_loss(nontrav_logit: torch.Tensor, positive: torch.Tensor, observed: torch.Tensor,
+              prior: float) -> torch.Tensor:
+    """Non-negative PU risk: ``prior R_p^+ + max(0, R_u^- - prior R_p^-)`` with the sigmoid loss.
+
+    ``positive``: driven cells; unlabelled cells are ``observed & ~positive``. The traversability
+    score is ``g = -nontrav_logit``; loss of predicting class y for score g is ``sigmoid(-y g)``.
+    """
+    g = -nontrav_logit
+    p = positive.to(torch.bool)
+    u = observed.to(torch.bool) & ~p
+    zero = (g * 0.0).sum()
+    if int(p.sum()) == 0 or int(u.sum()) == 0:
+        return zero
+    r_p_pos = torch.sigmoid(-g[p]).mean()  # positives called negative
+    r_p_neg = torch.sigmoid(g[p]).mean()  # positives taken as negatives
+    r_u_neg = torch.sigmoid(g[u]).mean()  # unlabelled taken as negatives
+    return prior * r_p_pos + torch.clamp(r_u_neg - prior * r_p_neg, min=0.0)

@@ -1,0 +1,96 @@
+"""The METAVerse traversability network (metaverse.tex Sec. III-A, Fig. 2).
+
+cloud -> pillars (:mod:`.pillars`) -> U-Net (:mod:`.unet`) -> concat Fourier features of the speed
+(eq. 2) on every cell -> per-cell MLP head (1x1 convolutions) -> three maps:
+
+* ``mu`` -- predicted traversability cost in **normalised cost units**: the eq. 1 label divided by
+  the checkpoint's ``label_scale`` (see :mod:`traversability.train`), so that 1.0 is a
+  high-but-common cost and the map feeds the controller's Stable term (which reads costs in
+  [0, 1]) unchanged;
+* ``sigma`` -- eq. 3's positive sigma (``softplus + ModelConfig.sigma_floor``). Eq. 3 divides the
+  squared error by sigma, not sigma^2, so sigma is a *variance* (its optimum is (mu - c)^2); the
+  standard deviation of the cost is ``sqrt(sigma)``, in normalised cost units;
+* ``nontrav`` -- the logit of non-traversability (obstacles the vehicle cannot drive through),
+  learned from driven (positive) and observed-but-never-driven (unlabelled) cells by
+  positive-unlabelled learning (:func:`traversability.model.loss.nnpu_loss`, after ScaTE).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .config import ModelConfig
+from .pillars import PillarFeatureNet, PillarInput, pillarize
+from .unet import UNet
+
+
+def fourier_frequencies(cfg: ModelConfig) -> torch.Tensor:
+    """The b_i of eq. 2: ``(P,)`` float32 drawn from N(0, fourier_std^2) with ``fourier_seed``."""
+    gen = torch.Generator().manual_seed(int(cfg.fourier_seed))
+    return torch.randn(cfg.fourier_features, generator=gen, dtype=torch.float64).float() * cfg.fourier_std
+
+
+def fourier_features(speed: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """Eq. 2: ``(B,)`` speeds [m/s] -> ``(B, 2P)`` [cos(2 pi b_1 v), sin(2 pi b_1 v), ...]."""
+    arg = 2.0 * math.pi * speed.reshape(-1, 1) * b.reshape(1, -1)
+    return torch.stack([torch.cos(arg), torch.sin(arg)], dim=2).reshape(speed.numel(), -1)
+
+
+@dataclass
+class Prediction:
+    mu: torch.Tensor  # (B, H, W) normalised cost
+    sigma: torch.Tensor  # (B, H, W) eq. 3 sigma (variance, normalised cost^2)
+    nontrav: torch.Tensor  # (B, H, W) logit of non-traversability
+    occupied: torch.Tensor  # (B, H, W) bool, cells observed by the LiDAR this frame
+
+    @property
+    def std(self) -> torch.Tensor:
+        return self.sigma.sqrt()
+
+    @property
+    def nontrav_prob(self) -> torch.Tensor:
+        return torch.sigmoid(self.nontrav)
+
+
+class MetaVerseNet(nn.Module):
+    """``forward(pillars, speed) -> (mu, sigma, nontrav_logit)``, each ``(B, H, W)``."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.pillar_net = PillarFeatureNet(cfg)
+        self.unet = UNet(cfg)
+        self.register_buffer("fourier_b", fourier_frequencies(cfg))
+        f = 2 * cfg.fourier_features
+        self.head = nn.Sequential(nn.Conv2d(cfg.dense_channels + f, cfg.head_hidden, 1), nn.ReLU(),
+                                  nn.Conv2d(cfg.head_hidden, cfg.head_hidden, 1), nn.ReLU(),
+                                  nn.Conv2d(cfg.head_hidden, 3, 1))
+
+    def forward(self, pillars: PillarInput, speed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        dense = self.unet(self.pillar_net(pillars))
+        B, _, H, W = dense.shape
+        ff = fourier_features(speed.to(dense.dtype), self.fourier_b)
+        h = torch.cat([dense, ff[:, :, None, None].expand(B, ff.shape[1], H, W)], dim=1)
+        out = self.head(h)
+        sigma = nn.functional.softplus(out[:, 1]) + self.cfg.sigma_floor
+        return out[:, 0], sigma, out[:, 2]
+
+    @torch.no_grad()
+    def predict(self, clouds, speed) -> Prediction:
+        """Clouds ``B x (N, 3)`` [m, vehicle frame] and speeds ``(B,)`` [m/s] -> :class:`Prediction`."""
+        was = self.training
+        self.eval()
+        try:
+            p = pillarize(clouds, self.cfg)
+            sp = torch.as_tensor(speed, dtype=torch.float32).reshape(-1)
+            if sp.numel() != p.batch_size:
+                raise ValueError(f"speed: {sp.numel()} speeds for {p.batch_size} clouds")
+            if not torch.all(torch.isfinite(sp)):
+                raise ValueError("speed must be finite")
+            mu, sigma, nt = self(p, sp)
+        finally:
+            self.train(was)
+        return Prediction(mu, sigma, nt, p.occupied)

@@ -1,0 +1,120 @@
+"""Pillarisation and the pillar feature net (metaverse.tex Sec. III-A, after PointPillars).
+
+:func:`pillarize` (data side, no gradients) crops the clouds, assigns every point to its 0.2 m
+pillar (``ModelConfig.resolution``), keeps at most N points a pillar and computes the per-point
+feature ``(dx, dy, dz, d)``:
+
+* ``dx, dy`` -- offset from the pillar's centre in x and y, divided by the pillar side (in [-0.5, 0.5));
+* ``dz`` -- offset from the pillar's vertical centre ``(z_min + z_max) / 2`` (2.5 m), in metres;
+* ``d`` -- distance of the point from the sensor origin, in units of 10 m.
+
+(The scaling by constants is ours; the paper names the four quantities only.) Which points of an
+over-full pillar are kept: the first N in cloud order. :class:`PillarFeatureNet` is the simplified
+PointNet: a point-wise Linear, BatchNorm over the batch's points (batch statistics always, so no
+running buffers: safe under ``torch.func`` in MAML's inner loop, and identical in training and
+inference), ReLU, then a scatter-max per pillar onto a zero (C, H, W) canvas. No Python loop runs
+over pillars or points.
+
+Cell convention as :mod:`traversability.grid`: row ``i`` along x (row 0 nearest), column ``j``
+along y (column 0 rightmost).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import nn
+
+from .config import ModelConfig
+
+D_SCALE = 10.0  # m, unit of the distance feature d
+
+
+@dataclass
+class PillarInput:
+    """A batch of pillarised clouds, ready for :class:`PillarFeatureNet`."""
+
+    features: torch.Tensor  # (P, 4) float32 per kept point: dx, dy, dz, d (see module doc)
+    index: torch.Tensor  # (P,) int64 flat cell index b * H * W + i * W + j
+    occupied: torch.Tensor  # (B, H, W) bool, cells with at least one kept point (observed)
+    batch_size: int
+    nonfinite_dropped: int  # points dropped for NaN / inf coordinates (all frames)
+
+    def to(self, device: torch.device | str) -> "PillarInput":
+        return PillarInput(self.features.to(device), self.index.to(device), self.occupied.to(device),
+                           self.batch_size, self.nonfinite_dropped)
+
+
+def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> PillarInput:
+    """Pillarise ``B`` vehicle-frame clouds ``(N_k, >=3)`` [m] (x forward, y left, z up).
+
+    Non-finite points are dropped and counted; points outside the crop are dropped. An empty or
+    all-cropped cloud gives an all-empty canvas (every cell unobserved), not an error.
+    """
+    g = cfg.grid
+    H, W = g.H, g.W
+    parts, bidx = [], []
+    for b, c in enumerate(clouds):
+        t = torch.as_tensor(np.asarray(c) if not isinstance(c, torch.Tensor) else c)
+        if t.ndim != 2 or t.shape[1] < 3:
+            raise ValueError(f"cloud {b} must have shape (N, >=3), got {tuple(t.shape)}")
+        t = t[:, :3].to(torch.float32)
+        parts.append(t)
+        bidx.append(torch.full((t.shape[0],), b, dtype=torch.int64))
+    B = len(parts)
+    if B == 0:
+        raise ValueError("pillarize needs at least one cloud")
+    pts, bi = torch.cat(parts), torch.cat(bidx)
+    finite = torch.isfinite(pts).all(dim=1)
+    n_bad = int((~finite).sum())
+    x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
+    fi = torch.floor((x - g.x_min) / g.resolution)
+    fj = torch.floor((y - g.y_min) / g.resolution)
+    inside = (finite & (fi >= 0) & (fi < H) & (fj >= 0) & (fj < W) & (z >= cfg.z_min) & (z <= cfg.z_max))
+    pts, bi, fi, fj = pts[inside], bi[inside], fi[inside].long(), fj[inside].long()
+    flat = bi * (H * W) + fi * W + fj
+    # keep the first N points of each pillar in cloud order: rank within the pillar after a stable sort
+    order = torch.argsort(flat, stable=True)
+    sf = flat[order]
+    n = sf.numel()
+    new = torch.ones(n, dtype=torch.bool)
+    if n > 1:
+        new[1:] = sf[1:] != sf[:-1]
+    pos = torch.arange(n)
+    start = torch.cummax(torch.where(new, pos, torch.zeros_like(pos)), dim=0).values if n else pos
+    keep = order[(pos - start) < cfg.max_points_per_pillar]
+    keep, _ = torch.sort(keep)
+    pts, fi, fj, flat = pts[keep], fi[keep], fj[keep], flat[keep]
+    cx = g.x_min + (fi.to(torch.float32) + 0.5) * g.resolution
+    cy = g.y_min + (fj.to(torch.float32) + 0.5) * g.resolution
+    feats = torch.stack([(pts[:, 0] - cx) / g.resolution, (pts[:, 1] - cy) / g.resolution,
+                         pts[:, 2] - 0.5 * (cfg.z_min + cfg.z_max), pts.norm(dim=1) / D_SCALE], dim=1)
+    occupied = torch.zeros(B * H * W, dtype=torch.bool)
+    occupied[flat] = True
+    return PillarInput(feats, flat, occupied.view(B, H, W), B, n_bad)
+
+
+class PillarFeatureNet(nn.Module):
+    """Simplified PointNet: Linear(4, C) -> BatchNorm (batch statistics) -> ReLU -> max per pillar."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        self.cfg = cfg
+        self.linear = nn.Linear(4, cfg.pillar_channels, bias=False)
+        self.norm = nn.BatchNorm1d(cfg.pillar_channels, track_running_stats=False)
+
+    def forward(self, inp: PillarInput) -> torch.Tensor:
+        """``(B, C, H, W)`` canvas; empty pillars are zero."""
+        g, C = self.cfg.grid, self.cfg.pillar_channels
+        cells = inp.batch_size * g.H * g.W
+        if inp.features.shape[0] == 0:
+            # still touch the weights so that gradients exist (as zeros) for an empty batch
+            return torch.zeros(inp.batch_size, C, g.H, g.W) + 0.0 * self.linear.weight.sum()
+        h = self.linear(inp.features)
+        h = self.norm(h) if h.shape[0] > 1 else h - h  # one point: batch statistics are undefined
+        h = torch.relu(h)
+        canvas = torch.zeros(cells, C, dtype=h.dtype, device=h.device)
+        canvas = canvas.scatter_reduce(0, inp.index.unsqueeze(1).expand(-1, C), h, "amax", include_self=True)
+        return canvas.view(inp.batch_size, g.H, g.W, C).permute(0, 3, 1, 2).contiguous()
