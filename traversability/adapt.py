@@ -78,7 +78,7 @@ def adapt(model: MetaVerseNet, params: Params, batch: FrameBatch, steps: int, lr
             if not torch.isfinite(loss):
                 raise FloatingPointError(f"adapt: non-finite inner loss at step {k}")
             if on_step is not None:
-                on_step(k, float(loss))
+                on_step(k, float(loss.detach()))
         fast = {n: fast[n] - lr * g[n] for n in names}
         if not create_graph:
             fast = {n: p.detach() for n, p in fast.items()}

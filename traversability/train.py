@@ -62,7 +62,7 @@ class TrainConfig:
     first_order: bool = False
     scope: str = "all"  # inner-loop parameters: "all" (paper) or "head"
     nontrav_weight: float = 1.0  # PU term weight
-    prior: float = 0.95  # PU class prior (traversable share of observed, never-driven cells)
+    prior: float = 0.9  # PU class prior (traversable share assumed among observed, never-driven cells)
     seed: int = 0
     split_seed: int = 0
     label_quantile: float = 0.95  # label_scale = this quantile of training label costs

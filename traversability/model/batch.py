@@ -46,13 +46,14 @@ def make_batch(clouds: Sequence[np.ndarray], speed: np.ndarray, cost: np.ndarray
 def concat_batches(batches: Sequence[FrameBatch], cfg: ModelConfig) -> FrameBatch:
     """Stack several batches into one (pillar indices re-based)."""
     cells = cfg.grid.H * cfg.grid.W
-    feats, idx, occ, off = [], [], [], 0
+    feats, local, idx, occ, off = [], [], [], [], 0
     for b in batches:
         feats.append(b.pillars.features)
+        local.append(b.pillars.local)
         idx.append(b.pillars.index + off * cells)
         occ.append(b.pillars.occupied)
         off += b.pillars.batch_size
-    p = PillarInput(torch.cat(feats), torch.cat(idx), torch.cat(occ), off,
+    p = PillarInput(torch.cat(feats), torch.cat(local), torch.cat(idx), torch.cat(occ), off,
                     sum(b.pillars.nonfinite_dropped for b in batches))
     return FrameBatch(p, torch.cat([b.speed for b in batches]), torch.cat([b.cost for b in batches]),
                       torch.cat([b.mask for b in batches]))

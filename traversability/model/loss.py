@@ -4,7 +4,8 @@
 cells (the vehicle drove there) and averaged over them (the paper sums; a mean keeps one learning
 rate right for windows with few or many driven cells).
 
-``nnpu_loss`` is the non-negative PU risk of Kiryo et al. (2017) with the sigmoid loss, the recipe
+``nnpu_loss`` is the non-negative PU risk of Kiryo et al. (2017) with the logistic loss (the
+sigmoid loss saturates: a net that starts by calling everything traversable never recovers), the recipe
 behind ScaTE (Seo et al., 2023): cells the vehicle drove are *positive* (traversable), cells the
 LiDAR observed but the vehicle never drove are *unlabelled*, a mix of traversable ground (prior
 ``prior``) and non-traversable bodies. The network's ``nontrav`` output is the logit of the
@@ -20,7 +21,7 @@ import torch
 @dataclass(frozen=True)
 class LossConfig:
     nontrav_weight: float = 1.0  # weight of the PU term beside eq. 3 (outer loss / baseline loss)
-    prior: float = 0.95  # share of traversable cells among observed, never-driven cells
+    prior: float = 0.9  # share of traversable cells assumed among observed, never-driven cells
     inner_nontrav: bool = False  # include the PU term in MAML's inner loop / online adaptation
 
     def __post_init__(self) -> None:
@@ -43,10 +44,12 @@ def gaussian_nll(mu: torch.Tensor, sigma: torch.Tensor, cost: torch.Tensor, mask
 
 def nnpu_loss(nontrav_logit: torch.Tensor, positive: torch.Tensor, observed: torch.Tensor,
               prior: float) -> torch.Tensor:
-    """Non-negative PU risk: ``prior R_p^+ + max(0, R_u^- - prior R_p^-)`` with the sigmoid loss.
+    """Non-negative PU risk ``prior R_p^+ + max(0, R_u^- - prior R_p^-)`` with the logistic loss,
+    and Kiryo et al.'s (2017, Alg. 1, gamma = 1, beta = 0) reversed step where the second term is
+    negative (the returned value is then ``-(R_u^- - prior R_p^-)``).
 
     ``positive``: driven cells; unlabelled cells are ``observed & ~positive``. The traversability
-    score is ``g = -nontrav_logit``; loss of predicting class y for score g is ``sigmoid(-y g)``.
+    score is ``g = -nontrav_logit``; the loss of class y at score g is ``softplus(-y g)``.
     """
     g = -nontrav_logit
     p = positive.to(torch.bool)
@@ -54,7 +57,12 @@ def nnpu_loss(nontrav_logit: torch.Tensor, positive: torch.Tensor, observed: tor
     zero = (g * 0.0).sum()
     if int(p.sum()) == 0 or int(u.sum()) == 0:
         return zero
-    r_p_pos = torch.sigmoid(-g[p]).mean()  # positives called negative
-    r_p_neg = torch.sigmoid(g[p]).mean()  # positives taken as negatives
-    r_u_neg = torch.sigmoid(g[u]).mean()  # unlabelled taken as negatives
-    return prior * r_p_pos + torch.clamp(r_u_neg - prior * r_p_neg, min=0.0)
+    sp = torch.nn.functional.softplus
+    r_p_pos = sp(-g[p]).mean()  # positives called negative
+    r_p_neg = sp(g[p]).mean()  # positives taken as negatives
+    r_u_neg = sp(g[u]).mean()  # unlabelled taken as negatives
+    r_neg = r_u_neg - prior * r_p_neg  # estimated risk of the negatives, >= 0 in expectation
+    # Kiryo et al.'s step: when the estimate turns negative (the net is over-fitting the positives,
+    # e.g. scoring unlabelled ground just below driven ground), descend on -r_neg instead, which
+    # pushes the unlabelled scores back down; a plain clamp would leave that solution flat.
+    return torch.where(r_neg >= 0, prior * r_p_pos + r_neg, -r_neg)

@@ -12,7 +12,13 @@ cloud -> pillars (:mod:`.pillars`) -> U-Net (:mod:`.unet`) -> concat Fourier fea
   standard deviation of the cost is ``sqrt(sigma)``, in normalised cost units;
 * ``nontrav`` -- the logit of non-traversability (obstacles the vehicle cannot drive through),
   learned from driven (positive) and observed-but-never-driven (unlabelled) cells by
-  positive-unlabelled learning (:func:`traversability.model.loss.nnpu_loss`, after ScaTE).
+  positive-unlabelled learning (:func:`traversability.model.loss.nnpu_loss`, after ScaTE). It has
+  its own small branch: a pillar net over position-free point features (offsets in the pillar,
+  height above its lowest and below its highest point), then a 3x3 and a 1x1 convolution. Fed
+  from the U-Net, or from the distance feature d, PU learning learns *where* the vehicle drives
+  (the road ahead) instead of *what* cannot be driven, and marks off-road ground; the local branch
+  must judge each pillar by its points (a rock's or trunk's surface against grass stems), which
+  is what the world's ground truth asks.
 """
 from __future__ import annotations
 
@@ -67,16 +73,20 @@ class MetaVerseNet(nn.Module):
         f = 2 * cfg.fourier_features
         self.head = nn.Sequential(nn.Conv2d(cfg.dense_channels + f, cfg.head_hidden, 1), nn.ReLU(),
                                   nn.Conv2d(cfg.head_hidden, cfg.head_hidden, 1), nn.ReLU(),
-                                  nn.Conv2d(cfg.head_hidden, 3, 1))
+                                  nn.Conv2d(cfg.head_hidden, 2, 1))
+        self.nontrav_pillars = PillarFeatureNet(cfg, cfg.head_hidden, local=True)
+        self.nontrav_head = nn.Sequential(nn.Conv2d(cfg.head_hidden, cfg.head_hidden, 3, padding=1), nn.ReLU(),
+                                          nn.Conv2d(cfg.head_hidden, 1, 1))
 
     def forward(self, pillars: PillarInput, speed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        dense = self.unet(self.pillar_net(pillars))
+        canvas = self.pillar_net(pillars)
+        dense = self.unet(canvas)
         B, _, H, W = dense.shape
         ff = fourier_features(speed.to(dense.dtype), self.fourier_b)
         h = torch.cat([dense, ff[:, :, None, None].expand(B, ff.shape[1], H, W)], dim=1)
         out = self.head(h)
         sigma = nn.functional.softplus(out[:, 1]) + self.cfg.sigma_floor
-        return out[:, 0], sigma, out[:, 2]
+        return out[:, 0], sigma, self.nontrav_head(self.nontrav_pillars(pillars))[:, 0]
 
     @torch.no_grad()
     def predict(self, clouds, speed) -> Prediction:

@@ -8,7 +8,10 @@ feature ``(dx, dy, dz, d)``:
 * ``dz`` -- offset from the pillar's vertical centre ``(z_min + z_max) / 2`` (2.5 m), in metres;
 * ``d`` -- distance of the point from the sensor origin, in units of 10 m.
 
-(The scaling by constants is ours; the paper names the four quantities only.) Which points of an
+(The scaling by constants is ours; the paper names the four quantities only.) A second,
+position-free feature ``(dx, dy, z - z_min, z_max - z)`` (heights in metres against the lowest and
+highest kept point of the pillar) feeds the non-traversability branch, which must judge a pillar
+by its shape, not by where it lies (see :mod:`.network`). Which points of an
 over-full pillar are kept: the first N in cloud order. :class:`PillarFeatureNet` is the simplified
 PointNet: a point-wise Linear, BatchNorm over the batch's points (batch statistics always, so no
 running buffers: safe under ``torch.func`` in MAML's inner loop, and identical in training and
@@ -37,14 +40,15 @@ class PillarInput:
     """A batch of pillarised clouds, ready for :class:`PillarFeatureNet`."""
 
     features: torch.Tensor  # (P, 4) float32 per kept point: dx, dy, dz, d (see module doc)
+    local: torch.Tensor  # (P, 4) float32 per kept point: dx, dy, z - pillar z_min, pillar z_max - z
     index: torch.Tensor  # (P,) int64 flat cell index b * H * W + i * W + j
     occupied: torch.Tensor  # (B, H, W) bool, cells with at least one kept point (observed)
     batch_size: int
     nonfinite_dropped: int  # points dropped for NaN / inf coordinates (all frames)
 
     def to(self, device: torch.device | str) -> "PillarInput":
-        return PillarInput(self.features.to(device), self.index.to(device), self.occupied.to(device),
-                           self.batch_size, self.nonfinite_dropped)
+        return PillarInput(self.features.to(device), self.local.to(device), self.index.to(device),
+                           self.occupied.to(device), self.batch_size, self.nonfinite_dropped)
 
 
 def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> PillarInput:
@@ -91,28 +95,33 @@ def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> 
     cy = g.y_min + (fj.to(torch.float32) + 0.5) * g.resolution
     feats = torch.stack([(pts[:, 0] - cx) / g.resolution, (pts[:, 1] - cy) / g.resolution,
                          pts[:, 2] - 0.5 * (cfg.z_min + cfg.z_max), pts.norm(dim=1) / D_SCALE], dim=1)
+    z = pts[:, 2]
+    zmin = torch.full((B * H * W,), float("inf")).scatter_reduce(0, flat, z, "amin")[flat]
+    zmax = torch.full((B * H * W,), float("-inf")).scatter_reduce(0, flat, z, "amax")[flat]
+    local = torch.stack([feats[:, 0], feats[:, 1], z - zmin, zmax - z], dim=1)
     occupied = torch.zeros(B * H * W, dtype=torch.bool)
     occupied[flat] = True
-    return PillarInput(feats, flat, occupied.view(B, H, W), B, n_bad)
+    return PillarInput(feats, local, flat, occupied.view(B, H, W), B, n_bad)
 
 
 class PillarFeatureNet(nn.Module):
-    """Simplified PointNet: Linear(4, C) -> BatchNorm (batch statistics) -> ReLU -> max per pillar."""
+    """Simplified PointNet: Linear(4, C) -> BatchNorm (batch statistics) -> ReLU -> max per pillar.
+    ``local=True`` reads the position-free features instead of (dx, dy, dz, d)."""
 
-    def __init__(self, cfg: ModelConfig):
+    def __init__(self, cfg: ModelConfig, channels: int | None = None, local: bool = False):
         super().__init__()
-        self.cfg = cfg
-        self.linear = nn.Linear(4, cfg.pillar_channels, bias=False)
-        self.norm = nn.BatchNorm1d(cfg.pillar_channels, track_running_stats=False)
+        self.cfg, self.channels, self.local = cfg, channels or cfg.pillar_channels, local
+        self.linear = nn.Linear(4, self.channels, bias=False)
+        self.norm = nn.BatchNorm1d(self.channels, track_running_stats=False)
 
     def forward(self, inp: PillarInput) -> torch.Tensor:
         """``(B, C, H, W)`` canvas; empty pillars are zero."""
-        g, C = self.cfg.grid, self.cfg.pillar_channels
+        g, C = self.cfg.grid, self.channels
         cells = inp.batch_size * g.H * g.W
         if inp.features.shape[0] == 0:
             # still touch the weights so that gradients exist (as zeros) for an empty batch
             return torch.zeros(inp.batch_size, C, g.H, g.W) + 0.0 * self.linear.weight.sum()
-        h = self.linear(inp.features)
+        h = self.linear(inp.local if self.local else inp.features)
         h = self.norm(h) if h.shape[0] > 1 else h - h  # one point: batch statistics are undefined
         h = torch.relu(h)
         canvas = torch.zeros(cells, C, dtype=h.dtype, device=h.device)
