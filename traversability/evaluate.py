@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import os
 import sys
@@ -237,6 +238,8 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
         raise ValueError(f"{data}: none of the checkpoint's {split} episodes {parts.get(split)} are there")
     mcfg = m_pay["train_config"]["config"]
     n_steps = int(mcfg["inner_steps"])
+    if cfg.max_steps < n_steps:  # the table's adapted row is the curve at N_A steps
+        cfg = dataclasses.replace(cfg, max_steps=n_steps)
     res = adaptation_curves({"baseline": (b_model, b_pay), "metaverse": (m_model, m_pay)}, test,
                             int(mcfg["n_frames"]), cfg, progress)
     rows = write_table2(res, n_steps, out)

@@ -1,0 +1,119 @@
+"""Training, resuming, torchrun and evaluation of the METAVerse network on a tiny real collection."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from traversability.collect import collect
+from traversability.dataset import FOOTPRINT_ROLES, open_dataset
+from traversability.evaluate import EvalConfig, evaluate
+from traversability.ground_truth import GROUND, role_grid
+from traversability.grid import BevGrid
+from traversability.model import CheckpointError, load_checkpoint
+from traversability.train import TrainConfig, train
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def tiny_data(tmp_path_factory) -> Path:
+    d = tmp_path_factory.mktemp("tiny_sim")
+    collect(d, n_episodes=2, episode_seconds=20.0, seed=3, workers=1, preset="tiny", progress=False,
+            lead_in=1.0, lead_out=1.0)
+    return d
+
+
+def test_episodes_carry_ground_truth_footprints(tiny_data):
+    eps = open_dataset(tiny_data).episodes
+    for ep in eps:
+        assert ep.footprints.shape[1] == 7 and len(ep.footprints) == len(ep.footprint_role) > 0
+        assert np.all(ep.footprints[:, 3:5] > 0)
+        assert set(ep.footprint_role.tolist()) <= set(range(len(FOOTPRINT_ROLES)))
+
+
+def test_role_grid_marks_footprints_in_the_vehicle_frame():
+    g = BevGrid(0.0, 8.0, -4.0, 4.0, 0.5)
+    # a 1 m x 0.5 m half-extent rectangle obstacle 5 m ahead of a vehicle at (10, 0) facing +y
+    fp = np.array([[10.0, 5.0, np.pi / 2, 1.0, 0.5, 1.0, 0.0],  # world x 10, y 5: 5 m ahead
+                   [10.02, 2.01, 0.0, 0.05, 0.05, 1.0, 1.0]])  # a 5 cm stem 2 m ahead
+    roles = np.array([FOOTPRINT_ROLES.index("obstacle"), FOOTPRINT_ROLES.index("vegetation")])
+    r = role_grid(fp, roles, np.array([10.0, 0.0, 0.0, 0.0, 0.0, np.pi / 2]), g)
+    ob = np.argwhere(r == FOOTPRINT_ROLES.index("obstacle"))
+    xc, yc = g.cell_centres()
+    assert len(ob) > 0
+    assert np.all(np.abs(xc[ob[:, 0]] - 5.0) <= 1.0 + 1e-9) and np.all(np.abs(yc[ob[:, 1]]) <= 0.5 + 1e-9)
+    veg = np.argwhere(r == FOOTPRINT_ROLES.index("vegetation"))
+    assert len(veg) == 1 and xc[veg[0, 0]] == pytest.approx(2.25) and yc[veg[0, 1]] == pytest.approx(-0.25)
+    assert (r == GROUND).sum() == r.size - len(ob) - 1
+
+
+@pytest.mark.parametrize("mode", ["baseline", "meta"])
+def test_training_writes_checkpoints_logs_and_resumes(tiny_data, tmp_path, mode):
+    tc = TrainConfig.for_preset(mode, "tiny", epochs=2, steps_per_epoch=1, workers=0)
+    final = train(tc, tiny_data, tmp_path, progress=False)
+    model, payload = load_checkpoint(final, preset="tiny", kind="metaverse" if mode == "meta" else "baseline")
+    assert payload["extra"]["progress"]["global_step"] == 2 and payload["label_scale"] > 0
+    assert set(payload["train_config"]["split"]) == {"train", "val", "test"}
+    assert list((tmp_path / "tb").iterdir())  # TensorBoard event file
+    # resuming a finished run does nothing more and keeps the weights
+    again = train(tc, tiny_data, tmp_path, resume=True, progress=False)
+    m2, p2 = load_checkpoint(again)
+    assert p2["extra"]["progress"]["global_step"] == 2
+    assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), m2.state_dict().values()))
+    # one more epoch continues from the optimiser state
+    more = train(TrainConfig.for_preset(mode, "tiny", epochs=3, steps_per_epoch=1, workers=0), tiny_data,
+                 tmp_path, resume=True, progress=False)
+    assert load_checkpoint(more)[1]["extra"]["progress"]["global_step"] == 3
+    other = "baseline" if mode == "meta" else "meta"
+    with pytest.raises(CheckpointError, match="last.pt"):
+        train(TrainConfig.for_preset(other, "tiny", workers=0), tiny_data, tmp_path, resume=True, progress=False)
+
+
+def test_same_seed_same_weights(tiny_data, tmp_path):
+    tc = TrainConfig.for_preset("meta", "tiny", epochs=1, steps_per_epoch=1, workers=0)
+    a = load_checkpoint(train(tc, tiny_data, tmp_path / "a", progress=False))[0]
+    b = load_checkpoint(train(tc, tiny_data, tmp_path / "b", progress=False))[0]
+    assert all(torch.equal(x, y) for x, y in zip(a.state_dict().values(), b.state_dict().values()))
+
+
+def test_two_process_torchrun_matches_one_process(tiny_data, tmp_path):
+    """Data parallel over tasks: 2 gloo processes x 1 task = 1 process x 2 tasks (same meta-gradient)."""
+    args = ["-m", "traversability.train", "meta", "--data", str(tiny_data), "--preset", "tiny", "--epochs", "1",
+            "--steps-per-epoch", "1", "--tasks-per-step", "2", "--workers", "0", "--no-progress"]
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    run = subprocess.run([sys.executable, "-m", "torch.distributed.run", "--nproc-per-node", "2",
+                          "--master-port", "29517", *args, "--out", str(tmp_path / "ddp")],
+                         cwd=ROOT, env=env, capture_output=True, text=True, timeout=240)
+    assert run.returncode == 0, run.stderr[-3000:]
+    single = subprocess.run([sys.executable, *args, "--out", str(tmp_path / "one")], cwd=ROOT, env=env,
+                            capture_output=True, text=True, timeout=240)
+    assert single.returncode == 0, single.stderr[-3000:]
+    a = load_checkpoint(tmp_path / "ddp" / "final.pt")[0].state_dict()
+    b = load_checkpoint(tmp_path / "one" / "final.pt")[0].state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6)
+
+
+def test_evaluate_writes_tables_and_figures(tiny_data, tmp_path):
+    base = train(TrainConfig.for_preset("baseline", "tiny", workers=0), tiny_data, tmp_path / "b", progress=False)
+    meta = train(TrainConfig.for_preset("meta", "tiny", workers=0), tiny_data, tmp_path / "m", progress=False)
+    s = evaluate(tiny_data, base, meta, tmp_path / "eval", EvalConfig(max_steps=2, max_windows=2, nontrav_frames=3),
+                 progress=False, split="val")
+    for name in ("table2.md", "table2.csv", "fig4a.png", "nontrav.md", "nontrav.csv", "frame.png", "eval.json"):
+        assert (tmp_path / "eval" / name).stat().st_size > 0
+    rows = s["table2"]
+    assert rows[0] == ["Method", "Adaptation", "unpaved", "grassland", "profiled_road", "rough", "all"]
+    assert [r[0] for r in rows[1:4]] == ["Baseline", "METAVerse", "METAVerse"]
+    curves = json.loads((tmp_path / "eval" / "eval.json").read_text())["curves"]
+    n_a = TrainConfig.for_preset("meta", "tiny").inner_steps
+    assert len(curves["metaverse"]) == max(2, n_a) + 1 and np.all(np.isfinite(curves["metaverse"]))
+    # the table's METAVerse rows are the curve at step 0 and at N_A steps
+    assert float(rows[2][-1]) == pytest.approx(curves["metaverse"][0], abs=1e-3)
+    assert float(rows[3][-1]) == pytest.approx(curves["metaverse"][n_a], abs=1e-3)
