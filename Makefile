@@ -8,7 +8,7 @@ VENV ?= .venv
 TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 
-.PHONY: demo test install venv
+.PHONY: demo test install venv metaverse
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -29,3 +29,8 @@ demo: install
 
 test: install
 	$(BIN)/python -m pytest
+
+# The METAVerse network from nothing: collect data/sim, train the baseline and METAVerse (cpu
+# preset, side by side), evaluate (Table II, Fig. 4a) into outputs/metaverse; resumable.
+metaverse: install
+	$(BIN)/python -m traversability.reproduce --out outputs/metaverse

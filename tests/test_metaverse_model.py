@@ -46,7 +46,7 @@ def test_presets_match_the_paper_and_fit_the_grid():
 
 
 def test_pillarize_crops_caps_and_computes_features():
-    cfg = ModelConfig(x_max=1.6, y_min=-0.8, y_max=0.8, resolution=0.4, max_points_per_pillar=3,
+    cfg = ModelConfig(x_max=1.6, y_min=-0.8, y_max=0.8, resolution=0.4, max_points_per_pillar=3, nontrav_channels=2,
                       unet_widths=(2, 2), pillar_channels=2, dense_channels=2, head_hidden=2, norm_groups=1)
     pts = np.array([[0.1, 0.1, 0.0]] * 5  # five points in one pillar, cap 3
                    + [[1.5, -0.7, 9.0],  # inside
@@ -131,7 +131,7 @@ def test_adaptation_improves_a_shifted_task_and_is_pure():
     assert after < 0.8 * before and losses[-1] < losses[0]
     head = adapt(m, parameters_of(m), sup, 10, 0.05, "head")
     changed = {n for n in p0 if not torch.equal(p0[n], head[n])}
-    assert changed and changed <= set(adapted_names(m, "head")) and all(n.startswith("head.") for n in changed)
+    assert changed and changed <= set(adapted_names(m, "head")) and all(n.startswith("head_") for n in changed)
     assert float(frame_loss(m, head, qry, LossConfig(), False)) < before
     with pytest.raises(ValueError, match="scope"):
         adapt(m, p0, sup, 1, 0.1, "encoder")

@@ -105,15 +105,31 @@ def test_evaluate_writes_tables_and_figures(tiny_data, tmp_path):
     base = train(TrainConfig.for_preset("baseline", "tiny", workers=0), tiny_data, tmp_path / "b", progress=False)
     meta = train(TrainConfig.for_preset("meta", "tiny", workers=0), tiny_data, tmp_path / "m", progress=False)
     s = evaluate(tiny_data, base, meta, tmp_path / "eval", EvalConfig(max_steps=2, max_windows=2, nontrav_frames=3),
-                 progress=False, split="val")
+                 progress=False, split="val", extra={"META (copy)": meta})
     for name in ("table2.md", "table2.csv", "fig4a.png", "nontrav.md", "nontrav.csv", "frame.png", "eval.json"):
         assert (tmp_path / "eval" / name).stat().st_size > 0
     rows = s["table2"]
     assert rows[0] == ["Method", "Adaptation", "unpaved", "grassland", "profiled_road", "rough", "all"]
-    assert [r[0] for r in rows[1:4]] == ["Baseline", "METAVerse", "METAVerse"]
+    assert [r[0] for r in rows[1:6]] == ["Baseline", "METAVerse", "METAVerse", "META (copy)", "META (copy)"]
+    assert rows[4][2:] == rows[2][2:]  # the same checkpoint scores the same
     curves = json.loads((tmp_path / "eval" / "eval.json").read_text())["curves"]
     n_a = TrainConfig.for_preset("meta", "tiny").inner_steps
     assert len(curves["metaverse"]) == max(2, n_a) + 1 and np.all(np.isfinite(curves["metaverse"]))
     # the table's METAVerse rows are the curve at step 0 and at N_A steps
     assert float(rows[2][-1]) == pytest.approx(curves["metaverse"][0], abs=1e-3)
     assert float(rows[3][-1]) == pytest.approx(curves["metaverse"][n_a], abs=1e-3)
+
+
+def test_reproduce_runs_every_stage_from_nothing(tmp_path):
+    """The one command (tiny sizes): collect, both trainings side by side, evaluation, stage times."""
+    out, data = tmp_path / "out", tmp_path / "data"
+    cmd = [sys.executable, "-m", "traversability.reproduce", "--out", str(out), "--data", str(data),
+           "--preset", "tiny", "--episodes", "2", "--seconds", "20", "--collect-preset", "tiny",
+           "--collect-args=--no-progress --lead-in 1 --lead-out 1", "--train-args=--no-progress",
+           "--eval-split", "val", "--eval-args=--max-windows 2 --nontrav-frames 2 --no-progress"]
+    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=280)
+    assert run.returncode == 0, (run.stdout[-2000:], run.stderr[-3000:])
+    stages = json.loads((out / "reproduce.json").read_text())["stages"]
+    assert set(stages) == {"collect_s", "train_s", "evaluate_s", "total_s"} and stages["total_s"] > 0
+    assert (out / "eval" / "table2.md").exists() and (out / "meta" / "final.pt").exists()
+    assert len(list(data.glob("ep*.h5"))) == 2

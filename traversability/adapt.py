@@ -28,7 +28,7 @@ def adapted_names(model: MetaVerseNet, scope: str) -> list[str]:
     if scope not in SCOPES:
         raise ValueError(f"adaptation scope must be one of {SCOPES}, got {scope!r}")
     names = [n for n, _ in model.named_parameters()]
-    return names if scope == "all" else [n for n in names if n.startswith("head.")]
+    return names if scope == "all" else [n for n in names if n.startswith("head_")]
 
 
 def parameters_of(model: MetaVerseNet) -> Params:

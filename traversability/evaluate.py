@@ -122,7 +122,7 @@ def _mse(acc_row: np.ndarray) -> float:
     return float(acc_row[0] / acc_row[1]) if acc_row[1] else float("nan")
 
 
-def write_table2(res: dict, n_steps: int, out: Path) -> list[list[str]]:
+def write_table2(res: dict, n_steps: int, out: Path, extra: Sequence[str] = ()) -> list[list[str]]:
     cats, acc, lab = res["categories"], res["acc"], res["labels"]
     rows = [["Method", "Adaptation"] + cats + ["all"]]
 
@@ -134,6 +134,9 @@ def write_table2(res: dict, n_steps: int, out: Path) -> list[list[str]]:
     row("baseline", "Baseline", "no", 0)
     row("metaverse", "METAVerse", "no", 0)
     row("metaverse", "METAVerse", f"yes ({n_steps} steps)", n_steps)
+    for name in extra:
+        row(name, name, "no", 0)
+        row(name, name, f"yes ({n_steps} steps)", n_steps)
     var = [(s2 / n - (s / n) ** 2) if n else float("nan") for n, s, s2 in lab]
     n_all, s_all, s2_all = lab.sum(axis=0)
     rows.append(["(label variance)", "-"] + [f"{v:.3f}" for v in var]
@@ -159,13 +162,13 @@ def _atomic_text(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def plot_fig4a(res: dict, out: Path) -> None:
+def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 3.4))
-    for name, label in (("metaverse", "METAVerse"), ("baseline", "Baseline")):
+    for name, label in (("metaverse", "METAVerse"), ("baseline", "Baseline"), *((e, e) for e in extra)):
         a = res["acc"][name].sum(axis=1)
         ax.plot(np.arange(len(a)), [_mse(r) for r in a], marker="o", label=label)
     ax.set_xlabel("adaptation steps on tau(t-M, t)")
@@ -217,9 +220,11 @@ def plot_frame(model: MetaVerseNet, ep: Episode, k: int, label_scale: float, pat
 
 
 def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | os.PathLike, out: str | os.PathLike,
-             cfg: EvalConfig = EvalConfig(), threads: int = 0, progress: bool = True, split: str = "test") -> dict:
+             cfg: EvalConfig = EvalConfig(), threads: int = 0, progress: bool = True, split: str = "test",
+             extra: dict[str, str | os.PathLike] | None = None) -> dict:
     """Write every output above to ``out``; returns the summary (also ``out/eval.json``).
-    ``split``: which part of the checkpoints' split to score ("test"; "val" for tiny collections)."""
+    ``split``: which part of the checkpoints' split to score ("test"; "val" for tiny collections).
+    ``extra``: further METAVerse checkpoints by row label (e.g. a second-order run), scored alike."""
     t0 = time.perf_counter()
     if threads:
         torch.set_num_threads(threads)
@@ -240,11 +245,14 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     n_steps = int(mcfg["inner_steps"])
     if cfg.max_steps < n_steps:  # the table's adapted row is the curve at N_A steps
         cfg = dataclasses.replace(cfg, max_steps=n_steps)
-    res = adaptation_curves({"baseline": (b_model, b_pay), "metaverse": (m_model, m_pay)}, test,
-                            int(mcfg["n_frames"]), cfg, progress)
-    rows = write_table2(res, n_steps, out)
-    plot_fig4a(res, out)
-    nt = {name: nontrav_rates(mdl, test, cfg) for name, mdl in (("metaverse", m_model), ("baseline", b_model))}
+    models = {"baseline": (b_model, b_pay), "metaverse": (m_model, m_pay)}
+    for label, path in (extra or {}).items():
+        models[label] = load_checkpoint(path, kind="metaverse")
+    labels = list(extra or {})
+    res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, progress)
+    rows = write_table2(res, n_steps, out, labels)
+    plot_fig4a(res, out, labels)
+    nt = {name: nontrav_rates(models[name][0], test, cfg) for name in ("metaverse", "baseline", *labels)}
     nt_rows = [["Model", "threshold"] + [f"{r} marked" for r in ROLES] + ["frames"]]
     for name, rates in nt.items():
         nt_rows.append([name, f"{cfg.threshold:.2f}"] + [f"{rates[r]['rate']:.3f} ({rates[r]['cells']})" for r in ROLES]
@@ -276,12 +284,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", required=True)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--split", default="test", choices=["test", "val", "train"])
+    ap.add_argument("--extra", action="append", default=[], metavar="LABEL=PATH",
+                    help="a further METAVerse checkpoint to score, e.g. 'METAVerse (2nd order)=run/final.pt'")
     ap.add_argument("--no-progress", action="store_true")
     for name, default in EvalConfig().__dict__.items():
         ap.add_argument("--" + name.replace("_", "-"), type=type(default), default=default)
     a = ap.parse_args(argv)
     cfg = EvalConfig(**{k: getattr(a, k) for k in EvalConfig().__dict__})
-    s = evaluate(a.data, a.baseline, a.meta, a.out, cfg, a.threads, not a.no_progress, a.split)
+    extra = {}
+    for item in a.extra:
+        if "=" not in item:
+            ap.error(f"--extra wants LABEL=PATH, got {item!r}")
+        label, path = item.split("=", 1)
+        extra[label] = path
+    s = evaluate(a.data, a.baseline, a.meta, a.out, cfg, a.threads, not a.no_progress, a.split, extra)
     print((Path(a.out) / "table2.md").read_text())
     print((Path(a.out) / "nontrav.md").read_text())
     print(f"wall {s['wall_s']:.0f} s")

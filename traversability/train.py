@@ -90,8 +90,8 @@ class TrainConfig:
         ``tiny`` = seconds, for tests."""
         base = {
             "paper": dict(epochs=60, steps_per_epoch=0, tasks_per_step=16, n_frames=8, inner_lr=1e-4),
-            "cpu": dict(epochs=12, steps_per_epoch=50, tasks_per_step=4, n_frames=4, inner_lr=2e-2,
-                        first_order=False, max_minutes=60.0),
+            "cpu": dict(epochs=100, steps_per_epoch=50, tasks_per_step=4, n_frames=4, inner_lr=3e-3,
+                        outer_lr=1e-3, first_order=True, max_minutes=60.0, val_windows=32, workers=0),
             "tiny": dict(epochs=1, steps_per_epoch=2, tasks_per_step=2, n_frames=2, inner_lr=1e-2, val_windows=2),
         }[preset]
         return cls(mode=mode, preset=preset, **{**base, **overrides})
@@ -232,8 +232,9 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
     cfg = model_preset(tc.preset)
     splits = load_splits(data, tc.split_seed)
     label_scale = label_scale_of(splits.train, tc.label_quantile)
-    torch.manual_seed(tc.seed)
-    model = MetaVerseNet(cfg)
+    with torch.random.fork_rng():  # initial weights from the run's seed, the caller's RNG untouched
+        torch.manual_seed(tc.seed)
+        model = MetaVerseNet(cfg)
     opt = torch.optim.Adam(model.parameters(), lr=tc.outer_lr)
     state = {"epoch": 0, "step_in_epoch": 0, "global_step": 0, "wall_s": 0.0}
     last = out / "last.pt"

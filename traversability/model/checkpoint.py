@@ -23,6 +23,22 @@ VERSION = 1
 KINDS = ("baseline", "metaverse")
 
 
+WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
+
+
+def shipped_path(kind: str, preset: str = "cpu") -> Path:
+    """Where the package keeps its trained weights: ``traversability/weights/<kind>_<preset>.pt``
+    (docs/MODEL_CARD.md)."""
+    if kind not in KINDS:
+        raise ValueError(f"checkpoint kind must be one of {KINDS}, got {kind!r}")
+    return WEIGHTS_DIR / f"{kind}_{preset}.pt"
+
+
+def load_shipped(kind: str = "metaverse", preset: str = "cpu") -> tuple["MetaVerseNet", dict]:
+    """The shipped weights of ``kind`` ("metaverse" or "baseline") and ``preset``."""
+    return load_checkpoint(shipped_path(kind, preset), preset=preset, kind=kind)
+
+
 class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message starts with the file's path."""
 

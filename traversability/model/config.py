@@ -39,6 +39,7 @@ class ModelConfig:
     unet_widths: tuple[int, ...] = (64, 64, 64, 64, 64, 64)  # stem + one per encoder level (5 levels)
     dense_channels: int = 64  # D
     head_hidden: int = 64  # hidden width of the per-cell MLP head
+    nontrav_channels: int = 16  # width of the non-traversability branch (our addition, after ScaTE)
     norm: str = "group"  # "group" (GroupNorm), "layer" (GroupNorm with one group), "none"
     norm_groups: int = 8  # GroupNorm groups (clipped to the channel count)
     # velocity conditioning (eq. 2)
@@ -55,7 +56,7 @@ class ModelConfig:
                 raise ValueError(f"ModelConfig.{name} must be finite, got {getattr(self, name)!r}")
         if self.z_max <= self.z_min:
             raise ValueError(f"ModelConfig.z_max ({self.z_max}) must exceed z_min ({self.z_min})")
-        for name in ("max_points_per_pillar", "pillar_channels", "dense_channels", "head_hidden",
+        for name in ("max_points_per_pillar", "pillar_channels", "dense_channels", "head_hidden", "nontrav_channels",
                      "fourier_features", "norm_groups"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"ModelConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -101,7 +102,8 @@ PRESETS: dict[str, ModelConfig] = {
     "cpu": ModelConfig(resolution=0.4, pillar_channels=32, unet_widths=(16, 16, 32, 32, 32, 32),
                        dense_channels=32, head_hidden=32),
     "tiny": ModelConfig(resolution=1.6, max_points_per_pillar=8, pillar_channels=8,
-                        unet_widths=(8, 8, 8, 8), dense_channels=8, head_hidden=8, norm_groups=2),
+                        unet_widths=(8, 8, 8, 8), dense_channels=8, head_hidden=8, nontrav_channels=8,
+                        norm_groups=2),
 }
 
 

@@ -14,7 +14,8 @@ cloud -> pillars (:mod:`.pillars`) -> U-Net (:mod:`.unet`) -> concat Fourier fea
   learned from driven (positive) and observed-but-never-driven (unlabelled) cells by
   positive-unlabelled learning (:func:`traversability.model.loss.nnpu_loss`, after ScaTE). It has
   its own small branch: a pillar net over position-free point features (offsets in the pillar,
-  height above its lowest and below its highest point), then a 3x3 and a 1x1 convolution. Fed
+  height above its lowest and below its highest point), then a 3x3 convolution and a per-cell
+  linear layer (``ModelConfig.nontrav_channels`` wide). Fed
   from the U-Net, or from the distance feature d, PU learning learns *where* the vehicle drives
   (the road ahead) instead of *what* cannot be driven, and marks off-road ground; the local branch
   must judge each pillar by its points (a rock's or trunk's surface against grass stems), which
@@ -70,23 +71,30 @@ class MetaVerseNet(nn.Module):
         self.pillar_net = PillarFeatureNet(cfg)
         self.unet = UNet(cfg)
         self.register_buffer("fourier_b", fourier_frequencies(cfg))
-        f = 2 * cfg.fourier_features
-        self.head = nn.Sequential(nn.Conv2d(cfg.dense_channels + f, cfg.head_hidden, 1), nn.ReLU(),
-                                  nn.Conv2d(cfg.head_hidden, cfg.head_hidden, 1), nn.ReLU(),
-                                  nn.Conv2d(cfg.head_hidden, 2, 1))
-        self.nontrav_pillars = PillarFeatureNet(cfg, cfg.head_hidden, local=True)
-        self.nontrav_head = nn.Sequential(nn.Conv2d(cfg.head_hidden, cfg.head_hidden, 3, padding=1), nn.ReLU(),
-                                          nn.Conv2d(cfg.head_hidden, 1, 1))
+        f, hid, nt = 2 * cfg.fourier_features, cfg.head_hidden, cfg.nontrav_channels
+        # per-cell MLP head over [dense features, gamma(v)]: applied as matrix products on the
+        # cells (channels last); gamma(v) is the same on every cell of a frame, so its part of the
+        # first layer is one bias per frame (the same function as concatenating it to every cell)
+        self.head_in = nn.Linear(cfg.dense_channels + f, hid)
+        self.head_mid = nn.Linear(hid, hid)
+        self.head_out = nn.Linear(hid, 2)
+        self.nontrav_pillars = PillarFeatureNet(cfg, nt, local=True)
+        self.nontrav_conv = nn.Conv2d(nt, nt, 3, padding=1)
+        self.nontrav_out = nn.Linear(nt, 1)
 
     def forward(self, pillars: PillarInput, speed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        canvas = self.pillar_net(pillars)
-        dense = self.unet(canvas)
-        B, _, H, W = dense.shape
-        ff = fourier_features(speed.to(dense.dtype), self.fourier_b)
-        h = torch.cat([dense, ff[:, :, None, None].expand(B, ff.shape[1], H, W)], dim=1)
-        out = self.head(h)
-        sigma = nn.functional.softplus(out[:, 1]) + self.cfg.sigma_floor
-        return out[:, 0], sigma, self.nontrav_head(self.nontrav_pillars(pillars))[:, 0]
+        dense = self.unet(self.pillar_net(pillars))
+        B, D, H, W = dense.shape
+        ff = fourier_features(speed.to(dense.dtype), self.fourier_b)  # (B, 2P), eq. 2
+        w = self.head_in.weight
+        frame_bias = nn.functional.linear(ff, w[:, D:], self.head_in.bias)  # (B, hidden)
+        cells = dense.permute(0, 2, 3, 1)  # (B, H, W, D)
+        h = torch.relu(nn.functional.linear(cells, w[:, :D]) + frame_bias[:, None, None, :])
+        out = self.head_out(torch.relu(self.head_mid(h)))  # (B, H, W, 2)
+        sigma = nn.functional.softplus(out[..., 1]) + self.cfg.sigma_floor
+        nt = torch.relu(self.nontrav_conv(self.nontrav_pillars(pillars)))
+        nontrav = self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
+        return out[..., 0], sigma, nontrav
 
     @torch.no_grad()
     def predict(self, clouds, speed) -> Prediction:

@@ -124,6 +124,8 @@ class PillarFeatureNet(nn.Module):
         h = self.linear(inp.local if self.local else inp.features)
         h = self.norm(h) if h.shape[0] > 1 else h - h  # one point: batch statistics are undefined
         h = torch.relu(h)
-        canvas = torch.zeros(cells, C, dtype=h.dtype, device=h.device)
-        canvas = canvas.scatter_reduce(0, inp.index.unsqueeze(1).expand(-1, C), h, "amax", include_self=True)
-        return canvas.view(inp.batch_size, g.H, g.W, C).permute(0, 3, 1, 2).contiguous()
+        # channel-major canvas: for one frame the (C, H, W) view needs no copy
+        canvas = torch.zeros(C, cells, dtype=h.dtype, device=h.device)
+        canvas = canvas.scatter_reduce(1, inp.index.unsqueeze(0).expand(C, -1), h.t(), "amax", include_self=True)
+        out = canvas.view(C, inp.batch_size, g.H, g.W).transpose(0, 1)
+        return out if inp.batch_size == 1 else out.contiguous()

@@ -1,0 +1,100 @@
+"""Everything from nothing: collect the dataset, train the baseline and METAVerse, evaluate.
+
+    python -m traversability.reproduce --out outputs/metaverse            # the cpu preset, ~2 h on 2 cores
+    python -m traversability.reproduce --out outputs/metaverse --ship     # and copy the weights into the package
+
+Each stage resumes: the collector skips complete episodes, the trainings continue from their
+``last.pt``, so an interrupted run picks up where it stopped when started again with the same
+arguments. The two trainings run side by side, one process and one torch thread each (on a 2-core
+machine that halves the wall time against running them one after the other). Stage wall times
+are written to ``OUT/reproduce.json``.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+WEIGHTS = Path(__file__).resolve().parent / "weights"
+
+
+def ship(final: Path, preset: str) -> Path:
+    """Copy a finished checkpoint into the package without its optimiser state (a few MB less)."""
+    from .model.checkpoint import load_checkpoint, save_checkpoint, shipped_path
+
+    model, payload = load_checkpoint(final, preset=preset)
+    progress = payload["extra"].get("progress", {})
+    return save_checkpoint(shipped_path(payload["kind"], preset), model, kind=payload["kind"], preset=preset,
+                           label_scale=payload["label_scale"], train_config=payload["train_config"],
+                           extra={"progress": progress})
+
+
+def _run(cmd: list[str], log: Path | None = None) -> subprocess.Popen:
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    out = open(log, "a") if log else None
+    return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT if out else None)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m traversability.reproduce", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--out", default="outputs/metaverse")
+    ap.add_argument("--data", default="data/sim")
+    ap.add_argument("--preset", default="cpu", choices=["paper", "cpu", "tiny"])
+    ap.add_argument("--episodes", type=int, default=100)
+    ap.add_argument("--seconds", type=float, default=90.0)
+    ap.add_argument("--collect-preset", default="default", help="simulator preset of the collection")
+    ap.add_argument("--collect-args", default="", help="extra arguments for the collector")
+    ap.add_argument("--ship", action="store_true", help="copy the final weights into traversability/weights/")
+    ap.add_argument("--train-args", default="", help="extra arguments for both trainings, e.g. '--epochs 2'")
+    ap.add_argument("--eval-split", default="test", choices=["test", "val"], help="'val' for tiny collections")
+    ap.add_argument("--eval-args", default="", help="extra arguments for the evaluation, e.g. '--max-windows 5'")
+    a = ap.parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    stages: dict[str, float] = {}
+    t0 = time.perf_counter()
+    rc = subprocess.call([py, "-m", "traversability.collect", "--out", a.data, "--episodes", str(a.episodes),
+                          "--seconds", str(a.seconds), "--workers", "2", "--seed", "0", "--preset", a.collect_preset,
+                          *a.collect_args.split()])
+    stages["collect_s"] = time.perf_counter() - t0
+    if rc != 0:
+        print(f"collection failed (exit {rc})", file=sys.stderr)
+        return rc
+    t1 = time.perf_counter()
+    extra = a.train_args.split()
+    procs = {}
+    for mode in ("baseline", "meta"):
+        cmd = [py, "-m", "traversability.train", mode, "--data", a.data, "--out", str(out / mode), "--preset",
+               a.preset, "--threads", "1", "--resume", *extra]
+        print(" ".join(cmd))
+        procs[mode] = _run(cmd, out / f"train_{mode}.log")
+    codes = {m: p.wait() for m, p in procs.items()}
+    stages["train_s"] = time.perf_counter() - t1
+    if any(codes.values()):
+        print(f"training failed: {codes} (logs in {out})", file=sys.stderr)
+        return 1
+    t2 = time.perf_counter()
+    rc = subprocess.call([py, "-m", "traversability.evaluate", "--data", a.data, "--baseline",
+                          str(out / "baseline" / "final.pt"), "--meta", str(out / "meta" / "final.pt"),
+                          "--out", str(out / "eval"), "--threads", "2", "--split", a.eval_split,
+                          *a.eval_args.split()])
+    stages["evaluate_s"] = time.perf_counter() - t2
+    if rc != 0:
+        return rc
+    stages["total_s"] = time.perf_counter() - t0
+    if a.ship:
+        for mode in ("baseline", "meta"):
+            ship(out / mode / "final.pt", a.preset)
+    (out / "reproduce.json").write_text(json.dumps({"stages": stages, "args": vars(a)}, indent=1))
+    print(json.dumps(stages, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
