@@ -1,5 +1,6 @@
 """Speed of the METAVerse network: inference a frame (pillarisation included) against the bare
-U-Net forward, an adaptation step per scope, and a meta-training step (first and second order).
+U-Net forward, an adaptation call (N_A = 3 steps) per scope, and one task of a meta-training step
+(first and second order).
 
     .venv/bin/python benchmarks/bench_metaverse.py --preset cpu --threads 2
     .venv/bin/python benchmarks/bench_metaverse.py --preset paper --device cuda   # on a GPU
@@ -86,9 +87,9 @@ def main() -> int:
 
     sup, qry = batch(), batch()
     params = parameters_of(model)
-    for scope in ("all", "head"):
-        rows[f"adapt_step_{scope}_ms"] = 1e3 * median_seconds(
-            lambda: (adapt(model, params, sup, 1, 1e-3, scope), sync(dev)), args.repeats, 1)
+    for scope in ("all", "head"):  # one call of N_A = 3 steps (head: the U-Net runs once a call)
+        rows[f"adapt_3_steps_{scope}_ms"] = 1e3 * median_seconds(
+            lambda: (adapt(model, params, sup, 3, 1e-3, scope), sync(dev)), args.repeats, 1)
     if not args.skip_meta:
         for fo in (True, False):
             mc = MetaConfig(inner_steps=3, inner_lr=1e-3, first_order=fo)

@@ -283,3 +283,21 @@ def test_checkpoint_round_trip_and_clear_errors(tmp_path):
     save_checkpoint(tmp_path / "nan.pt", bad, kind="baseline", preset="tiny", label_scale=1.0)
     with pytest.raises(CheckpointError, match="non-finite"):
         load_checkpoint(tmp_path / "nan.pt")
+
+
+def test_head_scope_reuses_the_unet_features_and_matches_the_full_path():
+    """The head-only inner loop computes the U-Net once; its result equals the plain unroll."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(5)
+    m = MetaVerseNet(TINY).double()
+    b = const_batch(rng, 2, 1.0)
+    b.pillars.features, b.pillars.local = b.pillars.features.double(), b.pillars.local.double()
+    b = FrameBatch(b.pillars, b.speed.double(), b.cost.double(), b.mask)
+    fast = adapt(m, parameters_of(m), b, 3, 0.05, "head")
+    ref = {n: p.detach().clone().requires_grad_(n.startswith("head_")) for n, p in parameters_of(m).items()}
+    for _ in range(3):
+        names = [n for n in ref if n.startswith("head_")]
+        gs = torch.autograd.grad(frame_loss(m, ref, b, LossConfig(), False), [ref[n] for n in names])
+        ref.update({n: (ref[n] - 0.05 * g).detach().requires_grad_(True) for n, g in zip(names, gs)})
+    for n in fast:
+        torch.testing.assert_close(fast[n], ref[n].detach(), rtol=1e-10, atol=1e-12)

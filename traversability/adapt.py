@@ -31,18 +31,34 @@ def adapted_names(model: MetaVerseNet, scope: str) -> list[str]:
     return names if scope == "all" else [n for n in names if n.startswith("head_")]
 
 
+def _fixed_dense(model: MetaVerseNet, params: Params, batch: FrameBatch, scope: str, loss_cfg: LossConfig,
+                 create_graph: bool) -> torch.Tensor | None:
+    """The U-Net features, computed once, when the inner loop adapts the head alone (they do not
+    change across its steps); None otherwise."""
+    if scope != "head" or create_graph or loss_cfg.inner_nontrav:
+        return None
+    with torch.no_grad():
+        return functional_call(model.unet, {k[5:]: v for k, v in params.items() if k.startswith("unet.")},
+                               (functional_call(model.pillar_net, {k[11:]: v for k, v in params.items()
+                                                                   if k.startswith("pillar_net.")},
+                                                (batch.pillars,)),))
+
+
 def parameters_of(model: MetaVerseNet) -> Params:
     """The model's parameters as a name -> tensor dict (shared storage, no copy)."""
     return dict(model.named_parameters())
 
 
 def frame_loss(model: MetaVerseNet, params: Params, batch: FrameBatch, loss_cfg: LossConfig,
-               nontrav: bool) -> torch.Tensor:
-    """Eq. 3 on the batch's labelled cells (+ the weighted PU term if ``nontrav``) under ``params``."""
+               nontrav: bool, dense: torch.Tensor | None = None) -> torch.Tensor:
+    """Eq. 3 on the batch's labelled cells (+ the weighted PU term if ``nontrav``) under ``params``;
+    ``dense``: precomputed U-Net features (head-only adaptation)."""
     buffers = dict(model.named_buffers())
-    mu, sigma, nt = functional_call(model, {**params, **buffers}, (batch.pillars, batch.speed))
+    use_nt = nontrav and loss_cfg.nontrav_weight > 0
+    mu, sigma, nt = functional_call(model, {**params, **buffers}, (batch.pillars, batch.speed),
+                                    {"dense": dense, "with_nontrav": use_nt})
     loss = gaussian_nll(mu, sigma, batch.cost, batch.mask)
-    if nontrav and loss_cfg.nontrav_weight > 0:
+    if use_nt:
         loss = loss + loss_cfg.nontrav_weight * nnpu_loss(nt, batch.mask, batch.pillars.occupied, loss_cfg.prior)
     return loss
 
@@ -62,8 +78,10 @@ def adapt(model: MetaVerseNet, params: Params, batch: FrameBatch, steps: int, lr
     fixed = {n: (p if create_graph else p.detach()) for n, p in params.items() if n not in names}
     fast = {n: (params[n] if create_graph else params[n].detach()) for n in names}
 
+    dense = _fixed_dense(model, params, batch, scope, loss_cfg, create_graph)
+
     def inner(fast_p: Params) -> torch.Tensor:
-        return frame_loss(model, {**fixed, **fast_p}, batch, loss_cfg, loss_cfg.inner_nontrav)
+        return frame_loss(model, {**fixed, **fast_p}, batch, loss_cfg, loss_cfg.inner_nontrav, dense)
 
     for k in range(steps):
         if create_graph:

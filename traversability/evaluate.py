@@ -14,7 +14,8 @@ On the held-out (``test``) episodes of the checkpoints' split:
 * **Non-traversability** (``nontrav.md`` / ``.csv``): on observed cells of test frames, the share of
   cells of each ground-truth role (obstacle, vegetation, bump, puddle, bare ground) marked
   non-traversable at probability >= ``threshold``.
-* ``frame.png``: one frame's ground truth, predicted mean, sigma and non-traversability.
+* ``frame.png``: one frame's ground truth, predicted mean, sigma and non-traversability;
+  ``training.png``: each run's validation curves against wall time (from its TensorBoard log).
 """
 from __future__ import annotations
 
@@ -180,6 +181,46 @@ def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
     plt.close(fig)
 
 
+def plot_training(runs: dict[str, Path], path: Path) -> bool:
+    """Validation loss and MSE against wall time from each run's TensorBoard log (``run/tb``);
+    False (no figure) if none has a log."""
+    try:
+        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+    except ImportError:
+        return False
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
+    drawn = False
+    for label, run in runs.items():
+        if not (run / "tb").is_dir():
+            continue
+        ea = EventAccumulator(str(run / "tb"))
+        ea.Reload()
+        tags = ea.Tags().get("scalars", [])
+        first = [e.wall_time for t in tags for e in ea.Scalars(t)]
+        if not first:
+            continue
+        t0 = min(first)
+        for ax, tag in zip(axes, ("val/val_loss", "val/val_mse")):
+            if tag in tags:
+                ev = ea.Scalars(tag)
+                ax.plot([(e.wall_time - t0) / 60 for e in ev], [e.value for e in ev], marker=".", label=label)
+                drawn = True
+    for ax, name in zip(axes, ("validation loss (eq. 3 + PU)", "validation MSE [normalised cost$^2$]")):
+        ax.set_xlabel("training wall time [min]")
+        ax.set_title(name, fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    if drawn:
+        fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return drawn
+
+
 def plot_frame(model: MetaVerseNet, ep: Episode, k: int, label_scale: float, path: Path) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -269,6 +310,8 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
             if n > best_n:
                 best, best_n = (ep, k), n
     plot_frame(m_model, best[0], best[1], float(m_pay["label_scale"]), out / "frame.png")
+    plot_training({"baseline (own val frames)": Path(baseline).parent, "METAVerse (own val windows)": Path(meta).parent,
+                   **{k: Path(v).parent for k, v in (extra or {}).items()}}, out / "training.png")
     summary = {"table2": rows, "nontrav": nt, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
                "curves": {n: [_mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
                "wall_s": time.perf_counter() - t0, "config": cfg.__dict__}

@@ -66,18 +66,24 @@ def meta_gradient(model: MetaVerseNet, tasks: Sequence[tuple[FrameBatch, FrameBa
     total = {n: torch.zeros_like(p) for n, p in params.items()}
     q_sum, s_sum = 0.0, 0.0
     for support, query in tasks:
-        with torch.no_grad():
-            s_sum += float(frame_loss(model, params, support, loss_cfg, loss_cfg.inner_nontrav))
+        first: list[float] = []  # the support loss before adaptation, for the logs
         if cfg.first_order:
-            fast = adapt(model, params, support, cfg.inner_steps, cfg.inner_lr, cfg.scope, loss_cfg, False)
-            g, q = grad(lambda p: frame_loss(model, p, query, loss_cfg, nontrav=True), has_aux=False)(fast), None
-            with torch.no_grad():
-                q = frame_loss(model, fast, query, loss_cfg, nontrav=True)
+            fast = adapt(model, params, support, cfg.inner_steps, cfg.inner_lr, cfg.scope, loss_cfg, False,
+                         on_step=lambda k, loss: first.append(loss) if k == 0 else None)
+
+            def f(p: Params) -> tuple[torch.Tensor, torch.Tensor]:
+                loss = frame_loss(model, p, query, loss_cfg, nontrav=True)
+                return loss, loss.detach()
+            g, q = grad(f, has_aux=True)(fast)
         else:
             def f(p: Params) -> tuple[torch.Tensor, torch.Tensor]:
                 loss = task_loss(model, p, support, query, cfg, loss_cfg, create_graph=True)
                 return loss, loss.detach()
             g, q = grad(f, has_aux=True)(params)
+        if not first:
+            with torch.no_grad():
+                first.append(float(frame_loss(model, params, support, loss_cfg, loss_cfg.inner_nontrav)))
+        s_sum += first[0]
         if not torch.isfinite(q):
             raise FloatingPointError("meta_gradient: non-finite meta-eval loss")
         q_sum += float(q)

@@ -82,8 +82,15 @@ class MetaVerseNet(nn.Module):
         self.nontrav_conv = nn.Conv2d(nt, nt, 3, padding=1)
         self.nontrav_out = nn.Linear(nt, 1)
 
-    def forward(self, pillars: PillarInput, speed: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-        dense = self.unet(self.pillar_net(pillars))
+    def dense_features(self, pillars: PillarInput) -> torch.Tensor:
+        """``(B, D, H, W)``: pillar net and U-Net (what a head-only adaptation keeps fixed)."""
+        return self.unet(self.pillar_net(pillars))
+
+    def forward(self, pillars: PillarInput, speed: torch.Tensor, dense: torch.Tensor | None = None,
+                with_nontrav: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+        """``dense``: precomputed :meth:`dense_features` (skips the U-Net); ``with_nontrav=False``
+        skips the non-traversability branch and returns None in its place."""
+        dense = self.dense_features(pillars) if dense is None else dense
         B, D, H, W = dense.shape
         ff = fourier_features(speed.to(dense.dtype), self.fourier_b)  # (B, 2P), eq. 2
         w = self.head_in.weight
@@ -92,6 +99,8 @@ class MetaVerseNet(nn.Module):
         h = torch.relu(nn.functional.linear(cells, w[:, :D]) + frame_bias[:, None, None, :])
         out = self.head_out(torch.relu(self.head_mid(h)))  # (B, H, W, 2)
         sigma = nn.functional.softplus(out[..., 1]) + self.cfg.sigma_floor
+        if not with_nontrav:
+            return out[..., 0], sigma, None
         nt = torch.relu(self.nontrav_conv(self.nontrav_pillars(pillars)))
         nontrav = self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
         return out[..., 0], sigma, nontrav
