@@ -105,11 +105,15 @@ def meta_gradient(model: MetaVerseNet, tasks: Sequence[tuple[FrameBatch, FrameBa
 
 
 def meta_step(model: MetaVerseNet, optimizer: torch.optim.Optimizer, tasks: Sequence[tuple[FrameBatch, FrameBatch]],
-              cfg: MetaConfig, loss_cfg: LossConfig = LossConfig()) -> MetaStepStats:
-    """One outer update (Algorithm 1's last line) with ``optimizer`` (Adam at beta in the paper)."""
+              cfg: MetaConfig, loss_cfg: LossConfig = LossConfig(), grad_clip: float = 0.0) -> MetaStepStats:
+    """One outer update (Algorithm 1's last line) with ``optimizer`` (Adam at beta in the paper);
+    ``grad_clip`` > 0 bounds the meta-gradient's L2 norm first (ours: the label tails make eq. 3
+    spiky)."""
     g, stats = meta_gradient(model, tasks, cfg, loss_cfg)
     optimizer.zero_grad(set_to_none=True)
     for n, p in model.named_parameters():
         p.grad = g[n].clone()
+    if grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), grad_clip)
     optimizer.step()
     return stats

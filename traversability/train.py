@@ -57,6 +57,7 @@ class TrainConfig:
     tasks_per_step: int = 16  # N (meta) ; frames per step for the baseline = tasks_per_step * n_frames
     n_frames: int = 8  # LiDAR frames per meta-train and per meta-eval window (paper: 8)
     outer_lr: float = 3e-4  # beta, Adam
+    grad_clip: float = 1.0  # max L2 norm of each (meta-)gradient step; 0 = off (the paper does not say)
     inner_lr: float = 1e-4  # alpha
     inner_steps: int = 3  # N_A
     first_order: bool = False
@@ -91,7 +92,7 @@ class TrainConfig:
         base = {
             "paper": dict(epochs=60, steps_per_epoch=0, tasks_per_step=16, n_frames=8, inner_lr=1e-4),
             "cpu": dict(epochs=100, steps_per_epoch=50, tasks_per_step=4, n_frames=4, inner_lr=3e-3,
-                        outer_lr=1e-3, first_order=True, max_minutes=60.0, val_windows=32, workers=0),
+                        outer_lr=5e-4, first_order=True, max_minutes=60.0, val_windows=32, workers=0),
             "tiny": dict(epochs=1, steps_per_epoch=2, tasks_per_step=2, n_frames=2, inner_lr=1e-2, val_windows=2),
         }[preset]
         return cls(mode=mode, preset=preset, **{**base, **overrides})
@@ -204,6 +205,8 @@ def baseline_step(model: MetaVerseNet, opt: torch.optim.Optimizer, batches: list
         raise FloatingPointError("baseline: non-finite loss")
     loss.backward()
     _allreduce_grads(model, world)
+    if tc.grad_clip > 0:
+        torch.nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
     opt.step()
     return float(loss.detach())
 
@@ -289,7 +292,7 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
                                              persistent_workers=False, prefetch_factor=2 if tc.workers else None)
         for items in loader:
             if tc.mode == "meta":
-                st = meta_step(model, opt, items, tc.meta, tc.loss)
+                st = meta_step(model, opt, items, tc.meta, tc.loss, tc.grad_clip)
                 logs = {"train/query_loss": st.query_loss, "train/support_loss": st.support_loss}
             else:
                 logs = {"train/loss": baseline_step(model, opt, items, tc, world)}

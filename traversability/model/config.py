@@ -47,7 +47,7 @@ class ModelConfig:
     fourier_std: float = 5.0  # b_i ~ N(0, fourier_std^2), in 1 / (m/s)
     fourier_seed: int = 0  # seed of the b_i draw (stored in the checkpoint with the b_i themselves)
     # head output
-    sigma_floor: float = 1e-2  # lower bound of sigma (eq. 3's variance-like sigma, normalised cost^2)
+    sigma_floor: float = 5e-2  # lower bound of sigma (eq. 3's variance-like sigma, normalised cost^2)
 
     def __post_init__(self) -> None:
         for name in ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max", "resolution", "fourier_std",
