@@ -301,3 +301,19 @@ def test_head_scope_reuses_the_unet_features_and_matches_the_full_path():
         ref.update({n: (ref[n] - 0.05 * g).detach().requires_grad_(True) for n, g in zip(names, gs)})
     for n in fast:
         torch.testing.assert_close(fast[n], ref[n].detach(), rtol=1e-10, atol=1e-12)
+
+
+def test_inner_gradient_clip_bounds_each_step():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(6)
+    m = MetaVerseNet(TINY)
+    b = const_batch(rng, 2, 8.0)  # far from the initial prediction: a large gradient
+    p0 = {n: p.detach().clone() for n, p in parameters_of(m).items()}
+    lr, clip = 0.1, 0.5
+    one = adapt(m, parameters_of(m), b, 1, lr, "all", grad_clip=clip)
+    moved = torch.sqrt(sum(((one[n] - p0[n]) ** 2).sum() for n in p0))
+    free = adapt(m, parameters_of(m), b, 1, lr, "all")
+    moved_free = torch.sqrt(sum(((free[n] - p0[n]) ** 2).sum() for n in p0))
+    assert float(moved) == pytest.approx(lr * clip, rel=1e-4) and float(moved_free) > lr * clip
+    g, _ = meta_gradient(m, [(b, b)], MetaConfig(inner_steps=2, inner_lr=lr, grad_clip=clip))
+    assert all(torch.isfinite(v).all() for v in g.values())  # differentiable through the clip

@@ -65,8 +65,13 @@ def frame_loss(model: MetaVerseNet, params: Params, batch: FrameBatch, loss_cfg:
 
 def adapt(model: MetaVerseNet, params: Params, batch: FrameBatch, steps: int, lr: float, scope: str = "all",
           loss_cfg: LossConfig = LossConfig(), create_graph: bool = False,
-          on_step: Callable[[int, float], None] | None = None) -> Params:
+          on_step: Callable[[int, float], None] | None = None, grad_clip: float = 0.0) -> Params:
     """``steps`` SGD steps of rate ``lr`` on ``batch`` from ``params``; returns new params (all names).
+
+    ``grad_clip`` > 0 scales each step's gradient down to at most that L2 norm (over the adapted
+    parameters; differentiable, so MAML sees it). Without it, first-order MAML on our data drifted
+    to initial weights with a loss of ~50 whose 500-900-norm gradients made three inner steps a
+    jump to usable weights (docs/METAVERSE.md).
 
     ``create_graph=False`` detaches the result from ``params`` (first-order use and inference);
     ``True`` keeps the graph for second-order MAML. ``on_step(k, loss)`` sees each step's loss.
@@ -97,6 +102,10 @@ def adapt(model: MetaVerseNet, params: Params, batch: FrameBatch, steps: int, lr
                 raise FloatingPointError(f"adapt: non-finite inner loss at step {k}")
             if on_step is not None:
                 on_step(k, float(loss.detach()))
+        if grad_clip > 0:
+            norm = torch.sqrt(sum((g[n] ** 2).sum() for n in names))
+            factor = torch.clamp(grad_clip / (norm + 1e-12), max=1.0)
+            g = {n: g[n] * factor for n in names}
         fast = {n: fast[n] - lr * g[n] for n in names}
         if not create_graph:
             fast = {n: p.detach() for n, p in fast.items()}

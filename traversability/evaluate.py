@@ -10,7 +10,7 @@ On the held-out (``test``) episodes of the checkpoints' split:
   window (the trained alpha). MSE in squared label units (eq. 1 with the dataset's rectification),
   beside the labels' own variance (the MSE of predicting each category's mean).
 * **Fig. 4a analogue** (``fig4a.png``): MSE over all categories against adaptation steps 0..S for
-  METAVerse and for the baseline adapted the same way.
+  METAVerse and for the baseline adapted the same way (METAVerse's alpha and inner clip).
 * **Non-traversability** (``nontrav.md`` / ``.csv``): on observed cells of test frames, the share of
   cells of each ground-truth role (obstacle, vegetation, bump, puddle, bare ground) marked
   non-traversable at probability >= ``threshold``.
@@ -67,8 +67,9 @@ def _sq_err(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:
 
 
 def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Sequence[Episode], n_frames: int,
-                      cfg: EvalConfig, progress: bool = True) -> dict:
-    """Per model, step and category: summed squared error [label units^2] and labelled-cell count."""
+                      cfg: EvalConfig, lr: float, grad_clip: float = 0.0, progress: bool = True) -> dict:
+    """Per model, step and category: summed squared error [label units^2] and labelled-cell count.
+    Every model is adapted alike: plain SGD steps at ``lr`` (inner gradient clipped at ``grad_clip``)."""
     wc = WindowConfig(n_train=n_frames, n_eval=n_frames, stride_s=cfg.stride_s)
     any_model = next(iter(models.values()))[0]
     ds = WindowDataset(episodes, wc, any_model.cfg.grid, augment=None)
@@ -81,12 +82,12 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
         ep = ds.episodes[qry_fs.episode]
         frame_cat = [ep.class_names[c] for c in ep.terrain_class[qry_fs.frames]]
         for name, (model, payload) in models.items():
-            scale, lr = float(payload["label_scale"]), float(payload["train_config"]["config"]["inner_lr"])
+            scale = float(payload["label_scale"])
             sup, qry = _batch(sup_fs, model, scale), _batch(qry_fs, model, scale)
             params = {n: p.detach() for n, p in parameters_of(model).items()}
             for step in range(cfg.max_steps + 1):
                 if step:
-                    params = adapt(model, params, sup, 1, lr, "all")
+                    params = adapt(model, params, sup, 1, lr, "all", grad_clip=grad_clip)
                 se = _sq_err(model, params, qry) * scale ** 2
                 for f, cat in enumerate(frame_cat):
                     if cat in cats:
@@ -290,7 +291,8 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     for label, path in (extra or {}).items():
         models[label] = load_checkpoint(path, kind="metaverse")
     labels = list(extra or {})
-    res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, progress)
+    res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, float(mcfg["inner_lr"]),
+                            float(mcfg.get("inner_grad_clip", 0.0)), progress)
     rows = write_table2(res, n_steps, out, labels)
     plot_fig4a(res, out, labels)
     nt = {name: nontrav_rates(models[name][0], test, cfg) for name in ("metaverse", "baseline", *labels)}

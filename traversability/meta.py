@@ -37,6 +37,7 @@ class MetaConfig:
     inner_lr: float = 1e-4  # alpha
     first_order: bool = False  # first-order MAML instead of second order
     scope: str = "all"  # adapted parameters in the inner loop: "all" (paper) or "head"
+    grad_clip: float = 0.0  # max L2 norm of an inner step's gradient; 0 = off (the paper's plain SGD)
 
     def __post_init__(self) -> None:
         if self.inner_steps < 0:
@@ -55,7 +56,8 @@ class MetaStepStats:
 def task_loss(model: MetaVerseNet, params: Params, support: FrameBatch, query: FrameBatch, cfg: MetaConfig,
               loss_cfg: LossConfig, create_graph: bool) -> torch.Tensor:
     """Eq. 4's inner objective for one task: loss on ``query`` after adapting on ``support``."""
-    fast = adapt(model, params, support, cfg.inner_steps, cfg.inner_lr, cfg.scope, loss_cfg, create_graph)
+    fast = adapt(model, params, support, cfg.inner_steps, cfg.inner_lr, cfg.scope, loss_cfg, create_graph,
+                 grad_clip=cfg.grad_clip)
     return frame_loss(model, fast, query, loss_cfg, nontrav=True)
 
 
@@ -69,7 +71,7 @@ def meta_gradient(model: MetaVerseNet, tasks: Sequence[tuple[FrameBatch, FrameBa
         first: list[float] = []  # the support loss before adaptation, for the logs
         if cfg.first_order:
             fast = adapt(model, params, support, cfg.inner_steps, cfg.inner_lr, cfg.scope, loss_cfg, False,
-                         on_step=lambda k, loss: first.append(loss) if k == 0 else None)
+                         on_step=lambda k, loss: first.append(loss) if k == 0 else None, grad_clip=cfg.grad_clip)
 
             def f(p: Params) -> tuple[torch.Tensor, torch.Tensor]:
                 loss = frame_loss(model, p, query, loss_cfg, nontrav=True)

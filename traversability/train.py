@@ -58,6 +58,7 @@ class TrainConfig:
     n_frames: int = 8  # LiDAR frames per meta-train and per meta-eval window (paper: 8)
     outer_lr: float = 3e-4  # beta, Adam
     grad_clip: float = 1.0  # max L2 norm of each (meta-)gradient step; 0 = off (the paper does not say)
+    inner_grad_clip: float = 0.0  # max L2 norm of an inner-loop gradient; 0 = off (paper)
     inner_lr: float = 1e-4  # alpha
     inner_steps: int = 3  # N_A
     first_order: bool = False
@@ -82,7 +83,7 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.label_quantile <= 1:
             raise ValueError(f"TrainConfig.label_quantile must be in (0, 1], got {self.label_quantile}")
-        MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope)
+        MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip)
         LossConfig(self.nontrav_weight, self.prior)
 
     @classmethod
@@ -92,14 +93,14 @@ class TrainConfig:
         base = {
             "paper": dict(epochs=60, steps_per_epoch=0, tasks_per_step=16, n_frames=8, inner_lr=1e-4),
             "cpu": dict(epochs=100, steps_per_epoch=50, tasks_per_step=4, n_frames=4, inner_lr=3e-3,
-                        outer_lr=5e-4, first_order=True, max_minutes=60.0, val_windows=32, workers=0),
+                        outer_lr=5e-4, inner_grad_clip=10.0, first_order=True, max_minutes=60.0, val_windows=32, workers=0),
             "tiny": dict(epochs=1, steps_per_epoch=2, tasks_per_step=2, n_frames=2, inner_lr=1e-2, val_windows=2),
         }[preset]
         return cls(mode=mode, preset=preset, **{**base, **overrides})
 
     @property
     def meta(self) -> MetaConfig:
-        return MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope)
+        return MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip)
 
     @property
     def loss(self) -> LossConfig:
