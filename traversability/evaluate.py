@@ -223,39 +223,47 @@ def plot_training(runs: dict[str, Path], path: Path) -> bool:
 
 
 def plot_frame(model: MetaVerseNet, ep: Episode, k: int, label_scale: float, path: Path) -> None:
+    """One frame, bird's-eye (x forward up, y left to the left): the world's bodies with the frame's
+    LiDAR heights and the cells the vehicle then drove; the dense predicted mean and std [label
+    units]; non-traversability on the observed cells."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.colors import ListedColormap
 
     g = model.cfg.grid
-    pred = model.predict([ep.points(k)], [float(ep.speed[k])])
-    roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], g)
     pts = ep.points(k)
+    pred = model.predict([pts], [float(ep.speed[k])])
+    roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], g)
     hmax = np.full(g.H * g.W, np.nan)
     i, j, v = g.cell_index(pts)
     np.fmax.at(hmax, (i * g.W + j)[v], pts[v, 2])
-    ext = (g.y_max, g.y_min, g.x_min, g.x_max)  # y to the left, x up
-    fig, axes = plt.subplots(1, 4, figsize=(15, 4))
-    panels = [
-        (np.where(roles == GROUND, np.nan, roles), "ground truth: " + ", ".join(f"{n}={c}" for n, c in
-         zip(FOOTPRINT_ROLES, "brgy")), ListedColormap(["tab:blue", "tab:red", "tab:green", "gold"]), (0, 3)),
-        (np.where(pred.occupied[0].numpy(), pred.mu[0].numpy() * label_scale, np.nan), "mean cost [label units]",
-         "viridis", None),
-        (np.where(pred.occupied[0].numpy(), pred.std[0].numpy() * label_scale, np.nan), "sqrt(sigma) [label units]",
-         "magma", None),
-        (np.where(pred.occupied[0].numpy(), pred.nontrav_prob[0].numpy(), np.nan), "non-traversability", "inferno",
-         (0, 1)),
-    ]
-    for ax, (img, title, cmap, lim) in zip(axes, panels):
+    lab = ep.label_points(k)
+    obs = pred.occupied[0].numpy()
+    ext = (g.y_min, g.y_max, g.x_min, g.x_max)
+    fig, axes = plt.subplots(1, 4, figsize=(16, 4.4))
+    axes[0].imshow(hmax.reshape(g.shape), origin="lower", extent=ext, cmap="Greys", interpolation="nearest")
+    axes[0].imshow(np.where(roles == GROUND, np.nan, roles), origin="lower", extent=ext, interpolation="nearest",
+                   cmap=ListedColormap(["tab:blue", "tab:red", "tab:green", "gold"]), vmin=-0.5, vmax=3.5)
+    axes[0].plot(lab[:, 1], lab[:, 0], ",", color="black", alpha=0.3)
+    axes[0].set_title("truth: bump blue, vegetation red, obstacle green, puddle gold;\n"
+                      "grey: LiDAR height; black: driven (labels)", fontsize=8)
+    panels = [(pred.mu[0].numpy() * label_scale, "predicted mean cost [label units]", "viridis", None),
+              (pred.std[0].numpy() * label_scale, "predicted std sqrt(sigma) [label units]", "magma", None),
+              (np.where(obs, pred.nontrav_prob[0].numpy(), np.nan), "non-traversability (observed cells)",
+               "inferno", (0, 1))]
+    for ax, (img, title, cmap, lim) in zip(axes[1:], panels):
         kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
         h = ax.imshow(img, origin="lower", extent=ext, cmap=cmap, interpolation="nearest", **kw)
         ax.set_title(title, fontsize=9)
-        ax.set_xlabel("y [m] (left)")
         fig.colorbar(h, ax=ax, fraction=0.046)
-    axes[0].imshow(hmax.reshape(g.shape), origin="lower", extent=ext, cmap="Greys", alpha=0.35)
+    for ax in axes:
+        ax.set_xlim(g.y_max, g.y_min)  # y (left) grows to the left
+        ax.set_ylim(g.x_min, g.x_max)
+        ax.set_xlabel("y [m] (left)")
     axes[0].set_ylabel("x [m] (forward)")
-    fig.suptitle(f"{ep.path.name} frame {k}, {ep.class_names[ep.terrain_class[k]]}, speed {ep.speed[k]:.1f} m/s")
+    fig.suptitle(f"{ep.path.name} frame {k}, {ep.class_names[ep.terrain_class[k]]}, speed {ep.speed[k]:.1f} m/s",
+                 fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
