@@ -65,6 +65,19 @@ def test_pillarize_crops_caps_and_computes_features():
     np.testing.assert_allclose(f[3].item(), math.sqrt(1.5**2 + 0.7**2 + 81) / 10, atol=1e-5)
 
 
+def test_local_features_measure_heights_against_the_pillar_and_the_local_ground():
+    cfg = ModelConfig(x_max=1.6, y_min=-0.8, y_max=0.8, resolution=0.4, unet_widths=(2, 2), pillar_channels=2,
+                      dense_channels=2, head_hidden=2, nontrav_channels=2, norm_groups=1)
+    pts = np.array([[0.1, 0.1, -1.5],  # ground, pillar (0, 2)
+                    [0.5, 0.1, 0.0], [0.5, 0.1, 0.5], [0.5, 0.1, 1.0],  # a post, pillar (1, 2)
+                    [1.5, -0.7, -1.0]], np.float32)  # a lone point far from both, pillar (3, 0)
+    p = pillarize([pts], cfg)
+    loc = p.local.numpy()  # every point kept, in cloud order
+    np.testing.assert_allclose(loc[2], [0.5, 0.5, 2.0, 2.5], atol=1e-6)  # the post's middle: ground -1.5 next door
+    np.testing.assert_allclose(loc[0], [0.0, 0.0, 0.0, 0.0], atol=1e-6)
+    np.testing.assert_allclose(loc[4], [0.0, 0.0, 0.0, 0.0], atol=1e-6)  # a lone point is its own ground
+
+
 def test_forward_shapes_positive_sigma_and_empty_clouds():
     torch.manual_seed(0)
     m = MetaVerseNet(TINY)

@@ -133,3 +133,15 @@ def test_reproduce_runs_every_stage_from_nothing(tmp_path):
     assert set(stages) == {"collect_s", "train_s", "evaluate_s", "total_s"} and stages["total_s"] > 0
     assert (out / "eval" / "table2.md").exists() and (out / "meta" / "final.pt").exists()
     assert len(list(data.glob("ep*.h5"))) == 2
+
+
+def test_nontrav_branch_retraining_leaves_the_cost_branch_untouched(tiny_data, tmp_path):
+    from traversability.train_nontrav import train_nontrav
+
+    base = train(TrainConfig.for_preset("baseline", "tiny", workers=0), tiny_data, tmp_path / "b", progress=False)
+    out = train_nontrav(base, tiny_data, tmp_path / "nt.pt", max_steps=3, frames_per_step=2, progress=False)
+    a, pa = load_checkpoint(base)
+    b, pb = load_checkpoint(out, kind="baseline", preset="tiny")
+    changed = {k for k in a.state_dict() if not torch.equal(a.state_dict()[k], b.state_dict()[k])}
+    assert changed and all(k.startswith("nontrav_") for k in changed)
+    assert pb["train_config"]["nontrav"]["steps"] == 3 and pb["label_scale"] == pa["label_scale"]

@@ -13,9 +13,9 @@ cloud -> pillars (:mod:`.pillars`) -> U-Net (:mod:`.unet`) -> concat Fourier fea
 * ``nontrav`` -- the logit of non-traversability (obstacles the vehicle cannot drive through),
   learned from driven (positive) and observed-but-never-driven (unlabelled) cells by
   positive-unlabelled learning (:func:`traversability.model.loss.nnpu_loss`, after ScaTE). It has
-  its own small branch: a pillar net over position-free point features (offsets in the pillar,
-  height above its lowest and below its highest point), then a 3x3 convolution and a per-cell
-  linear layer (``ModelConfig.nontrav_channels`` wide). Fed
+  its own small branch: a pillar net over position- and density-free point features (heights
+  against the pillar's lowest and highest point and above the local ground), then a 3x3
+  convolution and a per-cell linear layer (``ModelConfig.nontrav_channels`` wide). Fed
   from the U-Net, or from the distance feature d, PU learning learns *where* the vehicle drives
   (the road ahead) instead of *what* cannot be driven, and marks off-road ground; the local branch
   must judge each pillar by its points (a rock's or trunk's surface against grass stems), which
@@ -101,9 +101,12 @@ class MetaVerseNet(nn.Module):
         sigma = nn.functional.softplus(out[..., 1]) + self.cfg.sigma_floor
         if not with_nontrav:
             return out[..., 0], sigma, None
+        return out[..., 0], sigma, self.nontrav_logits(pillars)
+
+    def nontrav_logits(self, pillars: PillarInput) -> torch.Tensor:
+        """``(B, H, W)`` logit of non-traversability: the branch alone."""
         nt = torch.relu(self.nontrav_conv(self.nontrav_pillars(pillars)))
-        nontrav = self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
-        return out[..., 0], sigma, nontrav
+        return self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
 
     @torch.no_grad()
     def predict(self, clouds, speed) -> Prediction:

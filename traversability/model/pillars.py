@@ -9,9 +9,11 @@ feature ``(dx, dy, dz, d)``:
 * ``d`` -- distance of the point from the sensor origin, in units of 10 m.
 
 (The scaling by constants is ours; the paper names the four quantities only.) A second,
-position-free feature ``(dx, dy, z - z_min, z_max - z)`` (heights in metres against the lowest and
-highest kept point of the pillar) feeds the non-traversability branch, which must judge a pillar
-by its shape, not by where it lies (see :mod:`.network`). Which points of an
+position- and density-free feature feeds the non-traversability branch, which must judge a pillar
+by its shape, not by where it lies or how densely the LiDAR sampled it (see :mod:`.network`):
+``(z - z_min, z_max - z, z - g, z_max - g)`` in metres, with ``z_min``, ``z_max`` the pillar's lowest
+and highest kept point and ``g`` the lowest point of the 3 x 3 pillars around it (the local ground).
+Which points of an
 over-full pillar are kept: the first N in cloud order. :class:`PillarFeatureNet` is the simplified
 PointNet: a point-wise Linear, BatchNorm over the batch's points (batch statistics always, so no
 running buffers: safe under ``torch.func`` in MAML's inner loop, and identical in training and
@@ -40,7 +42,7 @@ class PillarInput:
     """A batch of pillarised clouds, ready for :class:`PillarFeatureNet`."""
 
     features: torch.Tensor  # (P, 4) float32 per kept point: dx, dy, dz, d (see module doc)
-    local: torch.Tensor  # (P, 4) float32 per kept point: dx, dy, z - pillar z_min, pillar z_max - z
+    local: torch.Tensor  # (P, 4) float32 per kept point, heights in m: see module doc
     index: torch.Tensor  # (P,) int64 flat cell index b * H * W + i * W + j
     occupied: torch.Tensor  # (B, H, W) bool, cells with at least one kept point (observed)
     batch_size: int
@@ -96,9 +98,12 @@ def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> 
     feats = torch.stack([(pts[:, 0] - cx) / g.resolution, (pts[:, 1] - cy) / g.resolution,
                          pts[:, 2] - 0.5 * (cfg.z_min + cfg.z_max), pts.norm(dim=1) / D_SCALE], dim=1)
     z = pts[:, 2]
-    zmin = torch.full((B * H * W,), float("inf")).scatter_reduce(0, flat, z, "amin")[flat]
-    zmax = torch.full((B * H * W,), float("-inf")).scatter_reduce(0, flat, z, "amax")[flat]
-    local = torch.stack([feats[:, 0], feats[:, 1], z - zmin, zmax - z], dim=1)
+    cell_min = torch.full((B * H * W,), float("inf")).scatter_reduce(0, flat, z, "amin")
+    cell_max = torch.full((B * H * W,), float("-inf")).scatter_reduce(0, flat, z, "amax")
+    # local ground: the lowest point of the 3 x 3 pillars around (empty pillars do not count)
+    ground = -torch.nn.functional.max_pool2d(-cell_min.view(B, 1, H, W), 3, stride=1, padding=1).view(-1)
+    zmin, zmax, g0 = cell_min[flat], cell_max[flat], ground[flat]
+    local = torch.stack([z - zmin, zmax - z, z - g0, zmax - g0], dim=1)
     occupied = torch.zeros(B * H * W, dtype=torch.bool)
     occupied[flat] = True
     return PillarInput(feats, local, flat, occupied.view(B, H, W), B, n_bad)

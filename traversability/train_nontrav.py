@@ -1,0 +1,104 @@
+"""(Re)train the non-traversability branch of a trained checkpoint, alone.
+
+    python -m traversability.train_nontrav --init outputs/metaverse/meta/final.pt --data data/sim \\
+        --out outputs/metaverse/meta_nt.pt --minutes 10
+
+The branch (``nontrav_*`` parameters: its own pillar net, 3x3 convolution and linear layer) shares
+no parameter with the cost branch, so training it by its own objective -- the PU loss of
+:func:`traversability.model.loss.nnpu_loss` on plain frames of the checkpoint's training split,
+every other weight frozen -- leaves the cost maps exactly as they were. Used when the branch's
+inputs change, or to train it apart from MAML (docs/METAVERSE.md). The result is written
+atomically as a checkpoint of the same kind and preset, with a ``nontrav`` record in its
+training config.
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from .augment import AugmentConfig
+from .dataset import FrameDataset
+from .model.batch import concat_batches
+from .model.checkpoint import load_checkpoint, save_checkpoint
+from .model.loss import nnpu_loss
+from .train import TaskSource, epoch_order, load_splits
+
+
+def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: float = 10.0, max_steps: int = 0,
+                  frames_per_step: int = 16, lr: float = 1e-3, prior: float = 0.9, seed: int = 0,
+                  progress: bool = True) -> Path:
+    model, payload = load_checkpoint(init)
+    split = payload["train_config"].get("split", {})
+    splits = load_splits(data, int(payload["train_config"].get("config", {}).get("split_seed", 0)))
+    if split and split.get("train") != splits.names["train"]:
+        raise ValueError(f"{data}: its split differs from the one {init} was trained on")
+    with torch.random.fork_rng():
+        torch.manual_seed(seed)
+        for n, p in model.named_parameters():
+            p.requires_grad_(n.startswith("nontrav_"))
+            if n.startswith("nontrav_"):  # fresh weights: the branch's inputs may have changed
+                if p.ndim > 1:
+                    torch.nn.init.kaiming_uniform_(p, a=5 ** 0.5)
+                elif n.endswith("bias"):
+                    torch.nn.init.zeros_(p)
+    params = [p for p in model.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=lr)
+    src = TaskSource(FrameDataset(splits.train, model.cfg.grid, AugmentConfig()), model.cfg,
+                     float(payload["label_scale"]), seed)
+    order = epoch_order(len(src), seed, 0)
+    t0, step, losses = time.perf_counter(), 0, []
+    bar = tqdm(desc="non-traversability branch", unit="step", disable=not progress)
+    while (not max_steps or step < max_steps) and time.perf_counter() - t0 < 60 * minutes:
+        idx = order[(step * frames_per_step) % len(order):][:frames_per_step]
+        b = concat_batches([src[int(i)] for i in idx], model.cfg)
+        opt.zero_grad(set_to_none=True)
+        loss = nnpu_loss(model.nontrav_logits(b.pillars), b.mask, b.pillars.occupied, prior)
+        if not torch.isfinite(loss):
+            raise FloatingPointError("train_nontrav: non-finite loss")
+        loss.backward()
+        opt.step()
+        losses.append(float(loss.detach()))
+        step += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{np.mean(losses[-20:]):.4f}")
+    bar.close()
+    for p in model.parameters():
+        p.requires_grad_(True)
+    tc = dict(payload["train_config"])
+    tc["nontrav"] = {"init": str(init), "steps": step, "minutes": (time.perf_counter() - t0) / 60,
+                     "frames_per_step": frames_per_step, "lr": lr, "prior": prior, "seed": seed,
+                     "final_loss": float(np.mean(losses[-20:])) if losses else None}
+    return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
+                           label_scale=payload["label_scale"], train_config=tc,
+                           extra={"progress": payload["extra"].get("progress", {})})
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m traversability.train_nontrav", description=__doc__.split("\n\n")[0])
+    ap.add_argument("--init", required=True, help="checkpoint whose branch is retrained")
+    ap.add_argument("--data", required=True)
+    ap.add_argument("--out", required=True, help="output checkpoint path")
+    ap.add_argument("--minutes", type=float, default=10.0)
+    ap.add_argument("--max-steps", type=int, default=0)
+    ap.add_argument("--frames-per-step", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--prior", type=float, default=0.9)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--threads", type=int, default=0)
+    ap.add_argument("--no-progress", action="store_true")
+    a = ap.parse_args(argv)
+    if a.threads:
+        torch.set_num_threads(a.threads)
+    print(train_nontrav(a.init, a.data, a.out, a.minutes, a.max_steps, a.frames_per_step, a.lr, a.prior, a.seed,
+                        not a.no_progress))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
