@@ -145,3 +145,10 @@ def test_nontrav_branch_retraining_leaves_the_cost_branch_untouched(tiny_data, t
     changed = {k for k in a.state_dict() if not torch.equal(a.state_dict()[k], b.state_dict()[k])}
     assert changed and all(k.startswith("nontrav_") for k in changed)
     assert pb["train_config"]["nontrav"]["steps"] == 3 and pb["label_scale"] == pa["label_scale"]
+    from traversability.train_nontrav import copy_branch
+
+    meta = train(TrainConfig.for_preset("meta", "tiny", workers=0), tiny_data, tmp_path / "m", progress=False)
+    c, pc = load_checkpoint(copy_branch(meta, out, tmp_path / "m_nt.pt"), kind="metaverse")
+    m0 = load_checkpoint(meta)[0].state_dict()
+    for k, v in c.state_dict().items():
+        assert torch.equal(v, b.state_dict()[k] if k.startswith("nontrav_") else m0[k])

@@ -13,7 +13,7 @@ On the held-out (``test``) episodes of the checkpoints' split:
   METAVerse and for the baseline adapted the same way (METAVerse's alpha and inner clip).
 * **Non-traversability** (``nontrav.md`` / ``.csv``): on observed cells of test frames, the share of
   cells of each ground-truth role (obstacle, vegetation, bump, puddle, bare ground) marked
-  non-traversable at probability >= ``threshold``.
+  non-traversable at probability >= ``threshold`` (and at 0.7 and 0.9, to show the trade-off).
 * ``frame.png``: one frame's ground truth, predicted mean, sigma and non-traversability;
   ``training.png``: each run's validation curves against wall time (from its TensorBoard log).
 """
@@ -98,6 +98,13 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
                 c = qry_fs.cost[f][qry_fs.mask[f]].astype(np.float64)
                 label_sum[cats.index(cat)] += (c.size, c.sum(), (c ** 2).sum())
     return {"acc": acc, "labels": label_sum, "categories": cats, "windows": len(idx)}
+
+
+def nontrav_sweep(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig,
+                  thresholds: Sequence[float]) -> dict[float, dict[str, dict[str, float]]]:
+    """:func:`nontrav_rates` at several thresholds (one pass of predictions each)."""
+    import dataclasses as dc
+    return {th: nontrav_rates(model, episodes, dc.replace(cfg, threshold=th)) for th in thresholds}
 
 
 def nontrav_rates(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig) -> dict[str, dict[str, float]]:
@@ -303,11 +310,13 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
                             float(mcfg.get("inner_grad_clip", 0.0)), progress)
     rows = write_table2(res, n_steps, out, labels)
     plot_fig4a(res, out, labels)
-    nt = {name: nontrav_rates(models[name][0], test, cfg) for name in ("metaverse", "baseline", *labels)}
-    nt_rows = [["Model", "threshold"] + [f"{r} marked" for r in ROLES] + ["frames"]]
-    for name, rates in nt.items():
-        nt_rows.append([name, f"{cfg.threshold:.2f}"] + [f"{rates[r]['rate']:.3f} ({rates[r]['cells']})" for r in ROLES]
-                       + [str(rates["_frames"]["cells"])])
+    ths = sorted({cfg.threshold, 0.7, 0.9})
+    nt = {name: nontrav_sweep(models[name][0], test, cfg, ths) for name in ("metaverse", "baseline", *labels)}
+    nt_rows = [["Model", "threshold"] + [f"{r} marked (cells)" for r in ROLES] + ["frames"]]
+    for name, sweep in nt.items():
+        for th, rates in sweep.items():
+            nt_rows.append([name, f"{th:.2f}"] + [f"{rates[r]['rate']:.3f} ({rates[r]['cells']})" for r in ROLES]
+                           + [str(rates["_frames"]["cells"])])
     _write_rows(nt_rows, out / "nontrav")
     # a frame with obstacles and vegetation in view for the picture
     best, best_n = (test[0], 0), -1

@@ -79,6 +79,23 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
                            extra={"progress": payload["extra"].get("progress", {})})
 
 
+def copy_branch(init: str | Path, source: str | Path, out: str | Path) -> Path:
+    """``init`` with the non-traversability branch of ``source`` (same preset). The branch depends
+    on no other weight, so a branch trained once serves every checkpoint of its preset."""
+    model, payload = load_checkpoint(init)
+    src, src_payload = load_checkpoint(source, preset=payload["preset"])
+    with torch.no_grad():
+        theirs = dict(src.named_parameters())
+        for n, p in model.named_parameters():
+            if n.startswith("nontrav_"):
+                p.copy_(theirs[n])
+    tc = dict(payload["train_config"])
+    tc["nontrav"] = {**src_payload["train_config"].get("nontrav", {}), "copied_from": str(source)}
+    return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
+                           label_scale=payload["label_scale"], train_config=tc,
+                           extra={"progress": payload["extra"].get("progress", {})})
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m traversability.train_nontrav", description=__doc__.split("\n\n")[0])
     ap.add_argument("--init", required=True, help="checkpoint whose branch is retrained")
@@ -92,7 +109,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--copy-branch-from", default=None, metavar="CKPT",
+                    help="no training: copy the branch of CKPT (e.g. one trained from another checkpoint)")
     a = ap.parse_args(argv)
+    if a.copy_branch_from:
+        print(copy_branch(a.init, a.copy_branch_from, a.out))
+        return 0
     if a.threads:
         torch.set_num_threads(a.threads)
     print(train_nontrav(a.init, a.data, a.out, a.minutes, a.max_steps, a.frames_per_step, a.lr, a.prior, a.seed,
