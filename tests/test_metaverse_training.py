@@ -126,11 +126,12 @@ def test_reproduce_runs_every_stage_from_nothing(tmp_path):
     cmd = [sys.executable, "-m", "traversability.reproduce", "--out", str(out), "--data", str(data),
            "--preset", "tiny", "--episodes", "2", "--seconds", "20", "--collect-preset", "tiny",
            "--collect-args=--no-progress --lead-in 1 --lead-out 1", "--train-args=--no-progress",
-           "--eval-split", "val", "--eval-args=--max-windows 2 --nontrav-frames 2 --no-progress"]
+           "--eval-split", "val", "--eval-args=--max-windows 2 --nontrav-frames 2 --no-progress",
+           "--nontrav-minutes", "0.05"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=280)
     assert run.returncode == 0, (run.stdout[-2000:], run.stderr[-3000:])
     stages = json.loads((out / "reproduce.json").read_text())["stages"]
-    assert set(stages) == {"collect_s", "train_s", "evaluate_s", "total_s"} and stages["total_s"] > 0
+    assert set(stages) == {"collect_s", "train_s", "nontrav_s", "evaluate_s", "total_s"} and stages["total_s"] > 0
     assert (out / "eval" / "table2.md").exists() and (out / "meta" / "final.pt").exists()
     assert len(list(data.glob("ep*.h5"))) == 2
 

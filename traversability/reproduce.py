@@ -3,9 +3,11 @@
     python -m traversability.reproduce --out outputs/metaverse            # the cpu preset, ~2 h on 2 cores
     python -m traversability.reproduce --out outputs/metaverse --ship     # and copy the weights into the package
 
-Each stage resumes: the collector skips complete episodes, the trainings continue from their
-``last.pt``, so an interrupted run picks up where it stopped when started again with the same
-arguments. The two trainings run side by side, one process and one torch thread each (on a 2-core
+Stages: collection, the two trainings, the non-traversability branch (trained once alone on the
+baseline's checkpoint, copied into METAVerse's: it depends on no other weight), evaluation.
+The collection and the trainings resume: the collector skips complete episodes, the trainings
+continue from their ``last.pt``, so an interrupted run picks up where it stopped when started
+again with the same arguments. The two trainings run side by side, one process and one torch thread each (on a 2-core
 machine that halves the wall time against running them one after the other). Stage wall times
 are written to ``OUT/reproduce.json``.
 """
@@ -51,6 +53,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--collect-args", default="", help="extra arguments for the collector")
     ap.add_argument("--ship", action="store_true", help="copy the final weights into traversability/weights/")
     ap.add_argument("--train-args", default="", help="extra arguments for both trainings, e.g. '--epochs 2'")
+    ap.add_argument("--nontrav-minutes", type=float, default=10.0, help="training time of the branch")
     ap.add_argument("--eval-split", default="test", choices=["test", "val"], help="'val' for tiny collections")
     ap.add_argument("--eval-args", default="", help="extra arguments for the evaluation, e.g. '--max-windows 5'")
     a = ap.parse_args(argv)
@@ -79,9 +82,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     if any(codes.values()):
         print(f"training failed: {codes} (logs in {out})", file=sys.stderr)
         return 1
+    # the non-traversability branch: trained once, alone (it depends on no other weight), copied
+    t_nt = time.perf_counter()
+    base_nt, meta_nt = out / "baseline_nt.pt", out / "meta_nt.pt"
+    rc = subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(out / "baseline" / "final.pt"),
+                          "--data", a.data, "--out", str(base_nt), "--minutes", str(a.nontrav_minutes),
+                          "--threads", "2", *[x for x in extra if x == "--no-progress"]])
+    rc = rc or subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(out / "meta" / "final.pt"),
+                                "--data", a.data, "--out", str(meta_nt), "--copy-branch-from", str(base_nt)])
+    stages["nontrav_s"] = time.perf_counter() - t_nt
+    if rc != 0:
+        return rc
     t2 = time.perf_counter()
     rc = subprocess.call([py, "-m", "traversability.evaluate", "--data", a.data, "--baseline",
-                          str(out / "baseline" / "final.pt"), "--meta", str(out / "meta" / "final.pt"),
+                          str(base_nt), "--meta", str(meta_nt),
                           "--out", str(out / "eval"), "--threads", "2", "--split", a.eval_split,
                           *a.eval_args.split()])
     stages["evaluate_s"] = time.perf_counter() - t2
@@ -89,8 +103,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         return rc
     stages["total_s"] = time.perf_counter() - t0
     if a.ship:
-        for mode in ("baseline", "meta"):
-            ship(out / mode / "final.pt", a.preset)
+        for path in (base_nt, meta_nt):
+            ship(path, a.preset)
     (out / "reproduce.json").write_text(json.dumps({"stages": stages, "args": vars(a)}, indent=1))
     print(json.dumps(stages, indent=1))
     return 0
