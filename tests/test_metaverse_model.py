@@ -11,7 +11,7 @@ import torch
 
 from traversability.adapt import adapt, adapted_names, frame_loss, parameters_of
 from traversability.meta import MetaConfig, meta_gradient, meta_step, task_loss
-from traversability.model import (CheckpointError, LossConfig, MetaVerseNet, ModelConfig, fourier_features,
+from traversability.model import (CheckpointError, LossConfig, MetaVerseNet, ModelConfig, fourier_features, load_shipped,
                                   fourier_frequencies, gaussian_nll, load_checkpoint, make_batch, model_preset,
                                   nnpu_loss, pillarize, save_checkpoint)
 from traversability.model.batch import FrameBatch
@@ -330,3 +330,14 @@ def test_inner_gradient_clip_bounds_each_step():
     assert float(moved) == pytest.approx(lr * clip, rel=1e-4) and float(moved_free) > lr * clip
     g, _ = meta_gradient(m, [(b, b)], MetaConfig(inner_steps=2, inner_lr=lr, grad_clip=clip))
     assert all(torch.isfinite(v).all() for v in g.values())  # differentiable through the clip
+
+
+@pytest.mark.parametrize("kind", ["metaverse", "baseline"])
+def test_shipped_weights_load_and_predict(kind):
+    """The package ships trained cpu weights (docs/MODEL_CARD.md); they load and give finite maps."""
+    model, payload = load_shipped(kind, "cpu")
+    assert payload["kind"] == kind and payload["preset"] == "cpu" and payload["label_scale"] > 0
+    assert "optimizer" not in payload["extra"]
+    rng = np.random.default_rng(7)
+    pred = model.predict([ground_cloud(rng, 5000, model.cfg)], [6.0])
+    assert pred.mu.shape == (1, 128, 128) and torch.isfinite(pred.mu).all() and torch.isfinite(pred.std).all()

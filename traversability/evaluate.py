@@ -189,6 +189,14 @@ def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
     plt.close(fig)
 
 
+def _run_dir(ckpt: Path, payload: dict) -> Path:
+    """The training folder of a checkpoint: its own folder, or the one train_nontrav recorded."""
+    if (ckpt.parent / "tb").is_dir():
+        return ckpt.parent
+    run = payload["train_config"].get("nontrav", {}).get("run")
+    return Path(run) if run else ckpt.parent
+
+
 def plot_training(runs: dict[str, Path], path: Path) -> bool:
     """Validation loss and MSE against wall time from each run's TensorBoard log (``run/tb``);
     False (no figure) if none has a log."""
@@ -221,7 +229,8 @@ def plot_training(runs: dict[str, Path], path: Path) -> bool:
         ax.set_xlabel("training wall time [min]")
         ax.set_title(name, fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=8)
     fig.tight_layout()
     if drawn:
         fig.savefig(path, dpi=110)
@@ -329,8 +338,11 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
             if n > best_n:
                 best, best_n = (ep, k), n
     plot_frame(m_model, best[0], best[1], float(m_pay["label_scale"]), out / "frame.png")
-    plot_training({"baseline (own val frames)": Path(baseline).parent, "METAVerse (own val windows)": Path(meta).parent,
-                   **{k: Path(v).parent for k, v in (extra or {}).items()}}, out / "training.png")
+    # a checkpoint's run folder holds its TensorBoard log (train.py's OUT/final.pt, OUT/tb); a
+    # checkpoint elsewhere (e.g. after train_nontrav) names the run it came from
+    runs = {"baseline (own val frames)": (baseline, b_pay), "METAVerse (own val windows)": (meta, m_pay),
+            **{k: (v, models[k][1]) for k, v in (extra or {}).items()}}
+    plot_training({k: _run_dir(Path(p), pay) for k, (p, pay) in runs.items()}, out / "training.png")
     summary = {"table2": rows, "nontrav": nt, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
                "curves": {n: [_mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
                "wall_s": time.perf_counter() - t0, "config": cfg.__dict__}

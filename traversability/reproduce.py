@@ -53,7 +53,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--collect-args", default="", help="extra arguments for the collector")
     ap.add_argument("--ship", action="store_true", help="copy the final weights into traversability/weights/")
     ap.add_argument("--train-args", default="", help="extra arguments for both trainings, e.g. '--epochs 2'")
-    ap.add_argument("--nontrav-minutes", type=float, default=10.0, help="training time of the branch")
+    ap.add_argument("--nontrav-minutes", type=float, default=10.0, help="time limit of the branch's training")
+    ap.add_argument("--nontrav-steps", type=int, default=500, help="steps of the branch's training (shipped: 500)")
     ap.add_argument("--eval-split", default="test", choices=["test", "val"], help="'val' for tiny collections")
     ap.add_argument("--eval-args", default="", help="extra arguments for the evaluation, e.g. '--max-windows 5'")
     a = ap.parse_args(argv)
@@ -87,6 +88,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     base_nt, meta_nt = out / "baseline_nt.pt", out / "meta_nt.pt"
     rc = subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(out / "baseline" / "final.pt"),
                           "--data", a.data, "--out", str(base_nt), "--minutes", str(a.nontrav_minutes),
+                          "--max-steps", str(a.nontrav_steps),
                           "--threads", "2", *[x for x in extra if x == "--no-progress"]])
     rc = rc or subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(out / "meta" / "final.pt"),
                                 "--data", a.data, "--out", str(meta_nt), "--copy-branch-from", str(base_nt)])

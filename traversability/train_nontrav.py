@@ -71,7 +71,7 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
     for p in model.parameters():
         p.requires_grad_(True)
     tc = dict(payload["train_config"])
-    tc["nontrav"] = {"init": str(init), "steps": step, "minutes": (time.perf_counter() - t0) / 60,
+    tc["nontrav"] = {"init": str(init), "run": str(Path(init).parent), "steps": step, "minutes": (time.perf_counter() - t0) / 60,
                      "frames_per_step": frames_per_step, "lr": lr, "prior": prior, "seed": seed,
                      "final_loss": float(np.mean(losses[-20:])) if losses else None}
     return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
@@ -90,7 +90,8 @@ def copy_branch(init: str | Path, source: str | Path, out: str | Path) -> Path:
             if n.startswith("nontrav_"):
                 p.copy_(theirs[n])
     tc = dict(payload["train_config"])
-    tc["nontrav"] = {**src_payload["train_config"].get("nontrav", {}), "copied_from": str(source)}
+    tc["nontrav"] = {**src_payload["train_config"].get("nontrav", {}), "copied_from": str(source),
+                     "run": str(Path(init).parent)}
     return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
                            label_scale=payload["label_scale"], train_config=tc,
                            extra={"progress": payload["extra"].get("progress", {})})
