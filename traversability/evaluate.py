@@ -24,7 +24,6 @@ import csv
 import dataclasses
 import json
 import os
-import sys
 import time
 import warnings
 from dataclasses import dataclass
@@ -38,7 +37,7 @@ from tqdm import tqdm
 from .adapt import adapt, parameters_of
 from .dataset import EVAL_CATEGORIES, FOOTPRINT_ROLES, Episode, WindowConfig, WindowDataset, open_dataset
 from .ground_truth import GROUND, role_grid
-from .model.batch import FrameBatch, make_batch
+from .model.batch import FrameBatch, frames_to_batch
 from .model.checkpoint import load_checkpoint
 from .model.network import MetaVerseNet
 
@@ -52,10 +51,6 @@ class EvalConfig:
     max_windows: int = 60  # windows evaluated (evenly spread over the test split)
     nontrav_frames: int = 80  # frames scored for non-traversability
     threshold: float = 0.5  # non-traversability probability at or above which a cell is marked
-
-
-def _batch(fs, model: MetaVerseNet, scale: float) -> FrameBatch:
-    return make_batch(fs.points, fs.speed, fs.cost, fs.mask, model.cfg, scale)
 
 
 def _sq_err(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:
@@ -83,7 +78,7 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
         frame_cat = [ep.class_names[c] for c in ep.terrain_class[qry_fs.frames]]
         for name, (model, payload) in models.items():
             scale = float(payload["label_scale"])
-            sup, qry = _batch(sup_fs, model, scale), _batch(qry_fs, model, scale)
+            sup, qry = frames_to_batch(sup_fs, model.cfg, scale), frames_to_batch(qry_fs, model.cfg, scale)
             params = {n: p.detach() for n, p in parameters_of(model).items()}
             for step in range(cfg.max_steps + 1):
                 if step:
@@ -102,29 +97,31 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
 
 def nontrav_sweep(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig,
                   thresholds: Sequence[float]) -> dict[float, dict[str, dict[str, float]]]:
-    """:func:`nontrav_rates` at several thresholds (one pass of predictions each)."""
-    import dataclasses as dc
-    return {th: nontrav_rates(model, episodes, dc.replace(cfg, threshold=th)) for th in thresholds}
-
-
-def nontrav_rates(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig) -> dict[str, dict[str, float]]:
-    """Share of observed cells of each role marked non-traversable (threshold ``cfg.threshold``)."""
+    """Per threshold, the share of observed cells of each role marked non-traversable (probability
+    at or above the threshold); one prediction and one ground-truth grid per frame."""
     frames = [(e, k) for e, ep in enumerate(episodes) if len(ep.footprints) for k in range(ep.n_frames)]
     pick = np.unique(np.linspace(0, len(frames) - 1, min(cfg.nontrav_frames, len(frames))).astype(int)) if frames else []
-    marked, total = {r: 0 for r in ROLES}, {r: 0 for r in ROLES}
+    marked = {th: {r: 0 for r in ROLES} for th in thresholds}
+    total = {r: 0 for r in ROLES}
     for i in pick:
         e, k = frames[int(i)]
         ep = episodes[e]
         pred = model.predict([ep.points(k)], [float(ep.speed[k])])
-        flag = (pred.nontrav_prob[0] >= cfg.threshold).numpy()
-        obs = pred.occupied[0].numpy()
+        prob, obs = pred.nontrav_prob[0].numpy(), pred.occupied[0].numpy()
         roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], model.cfg.grid)
         for r in ROLES:
             sel = obs & (roles == (GROUND if r == "ground" else FOOTPRINT_ROLES.index(r)))
             total[r] += int(sel.sum())
-            marked[r] += int((flag & sel).sum())
-    return {r: {"cells": total[r], "marked": marked[r], "rate": marked[r] / total[r] if total[r] else float("nan")}
-            for r in ROLES} | {"_frames": {"cells": len(pick), "marked": 0, "rate": float("nan")}}
+            for th in thresholds:
+                marked[th][r] += int((sel & (prob >= th)).sum())
+    return {th: {r: {"cells": total[r], "marked": marked[th][r],
+                     "rate": marked[th][r] / total[r] if total[r] else float("nan")} for r in ROLES}
+            | {"_frames": {"cells": len(pick), "marked": 0, "rate": float("nan")}} for th in thresholds}
+
+
+def nontrav_rates(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig) -> dict[str, dict[str, float]]:
+    """Share of observed cells of each role marked non-traversable (threshold ``cfg.threshold``)."""
+    return nontrav_sweep(model, episodes, cfg, [cfg.threshold])[cfg.threshold]
 
 
 def _mse(acc_row: np.ndarray) -> float:

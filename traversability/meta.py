@@ -53,6 +53,18 @@ class MetaStepStats:
     tasks: int
 
 
+def all_reduce_sum(tensors: Sequence[torch.Tensor]) -> list[torch.Tensor]:
+    """Sum each tensor over the ranks in one flat all-reduce (the gradients of a functional inner
+    loop, or of the baseline's plain backward); returns new tensors of the same shapes."""
+    flat = torch.cat([t.reshape(-1) for t in tensors])
+    dist.all_reduce(flat)
+    out, off = [], 0
+    for t in tensors:
+        out.append(flat[off:off + t.numel()].view_as(t).clone())
+        off += t.numel()
+    return out
+
+
 def task_loss(model: MetaVerseNet, params: Params, support: FrameBatch, query: FrameBatch, cfg: MetaConfig,
               loss_cfg: LossConfig, create_graph: bool) -> torch.Tensor:
     """Eq. 4's inner objective for one task: loss on ``query`` after adapting on ``support``."""
@@ -91,16 +103,10 @@ def meta_gradient(model: MetaVerseNet, tasks: Sequence[tuple[FrameBatch, FrameBa
         q_sum += float(q)
         for n in total:
             total[n] += g[n]
-    n_tasks = len(tasks)
-    stats = torch.tensor([q_sum, s_sum, float(n_tasks)])
+    stats = torch.tensor([q_sum, s_sum, float(len(tasks))])
     if dist.is_available() and dist.is_initialized():
-        flat = torch.cat([t.reshape(-1) for t in total.values()])
-        dist.all_reduce(flat)
+        total = dict(zip(total, all_reduce_sum(list(total.values()))))
         dist.all_reduce(stats)
-        off = 0
-        for n, t in total.items():
-            total[n] = flat[off:off + t.numel()].view_as(t)
-            off += t.numel()
     count = max(float(stats[2]), 1.0)
     mean = {n: t / count for n, t in total.items()}
     return mean, MetaStepStats(float(stats[0]) / count, float(stats[1]) / count, int(stats[2]))

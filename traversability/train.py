@@ -19,14 +19,12 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import math
 import os
-import sys
 import time
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterator, Sequence
+from typing import Sequence
 
 import numpy as np
 import torch
@@ -34,13 +32,13 @@ import torch.distributed as dist
 from tqdm import tqdm
 
 from .augment import AugmentConfig
-from .dataset import Episode, FrameDataset, FrameSet, WindowConfig, WindowDataset, open_dataset, split_episodes
-from .meta import MetaConfig, meta_step
+from .dataset import Episode, FrameDataset, WindowConfig, WindowDataset, open_dataset, split_episodes
+from .meta import MetaConfig, all_reduce_sum, meta_step
 from .adapt import frame_loss, parameters_of
-from .model.batch import FrameBatch, concat_batches, make_batch
+from .model.batch import FrameBatch, concat_batches, frames_to_batch
 from .model.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .model.config import ModelConfig, model_preset
-from .model.loss import LossConfig
+from .model.loss import LossConfig, gaussian_nll, nnpu_loss
 from .model.network import MetaVerseNet
 
 MODES = ("baseline", "meta")
@@ -108,10 +106,6 @@ class TrainConfig:
 
 
 # ----------------------------------------------------------------------------------- data
-def frames_to_batch(fs: FrameSet, cfg: ModelConfig, label_scale: float) -> FrameBatch:
-    return make_batch(fs.points, fs.speed, fs.cost, fs.mask, cfg, label_scale)
-
-
 class TaskSource(torch.utils.data.Dataset):
     """Item ``i`` of epoch ``e`` -> (support, query) :class:`FrameBatch` (meta) or one frame's
     batch (baseline), augmented with ``default_rng([seed, e, i])``, pillarised in the worker."""
@@ -187,13 +181,8 @@ def _allreduce_grads(model: torch.nn.Module, world: int) -> None:
     if world <= 1:
         return
     grads = [p.grad if p.grad is not None else torch.zeros_like(p) for p in model.parameters()]
-    flat = torch.cat([g.reshape(-1) for g in grads])
-    dist.all_reduce(flat)
-    flat /= world
-    off = 0
-    for p, g in zip(model.parameters(), grads):
-        p.grad = flat[off:off + g.numel()].view_as(g).clone()
-        off += g.numel()
+    for p, g in zip(model.parameters(), all_reduce_sum(grads)):
+        p.grad = g / world
 
 
 # ---------------------------------------------------------------------------------- training
@@ -216,10 +205,14 @@ def baseline_step(model: MetaVerseNet, opt: torch.optim.Optimizer, batches: list
 def validate(model: MetaVerseNet, items: list, tc: TrainConfig) -> dict[str, float]:
     """Mean loss and label MSE (normalised units) on validation items (no adaptation)."""
     loss, se, n = 0.0, 0.0, 0
+    lc = tc.loss
     for it in items:
         b = it[1] if isinstance(it, tuple) else it
-        loss += float(frame_loss(model, parameters_of(model), b, tc.loss, nontrav=True))
-        mu, _, _ = model(b.pillars, b.speed)
+        mu, sigma, nt = model(b.pillars, b.speed)
+        item = gaussian_nll(mu, sigma, b.cost, b.mask)
+        if lc.nontrav_weight > 0:
+            item = item + lc.nontrav_weight * nnpu_loss(nt, b.mask, b.pillars.occupied, lc.prior)
+        loss += float(item)
         se += float(((mu - b.cost)[b.mask] ** 2).sum())
         n += int(b.mask.sum())
     return {"val_loss": loss / max(len(items), 1), "val_mse": se / max(n, 1)}

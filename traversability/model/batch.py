@@ -43,6 +43,11 @@ def make_batch(clouds: Sequence[np.ndarray], speed: np.ndarray, cost: np.ndarray
                       torch.from_numpy(cost / np.float32(label_scale)), torch.from_numpy(mask))
 
 
+def frames_to_batch(fs, cfg: ModelConfig, label_scale: float) -> FrameBatch:
+    """A :class:`traversability.dataset.FrameSet` (clouds, speeds, rasterised labels) as a batch."""
+    return make_batch(fs.points, fs.speed, fs.cost, fs.mask, cfg, label_scale)
+
+
 def concat_batches(batches: Sequence[FrameBatch], cfg: ModelConfig) -> FrameBatch:
     """Stack several batches into one (pillar indices re-based)."""
     cells = cfg.grid.H * cfg.grid.W
