@@ -16,7 +16,7 @@ import numpy as np
 from offroad_env.sim.config import SimConfig, TerrainConfig
 from offroad_env.sim.estimator import PlanarEkf
 from offroad_env.sim.world import World
-from traversability.driver import CollectionDriver, DriverConfig
+from offroad_env.collect.driver import CollectionDriver, DriverConfig
 
 
 def run(seed: int, steps: int, use_velocity: bool) -> np.ndarray:

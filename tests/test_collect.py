@@ -17,10 +17,10 @@ import pytest
 from offroad_env.sim.config import TERRAIN_CLASSES, sim_preset
 from offroad_env.sim.terrain import FeatureSpec
 from offroad_env.sim.world import World
-from traversability.collect import (CollectConfig, VehicleFamily, collect, episode_classes, is_complete,
+from offroad_env.collect import (CollectConfig, VehicleFamily, collect, episode_classes, is_complete,
                                     plan_episode, run_episode)
 from traversability.dataset import DatasetFormatError, Episode, open_dataset
-from traversability.driver import CollectionDriver, DriverConfig
+from offroad_env.collect.driver import CollectionDriver, DriverConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = dict(preset="tiny", progress=False, lead_in=1.0, lead_out=1.0)
@@ -74,7 +74,7 @@ def test_failed_episode_is_reported_and_the_run_goes_on(tmp_path):
 
 def test_killed_collection_loses_no_finished_episode(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "traversability.collect", "--out", str(out), "--episodes", "4", "--seconds", "8",
+    cmd = [sys.executable, "-m", "offroad_env.collect", "--out", str(out), "--episodes", "4", "--seconds", "8",
            "--workers", "2", "--preset", "tiny", "--seed", "3", "--lead-in", "1", "--lead-out", "1", "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
@@ -111,7 +111,7 @@ def _children(pid: int) -> list[int]:
 
 def test_a_killed_worker_is_replaced_and_its_episode_retried(tmp_path):
     out = tmp_path / "run"
-    cmd = [sys.executable, "-m", "traversability.collect", "--out", str(out), "--episodes", "3", "--seconds", "6",
+    cmd = [sys.executable, "-m", "offroad_env.collect", "--out", str(out), "--episodes", "3", "--seconds", "6",
            "--workers", "2", "--preset", "tiny", "--seed", "6", "--lead-in", "1", "--lead-out", "1", "--no-progress"]
     proc = subprocess.Popen(cmd, cwd=ROOT, start_new_session=True, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -202,7 +202,7 @@ def test_config_validation_names_the_field(bad, field):
 
 def _drive_tiny(excitation: float, index: int, steps: int = 150) -> tuple[np.ndarray, float, float]:
     """(normalised actions (steps, 2), max |lateral offset| m, half-width m) of ``steps`` x 0.1 s on a tiny course."""
-    from traversability.driver import normalised_action
+    from offroad_env.collect.driver import normalised_action
 
     plan = plan_episode(CollectConfig(preset="tiny", seed=7), index)
     rng, vc = np.random.default_rng(index), plan.sim.vehicle

@@ -13,7 +13,7 @@ import torch
 from controllers.dynamics.base import PastContext
 from controllers.dynamics.data import sequences_from_episodes
 from controllers.dynamics.train import load_ensemble, main as train_main
-from traversability.collect import collect
+from offroad_env.collect import collect
 from traversability.dataset import Episode, EpisodeMeta, EpisodeWriter, open_dataset
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"

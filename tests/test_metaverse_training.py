@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import torch
 
-from traversability.collect import collect
+from offroad_env.collect import collect
 from traversability.dataset import FOOTPRINT_ROLES, open_dataset
 from traversability.evaluate import EvalConfig, evaluate
 from traversability.ground_truth import GROUND, role_grid

@@ -63,7 +63,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     py = sys.executable
     stages: dict[str, float] = {}
     t0 = time.perf_counter()
-    rc = subprocess.call([py, "-m", "traversability.collect", "--out", a.data, "--episodes", str(a.episodes),
+    rc = subprocess.call([py, "-m", "offroad_env.collect", "--out", a.data, "--episodes", str(a.episodes),
                           "--seconds", str(a.seconds), "--workers", "2", "--seed", "0", "--preset", a.collect_preset,
                           *a.collect_args.split()])
     stages["collect_s"] = time.perf_counter() - t0

@@ -344,7 +344,7 @@ def _summary_writer(path: Path):
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m traversability.train", description=__doc__.split("\n\n")[0])
     ap.add_argument("mode", choices=MODES)
-    ap.add_argument("--data", required=True, help="episode folder (python -m traversability.collect)")
+    ap.add_argument("--data", required=True, help="episode folder (python -m offroad_env.collect)")
     ap.add_argument("--out", required=True, help="output folder: last.pt, final.pt, tb/")
     ap.add_argument("--preset", default="cpu", choices=["paper", "cpu", "tiny"])
     ap.add_argument("--resume", action="store_true", help="continue from OUT/last.pt")

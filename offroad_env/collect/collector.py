@@ -1,7 +1,7 @@
 """Multi-environment driving dataset: drive the simulator and write episodes (Sec. III-A, IV-A).
 
 ``collect(out_dir, n_episodes, episode_seconds, seed, workers)`` (CLI ``python -m
-traversability.collect`` / ``offroad-collect``) drives :class:`~traversability.driver.CollectionDriver`
+offroad_env.collect`` / ``offroad-collect``) drives :class:`~offroad_env.collect.driver.CollectionDriver`
 over worlds of the four terrain classes with vehicles drawn from a family, and writes one HDF5 episode
 per world through :class:`~traversability.dataset.EpisodeWriter` (which computes the eq. 1 cost and
 the wheel-patch labels when it closes). This module and ``driver.py`` are the only glue between
@@ -39,9 +39,9 @@ from offroad_env.sim.config import TERRAIN_CLASSES, SimConfig, VehicleConfig, si
 from offroad_env.sim.terrain import feature_footprints
 from offroad_env.sim.world import World
 
-from .dataset import FORMAT_NAME, EpisodeMeta, EpisodeWriter
+from traversability.dataset import FORMAT_NAME, EpisodeMeta, EpisodeWriter
 from .driver import CollectionDriver, DriverConfig, normalised_action
-from .labels import VehicleGeometry
+from traversability.labels import VehicleGeometry
 
 MANIFEST = "collection.json"
 LOG = "collect_log.jsonl"
@@ -395,7 +395,7 @@ def _run_pool(out: Path, cfg: CollectConfig, todo: list[int], workers: int,
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m traversability.collect", description=__doc__.split("\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m offroad_env.collect", description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="data/sim", help="output directory (default data/sim)")
     ap.add_argument("--episodes", type=int, default=DEFAULT_EPISODES)
     ap.add_argument("--seconds", type=float, default=DEFAULT_SECONDS, help="s of frames per episode")
