@@ -3,7 +3,7 @@
 Importing the package registers the environment ids (idempotently):
 
 - ``OffRoad-v0``: mixed terrain classes along the course, cost map from the LiDAR
-  (``elevation`` provider until the METAVerse provider lands).
+  (the online-adapted ``metaverse`` provider on the shipped weights).
 - ``OffRoad-fast-v0``: for RL; the cost map comes from a privileged raster cast once per world
   (no per-step ray casting), 100 Hz physics, cheap reward cost.
 - ``OffRoad-adaptation-v0``: the adaptation scene (three bump types of one look, different

@@ -40,7 +40,7 @@ class RewardConfig:
 @dataclass(frozen=True)
 class EnvConfig:
     sim: SimConfig = field(default_factory=SimConfig)
-    provider: str = "elevation"  # cost-map provider by name (offroad_env.costmaps)
+    provider: str = "metaverse"  # cost-map provider by name (offroad_env.costmaps): the online-adapted METAVerse map
     provider_options: dict[str, Any] = field(default_factory=dict)  # keyword arguments of the provider
     cost_map: CostMapSpec = field(default_factory=lambda: CostMapSpec(size=64, resolution=0.5))
     observation_dtype: str = "uint8"  # "uint8" or "float32" cost maps (docs/INTERFACES.md)

@@ -151,6 +151,9 @@ class OffRoadEnv(gym.Env):
         world, cfg, veh = self.world, self.config, self._sim_cfg.vehicle
         command = VehicleCommand(steer=float(a[0]) * veh.max_steer, target_speed=(float(a[1]) + 1) / 2 * veh.max_speed)
         rec = world.advance(command, 1.0 / cfg.control_rate, self._sensor_rng)
+        observe_motion = getattr(self.provider, "observe_motion", None)
+        if observe_motion is not None:  # a learned map self-labels the IMU (metaverse provider)
+            observe_motion(rec.imu)
         self._steps += 1
         self._prev_action = a
         self._estimate(rec)
@@ -188,6 +191,9 @@ class OffRoadEnv(gym.Env):
             "off_course": off_course, "rollover": rolled, "collision": rec.collided, "lap_complete": lap,
             "true_pose": np.array([s.position[0], s.position[1], s.yaw]), "estimated_pose": self.ekf.state[:3],
         }
+        map_info = getattr(self.provider, "info", None)
+        if map_info is not None:  # the learned map: online MSE and adaptation counters
+            info["cost_map_info"] = map_info()
         if terminated or truncated:
             info["success"] = bool(lap)
         if self.render_mode == "human":
@@ -268,6 +274,9 @@ class OffRoadEnv(gym.Env):
 
     def close(self) -> None:
         self._close_worlds()
+        close_provider = getattr(self.provider, "close", None)
+        if close_provider is not None:  # stops the metaverse provider's adaptation worker
+            close_provider()
         super().close()
 
     def __getstate__(self) -> dict[str, Any]:

@@ -1,0 +1,240 @@
+"""``metaverse`` and ``metaverse_static``: the learned METAVerse cost map (metaverse.tex Sec. III).
+
+Each LiDAR sweep goes through the network (:class:`traversability.model.network.MetaVerseNet`,
+``mu``, eq. 3's ``sigma`` and the non-traversability logit on its 0.4 m forward grid); the
+predictions of observed cells are fused into a world-frame rolling raster at the observation's
+resolution (the newest prediction weighs ``blend``: adaptation changes the weights, so older
+predictions fade), and the vehicle-frame observation grid is sampled from that raster. With
+``metaverse`` the network's weights are adapted online (:class:`traversability.online.OnlineAdapter`,
+Sec. III-B) from self-labels of the IMU the env passes through :meth:`MetaverseProvider.observe_motion`;
+``metaverse_static`` keeps the meta-learned weights.
+
+Channels (docs/INTERFACES.md): mean = ``mu`` in normalised cost units (label / label_scale,
+clipped at 0; 1.0 is a high-but-common cost), std = ``sqrt(sigma)`` (eq. 3's sigma is a
+variance), and where the non-traversability probability is at least ``nontrav_threshold`` the std
+is ``spec.std_scale``: the controller's Track term treats such cells as lethal, exactly as it
+treats the high-uncertainty cells of the paper. The mean is never an obstacle flag here
+(``saturated_mean_is_obstacle = False``).
+
+``info()`` gives the online MSE of the map against the labels the vehicle measures afterwards on
+the cells it drove (label units^2: the map's mean at a wheel's cell when its cost settled, times
+``label_scale``, against that cost) and the adaptation counters.
+
+Weights: ``weights=None`` takes the shipped ``traversability/weights/metaverse_cpu.pt``; a missing,
+truncated or foreign file raises :class:`traversability.model.checkpoint.CheckpointError` naming it
+when the provider is built (at ``gym.make``), never mid-episode.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from .base import CostMap, CostMapSpec, cell_centres, register_provider
+from .elevation_grid import _shifted, validate_cloud
+
+__all__ = ["MetaverseMapConfig", "MetaverseProvider"]
+
+
+@dataclass(frozen=True)
+class MetaverseMapConfig:
+    weights: str | None = None  # checkpoint path; None = the shipped metaverse_<preset>.pt
+    preset: str = "cpu"  # model preset of the shipped weights
+    adapt: bool = True  # online adaptation (``metaverse``) or the meta-learned weights (``metaverse_static``)
+    online: Any = None  # traversability.online.OnlineConfig (None: its defaults)
+    nontrav_threshold: float = 0.5  # non-traversability probability at or above which a cell is lethal
+    blend: float = 0.5  # weight of the newest prediction of a cell against the fused value
+    known_dilation: int = 1  # model cells around LiDAR-occupied cells that count as observed
+    raster_margin: float = 8.0  # m of world raster beyond the farther of the model's and the map's reach
+    mse_interval_s: float = 1.0  # s between two online-MSE updates
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.nontrav_threshold <= 1.0:
+            raise ValueError(f"MetaverseMapConfig.nontrav_threshold must be in (0, 1], got {self.nontrav_threshold!r}")
+        if not 0.0 < self.blend <= 1.0:
+            raise ValueError(f"MetaverseMapConfig.blend must be in (0, 1], got {self.blend!r}")
+        if self.known_dilation < 0 or not self.raster_margin >= 0 or not self.mse_interval_s > 0:
+            raise ValueError("MetaverseMapConfig: known_dilation, raster_margin must be >= 0, mse_interval_s > 0")
+
+
+class MetaverseProvider:
+    """The learned map; see the module docstring."""
+
+    saturated_mean_is_obstacle = False  # obstacles are std = std_scale cells (non-traversability)
+
+    def __init__(self, spec: CostMapSpec, config: MetaverseMapConfig | None = None, **overrides: Any) -> None:
+        import torch  # noqa: F401  (imported here: `import offroad_env` stays light)
+
+        from traversability.model.checkpoint import load_checkpoint, shipped_path
+        from traversability.online import OnlineAdapter, OnlineConfig
+
+        cfg = replace(config or MetaverseMapConfig(), **overrides)
+        self.spec, self.config = spec, cfg
+        path = cfg.weights if cfg.weights is not None else shipped_path("metaverse", cfg.preset)
+        model, payload = load_checkpoint(path)  # CheckpointError naming the file if unusable
+        self.weights_path = str(path)
+        self.label_scale = float(payload["label_scale"])
+        online = cfg.online if cfg.online is not None else OnlineConfig()
+        if isinstance(online, dict):
+            online = OnlineConfig(**online)
+        self.adapter = OnlineAdapter(model, self.label_scale, online.resolved(payload.get("train_config")))
+        self.grid = model.cfg.grid
+        gx, gy = self.grid.cell_centres()
+        self._model_xy = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)  # vehicle frame
+        self._centres = cell_centres(spec).reshape(-1, 2)
+        reach = max(math.hypot(max(abs(self.grid.x_min), abs(self.grid.x_max)),
+                               max(abs(self.grid.y_min), abs(self.grid.y_max))), spec.extent / math.sqrt(2))
+        self._g = 2 * int(math.ceil((reach + cfg.raster_margin) / spec.resolution))
+        self._rng: np.random.Generator | None = None
+        self.reset(np.random.default_rng(0))
+
+    # ----------------------------------------------------------------------- episode
+    def reset(self, rng: np.random.Generator) -> None:
+        """Forget the map and the queues; back to the meta-learned weights (per episode)."""
+        self._rng = rng
+        g = self._g
+        self.mean = np.zeros((g, g), np.float32)
+        self.var = np.zeros((g, g), np.float32)
+        self.nontrav = np.zeros((g, g), np.float32)
+        self.known = np.zeros((g, g), bool)
+        self.origin: tuple[int, int] | None = None
+        self.adapter.reset()
+        self._clock: float | None = None  # s, time of the newest IMU row of this episode
+        self._sq_err, self._n_err, self._last_mse_t, self._mse_label_t = 0.0, 0, -math.inf, -math.inf
+        self._recent_err: list[float] = []
+
+    def observe_motion(self, imu: np.ndarray) -> None:
+        """The IMU rows ``(n, 7)`` of the control period that just ended (the env calls this
+        before :meth:`update`); they are self-labelled for adaptation and the online MSE."""
+        imu = np.asarray(imu, np.float64)
+        if imu.ndim != 2 or imu.shape[1] != 7:
+            raise ValueError(f"imu must have shape (n, 7), got {imu.shape}")
+        if len(imu):
+            self.adapter.push_motion(imu, np.empty((0, 7)))
+            self._clock = float(imu[-1, 0])
+
+    # ------------------------------------------------------------------------ raster
+    def _recentre(self, x: float, y: float) -> None:
+        g, res = self._g, self.spec.resolution
+        new = (math.floor(x / res) - g // 2, math.floor(y / res) - g // 2)
+        if self.origin is not None and max(abs(new[0] - self.origin[0]), abs(new[1] - self.origin[1])) < g // 8:
+            return  # re-centre by whole cells, and only once the vehicle has moved g/8 cells
+        if self.origin is not None:
+            di, dj = new[0] - self.origin[0], new[1] - self.origin[1]
+            self.mean = _shifted(self.mean, di, dj, 0.0)
+            self.var = _shifted(self.var, di, dj, 0.0)
+            self.nontrav = _shifted(self.nontrav, di, dj, 0.0)
+            self.known = _shifted(self.known, di, dj, False)
+        self.origin = new
+
+    def _index(self, wxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """World points (n, 2) -> flat raster index (n,), inside mask (n,)."""
+        res, g = self.spec.resolution, self._g
+        a = np.floor(wxy[:, 0] / res).astype(np.int64) - self.origin[0]
+        b = np.floor(wxy[:, 1] / res).astype(np.int64) - self.origin[1]
+        inside = (a >= 0) & (a < g) & (b >= 0) & (b < g)
+        return np.where(inside, a * g + b, 0), inside
+
+    @staticmethod
+    def _to_world(xy: np.ndarray, x: float, y: float, yaw: float) -> np.ndarray:
+        c, s = math.cos(yaw), math.sin(yaw)
+        return np.stack([x + c * xy[:, 0] - s * xy[:, 1], y + s * xy[:, 0] + c * xy[:, 1]], axis=1)
+
+    def _fuse(self, mu: np.ndarray, sigma: np.ndarray, nt: np.ndarray, observed: np.ndarray,
+              x: float, y: float, yaw: float) -> None:
+        sel = observed.reshape(-1)
+        idx, inside = self._index(self._to_world(self._model_xy[sel], x, y, yaw))
+        idx = idx[inside]
+        if idx.size == 0:
+            return
+        n = np.bincount(idx, minlength=self._g ** 2)
+        hit = n > 0
+        b = self.config.blend
+        for layer, values in ((self.mean, mu), (self.var, sigma), (self.nontrav, nt)):
+            s = np.bincount(idx, weights=values.reshape(-1)[sel][inside], minlength=self._g ** 2)
+            new = (s[hit] / n[hit]).astype(np.float32)
+            flat = layer.reshape(-1)
+            old = flat[hit]
+            flat[hit] = np.where(self.known.reshape(-1)[hit], (1 - b) * old + b * new, new)
+        self.known.reshape(-1)[hit] = True
+
+    # ------------------------------------------------------------------------ update
+    def update(self, cloud: np.ndarray, pose: Any, speed: float) -> CostMap:
+        import torch
+        from scipy.ndimage import binary_dilation
+
+        cloud = validate_cloud(cloud)
+        p = np.asarray(pose, np.float64).reshape(-1)
+        if p.shape == (3,):
+            p = np.array([p[0], p[1], 0.0, 0.0, 0.0, p[2]])
+        if p.shape != (6,) or not np.all(np.isfinite(p)):
+            raise ValueError(f"pose must be a finite (x, y, yaw) or 6-vector, got {np.asarray(pose).tolist()}")
+        if not math.isfinite(speed):
+            raise ValueError(f"speed must be finite, got {speed!r}")
+        x, y, yaw = float(p[0]), float(p[1]), float(p[5])
+        self._recentre(x, y)
+        ad = self.adapter
+        if self._clock is not None:  # the episode's clock starts with its first IMU rows
+            ad.push_motion(np.empty((0, 7)), np.concatenate([[self._clock], p])[None])
+            self._score_online()  # before this sweep overwrites the cells just driven
+            if self.config.adapt:
+                ad.push_frame(self._clock, cloud, p, float(speed))
+                ad.step(self._clock)
+        pred = ad.predict(cloud.astype(np.float32, copy=False), float(speed))
+        mu = pred.mu[0].numpy().clip(min=0.0)
+        sigma = pred.sigma[0].numpy()
+        nt = torch.sigmoid(pred.nontrav[0]).numpy()
+        observed = pred.occupied[0].numpy()
+        if self.config.known_dilation:
+            observed = binary_dilation(observed, iterations=self.config.known_dilation)
+        self._fuse(mu, sigma, nt, observed, x, y, yaw)
+        return self._sample(x, y, yaw)
+
+    def _sample(self, x: float, y: float, yaw: float) -> CostMap:
+        n = self.spec.size
+        idx, inside = self._index(self._to_world(self._centres, x, y, yaw))
+        known = inside & self.known.reshape(-1)[idx]
+        mean = np.where(known, self.mean.reshape(-1)[idx], 0.0)
+        std = np.sqrt(np.maximum(self.var.reshape(-1)[idx], 0.0))
+        lethal = self.nontrav.reshape(-1)[idx] >= self.config.nontrav_threshold
+        std = np.where(known & ~lethal, np.minimum(std, self.spec.std_scale), self.spec.std_scale)
+        return CostMap(mean.reshape(n, n), std.reshape(n, n), known.reshape(n, n))
+
+    # -------------------------------------------------------------------- online MSE
+    def _score_online(self) -> None:
+        """Compare newly settled labels with the map's mean at their cells (label units)."""
+        if self._clock - self._last_mse_t < self.config.mse_interval_s:
+            return
+        self._last_mse_t = self._clock
+        labels = self.adapter.settled_labels(since=self._mse_label_t)
+        if labels.t.size == 0:
+            return
+        self._mse_label_t = float(labels.t[-1])
+        idx, inside = self._index(labels.xy)
+        ok = inside & self.known.reshape(-1)[idx]
+        if not ok.any():
+            return
+        err = (self.mean.reshape(-1)[idx[ok]] * self.label_scale - labels.cost[ok]) ** 2
+        self._sq_err += float(err.sum())
+        self._n_err += int(ok.sum())
+        self._recent_err.append(float(err.mean()))
+
+    def info(self) -> dict[str, Any]:
+        """Online MSE (label units^2, episode so far and the latest second; None before the first
+        settled label) and the adaptation counters (None for ``metaverse_static``)."""
+        a = self.adapter.stats.as_info()
+        a["worker_alive"] = self.adapter.worker_alive
+        a["weights_version_in_use"] = self.adapter.loaded_version
+        return {"online_mse": self._sq_err / self._n_err if self._n_err else None,
+                "online_mse_latest": self._recent_err[-1] if self._recent_err else None,
+                "scored_labels": self._n_err, "adaptation": a if self.config.adapt else None}
+
+    def close(self) -> None:
+        """Stop the adaptation worker (idempotent)."""
+        self.adapter.close()
+
+
+register_provider("metaverse", lambda spec, **kw: MetaverseProvider(spec, **kw), overwrite=True)
+register_provider("metaverse_static", lambda spec, **kw: MetaverseProvider(spec, adapt=False, **kw), overwrite=True)

@@ -1,0 +1,225 @@
+"""The learned map in the env: the ``metaverse`` / ``metaverse_static`` providers, the online
+adaptation worker (traversability/online.py) and their faults. Real parts throughout: the
+pybullet world, the real network (tiny preset, or the shipped cpu weights), real checkpoint files."""
+from __future__ import annotations
+
+import threading
+import time
+from dataclasses import replace
+
+import gymnasium as gym
+import numpy as np
+import pybullet as pb
+import pytest
+import torch
+
+import offroad_env  # noqa: F401
+from offroad_env import env_preset
+from offroad_env.costmaps import available_providers, saturated_mean_is_obstacle
+from offroad_env.env import OffRoadEnv
+from traversability.model.checkpoint import CheckpointError, save_checkpoint
+from traversability.model.config import model_preset
+from traversability.model.network import MetaVerseNet
+from traversability.online import OnlineAdapter, OnlineConfig
+
+FAST_ONLINE = {"mode": "sync", "window_s": 4.0, "interval_s": 1.0, "settle_s": 1.0}
+
+
+@pytest.fixture(scope="module")
+def tiny_weights(tmp_path_factory):
+    """A tiny-preset METAVerse checkpoint that has never seen any world, and that predicts a
+    cost well above what the gentle tiny-easy ground gives (~15 label units against ~1)."""
+    torch.manual_seed(0)
+    model = MetaVerseNet(model_preset("tiny"))
+    with torch.no_grad():
+        model.head_out.bias[0] += 1.5
+    path = tmp_path_factory.mktemp("weights") / "tiny.pt"
+    save_checkpoint(path, model, kind="metaverse", preset="tiny", label_scale=10.0,
+                    train_config={"config": {"inner_lr": 0.1, "inner_steps": 5, "inner_grad_clip": 10.0}})
+    return path
+
+
+def tiny_env(weights, preset: str = "tiny", provider: str = "metaverse", **online) -> OffRoadEnv:
+    cfg = env_preset(preset)
+    opts = {"weights": str(weights), "online": {**FAST_ONLINE, **online}}
+    return OffRoadEnv(config=cfg.with_overrides(provider=provider, provider_options=opts, max_episode_steps=400))
+
+
+def pursue(obs) -> np.ndarray:
+    """Pure pursuit on the observed path at a moderate speed (the map does not steer it)."""
+    path = obs["path"]
+    goal = path[int(np.argmax(np.hypot(path[:, 0], path[:, 1]) > 7.0))]
+    alpha = np.arctan2(goal[1], goal[0])
+    steer = np.arctan2(2 * 2.9 * np.sin(alpha), np.hypot(*goal)) / 0.6
+    return np.array([np.clip(steer, -1, 1), -0.25], np.float32)
+
+
+def drive(env: OffRoadEnv, seed: int, steps: int):
+    obs, _ = env.reset(seed=seed)
+    maps, info = [], {}
+    for _ in range(steps):
+        obs, _, term, trunc, info = env.step(pursue(obs))
+        maps.append(obs["cost_map"].copy())
+        if term or trunc:
+            break
+    return maps, info
+
+
+def test_metaverse_is_the_default_of_offroad_v0_and_registered():
+    assert {"metaverse", "metaverse_static"} <= set(available_providers())
+    assert env_preset("default").provider == "metaverse"
+    assert env_preset("adaptation").provider == "metaverse"
+    env = gym.make("OffRoad-v0", config=env_preset("tiny"))  # the shipped weights, offline
+    obs, _ = env.reset(seed=0)
+    obs, _, _, _, info = env.step(np.zeros(2, np.float32))
+    assert not saturated_mean_is_obstacle(env.unwrapped.provider)
+    assert obs["cost_map"][2].mean() > 0.05  # the network observed part of the map
+    assert info["cost_map_info"]["adaptation"]["version"] == 0
+    env.close()
+
+
+def test_gymnasium_and_sb3_checkers_pass_on_metaverse(tiny_weights):
+    from gymnasium.utils.env_checker import check_env
+    from stable_baselines3.common.env_checker import check_env as sb3_check
+
+    for provider in ("metaverse", "metaverse_static"):
+        env = tiny_env(tiny_weights, provider=provider)
+        check_env(env, skip_render_check=True)
+        sb3_check(env, warn=False)
+        env.close()
+
+
+def test_same_seed_same_rollout_in_sync_mode_with_updates(tiny_weights):
+    a, b = tiny_env(tiny_weights), tiny_env(tiny_weights)
+    ma, ia = drive(a, 3, 60)
+    mb, ib = drive(b, 3, 60)
+    assert ia["cost_map_info"]["adaptation"]["updates_applied"] >= 2
+    assert len(ma) == len(mb)
+    for x, y in zip(ma, mb):
+        np.testing.assert_array_equal(x, y)
+    assert ia["cost_map_info"]["online_mse"] == ib["cost_map_info"]["online_mse"]
+    a.close(), b.close()
+
+
+def test_adaptation_lowers_the_online_mse_on_a_world_the_weights_never_saw(tiny_weights):
+    results = {}
+    for provider in ("metaverse", "metaverse_static"):
+        env = tiny_env(tiny_weights, preset="tiny-easy", provider=provider)
+        _, info = drive(env, 5, 150)
+        results[provider] = info["cost_map_info"]
+        env.close()
+    adapted, static = results["metaverse"], results["metaverse_static"]
+    assert adapted["adaptation"]["updates_applied"] >= 5 and adapted["adaptation"]["updates_rejected"] == 0
+    assert static["adaptation"] is None
+    assert adapted["scored_labels"] > 500 and static["scored_labels"] > 500
+    assert adapted["online_mse"] < 0.7 * static["online_mse"], (adapted["online_mse"], static["online_mse"])
+
+
+def test_bad_weights_raise_at_make_naming_the_file(tmp_path):
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(CheckpointError, match="nope.pt"):
+        gym.make("OffRoad-v0", config=env_preset("tiny").with_overrides(provider_options={"weights": str(missing)}))
+    truncated = tmp_path / "cut.pt"
+    truncated.write_bytes(b"\x80\x02not a checkpoint")
+    with pytest.raises(CheckpointError, match="cut.pt"):
+        OffRoadEnv(config=env_preset("tiny").with_overrides(provider_options={"weights": str(truncated)}))
+    with pytest.raises(ValueError, match="mode"):
+        OffRoadEnv(config=env_preset("tiny").with_overrides(provider_options={"online": {"mode": "later"}}))
+
+
+def _adapter(weights_cfg=None, **cfg) -> OnlineAdapter:
+    torch.manual_seed(0)
+    model = MetaVerseNet(model_preset("tiny"))
+    return OnlineAdapter(model, 10.0, OnlineConfig(**{"steps": 2, "lr": 0.05, "grad_clip": 10.0, **cfg}))
+
+
+def test_the_swap_is_atomic_under_concurrent_inference():
+    ad = _adapter()
+    names = list(ad.meta_params)
+    stop = threading.Event()
+
+    def publish():
+        k = 0
+        while not stop.is_set():
+            k += 1
+            new = {n: torch.full_like(ad.meta_params[n], float(k)) for n in names}
+            with ad._lock:  # what the worker does when an update is accepted
+                ad._published = (k, new)
+
+    t = threading.Thread(target=publish)
+    t.start()
+    seen = set()
+    cloud = np.random.default_rng(0).uniform([0, -20, -1], [40, 20, 1], (500, 3)).astype(np.float32)
+    try:
+        for _ in range(200):
+            ad.predict(cloud, 3.0)
+            if ad.loaded_version == 0:  # the meta-learned weights, before the first publication
+                continue
+            values = {float(p.detach().flatten()[0]) for p in ad.model.parameters()}
+            assert len(values) == 1, "inference saw parameters of two versions"
+            seen |= values
+    finally:
+        stop.set()
+        t.join()
+    assert len(seen) > 3  # many versions were swapped in while inference ran
+    ad.close()
+
+
+def _feed(ad: OnlineAdapter, seconds: float, rng) -> None:
+    """Synthetic driving: 10 Hz frames over bumpy IMU rows along a straight line at 5 m/s."""
+    t0 = ad._now
+    for k in range(int(seconds * 10)):
+        t = t0 + (k + 1) * 0.1
+        ts = t - 0.1 + np.arange(1, 11) * 0.01
+        imu = np.zeros((10, 7))
+        imu[:, 0], imu[:, 3] = ts, 9.81 + 3.0 * np.sin(2 * np.pi * 2.0 * ts)
+        ad.push_motion(imu, np.array([[t, 5.0 * t, 0.0, 0.0, 0.0, 0.0, 0.0]]))
+        cloud = rng.uniform([0, -10, -0.5], [30, 10, 0.5], (800, 3)).astype(np.float32)
+        ad.push_frame(t, cloud, np.array([5.0 * t, 0, 0, 0, 0, 0.0]), 5.0)
+        ad.step(t)
+
+
+def test_worker_errors_keep_the_last_good_weights_and_the_worker_stops_on_close(monkeypatch):
+    rng = np.random.default_rng(1)
+    ad = _adapter(mode="thread", window_s=4.0, interval_s=1.0, settle_s=1.0)
+    _feed(ad, 6.0, rng)
+    assert ad.wait_idle(30)
+    good = ad.stats.version
+    assert good >= 1 and ad.worker_alive
+    monkeypatch.setattr(ad, "_adapt", lambda batch: (_ for _ in ()).throw(RuntimeError("injected")))
+    _feed(ad, 3.0, rng)
+    assert ad.wait_idle(30)
+    assert ad.stats.worker_errors >= 1 and "injected" in ad.stats.last_error
+    assert ad.stats.version == good and ad.worker_alive  # last good weights, worker still serving
+    ad.close()
+    assert not ad.worker_alive
+    assert not any(th.name == "metaverse-adapt" and th.is_alive() for th in threading.enumerate())
+
+
+def test_non_finite_or_exploding_updates_are_rejected():
+    rng = np.random.default_rng(2)
+    ad = _adapter(mode="sync", window_s=4.0, interval_s=1.0, settle_s=1.0, lr=1e6, grad_clip=0.0)
+    _feed(ad, 8.0, rng)
+    assert ad.stats.updates_rejected >= 2 and ad.stats.updates_applied == 0 and ad.stats.version == 0
+    for n, p in ad.model.named_parameters():
+        torch.testing.assert_close(p, ad.meta_params[n])
+    ad.reset()
+    assert ad.stats.updates_rejected == 0  # reset per episode
+
+
+def test_make_close_cycles_leave_no_thread_and_no_client(tiny_weights):
+    before = {th.ident for th in threading.enumerate()}
+    cfg = env_preset("tiny").with_overrides(provider_options={"weights": str(tiny_weights),
+                                                              "online": {"mode": "thread"}})
+    for i in range(50):
+        env = gym.make("OffRoad-v0", config=cfg)
+        if i % 10 == 0:  # a world, a worker started by a few steps, then close
+            env.reset(seed=i)
+            env.step(np.zeros(2, np.float32))
+            env.unwrapped.provider.adapter.step(1e9)  # starts the worker (an update with no frames: skipped)
+            assert env.unwrapped.provider.adapter.worker_alive
+        env.close()
+    time.sleep(0.2)
+    left = [th for th in threading.enumerate() if th.ident not in before and th.is_alive()]
+    assert not left, left
+    assert not any(pb.isConnected(c) for c in range(256))
