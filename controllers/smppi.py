@@ -59,6 +59,11 @@ class SMPPIConfig:
     action_max: tuple[float, float] = (1.0, 1.0)
     lifted: bool = True  # True: SMPPI (noise on the derivative); False: plain MPPI
     fallback: str = "nominal"  # all-non-finite costs: "nominal" keeps the shifted plan, "brake" stops
+    # Candidates' (noise-free plans past the K samples) control cost floored at 0, the nominal's:
+    # without the floor it is unbounded below and a far-off candidate earns a bonus (toy course:
+    # mean q 0.094 vs 0.0075 with it). Off by default: with it the demo world's laps were lost
+    # (docs/CONTROLLER.md, "Candidates' control cost").
+    bound_candidate_bonus: bool = False
 
     def __post_init__(self) -> None:
         for name in ("num_samples", "horizon"):
@@ -225,28 +230,33 @@ class SMPPI:
         return rollout_by_steps(self.dynamics, state0, actions, past, self.generator)
 
     def sample_costs(self, A: torch.Tensor, P: torch.Tensor, a0: torch.Tensor, state_cost: torch.Tensor) -> torch.Tensor:
-        """S^k of the module docstring from the planar samples (T, 2, K) of :meth:`_sample`;
+        """S^k of the module docstring from the planar samples (T, 2, K + M) of :meth:`_sample`;
         non-finite -> +inf.
 
         With ``e = P - nominal`` the control cost ``lambda sum_t nominal_t Sigma^-1 e_t`` is
         ``lambda (sum_t g_t . P_t - sum_t g_t . nominal_t)``, ``g = Sigma^-1 nominal``.  Lifted,
-        ``a_t - a_{t-1} = dt P_t``, so the smoothness term is ``omega dt^2 sum ||P_t||^2`` and
-        both terms are one product ``sum_tn P (lambda g + omega dt^2 P)``.
+        ``a_t - a_{t-1} = dt P_t``, so the smoothness term is ``omega dt^2 sum ||P_t||^2``.
+
+        The M columns past ``num_samples`` are noise-free candidates (:meth:`command`): their
+        ``e`` is not Gaussian noise and their control cost is unbounded below (a plan far from
+        the nominal, against its direction, earns an arbitrarily large bonus). With
+        ``bound_candidate_bonus`` it is floored at 0, the control cost of the nominal itself, so
+        a candidate wins by its state cost and smoothness alone.
         """
         c = self.config
         nominal = self.U if c.lifted else self.A
         g = (nominal * self.sigma_inv).unsqueeze(2)  # (T, 2, 1)
         const = c.lambda_ * (g.squeeze(2) * nominal).sum()
+        S = torch.mul(P, g, out=self._buffer("prod", P.shape)).sum((0, 1)).mul_(c.lambda_).sub_(const)
+        K = c.num_samples
+        if c.bound_candidate_bonus and S.numel() > K:
+            S[K:].clamp_(min=0.0)
         if c.lifted:
-            prod = torch.add(g, P, alpha=c.smoothness_weight * c.dt * c.dt / c.lambda_, out=self._buffer("prod", P.shape))
-            S = prod.mul_(P).sum((0, 1))
-            S = S.mul_(c.lambda_)
-        else:
-            S = (P * g).sum((0, 1)).mul_(c.lambda_)
-            if c.smoothness_weight > 0:
-                dA = torch.cat(((A[0] - a0.view(2, 1)).unsqueeze(0), A[1:] - A[:-1]), dim=0)
-                S.add_((dA * dA).sum((0, 1)), alpha=c.smoothness_weight)
-        S = S.sub_(const).add_(state_cost)
+            S.add_(P.square().sum((0, 1)), alpha=c.smoothness_weight * c.dt * c.dt)
+        elif c.smoothness_weight > 0:
+            dA = torch.cat(((A[0] - a0.view(2, 1)).unsqueeze(0), A[1:] - A[:-1]), dim=0)
+            S.add_((dA * dA).sum((0, 1)), alpha=c.smoothness_weight)
+        S = S.add_(state_cost)
         return torch.where(torch.isfinite(S), S, torch.full_like(S, math.inf))
 
     @torch.no_grad()

@@ -39,12 +39,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument("--preset", default=None)
     parser.add_argument("--out", default="outputs/navigation")
+    parser.add_argument("--workers", type=int, default=1,
+                        help="trials run in parallel processes (one torch thread each); 2 on a 2-core machine")
     parser.add_argument("--force", action="store_true",
                         help="re-run trials whose summary.json exists (default: reuse them, so a killed run resumes)")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     results: dict[str, list[dict]] = {}
+    pending: list[tuple[str, list[str]]] = []
     for provider in args.providers:
         trials = [(seed, cs) for seed in args.seeds for cs in (args.controller_seeds or [seed])]
         for seed, cs in trials:
@@ -54,16 +57,29 @@ def main(argv: list[str] | None = None) -> dict:
             if args.preset:
                 cli += ["--preset", args.preset]
             done = run_dir / "summary.json"
+            results.setdefault(provider, [])
             if done.exists() and not args.force:
                 summary = json.loads(done.read_text())
                 if summary.get("samples", args.samples) == args.samples and summary.get("controller_seed", seed) == cs:
                     print(f"{run_dir}: reusing summary.json", file=sys.stderr)
-                    results.setdefault(provider, []).append(summary)
+                    results[provider].append(summary)
                     continue
-            results.setdefault(provider, []).append(smppi_offroad.main(cli))
+            pending.append((provider, cli))
+    if args.workers > 1 and len(pending) > 1:
+        import concurrent.futures as cf
+        import multiprocessing as mp
+
+        with cf.ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+            futures = {pool.submit(smppi_offroad.main, cli): provider for provider, cli in pending}
+            for fut in cf.as_completed(futures):
+                results[futures[fut]].append(fut.result())
+    else:
+        for provider, cli in pending:
+            results[provider].append(smppi_offroad.main(cli))
     print(format_header())
     rows = {}
     for provider, runs in results.items():
+        runs.sort(key=lambda r: (r["seed"], r["controller_seed"]))
         keys = [k for k in runs[0]["motion"] if k != "n_samples"]
         agg = {k: float(np.nanmax([r["motion"][k] for r in runs]) if k.endswith("_max")
                         else np.nanmean([r["motion"][k] for r in runs])) for k in keys}

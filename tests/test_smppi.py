@@ -235,3 +235,24 @@ def test_candidates_are_tracked_from_the_applied_action():
     assert torch.allclose(a[0], a0 + step, atol=1e-5)  # first step: as far as the bound allows
     assert torch.allclose(a[-1], torch.tensor([0.3, 0.0]), atol=1e-5)  # then on the candidate
     assert (torch.diff(a, dim=0).abs() <= step + 1e-5).all()
+
+
+def test_candidate_control_cost_bonus_is_floored_at_zero_when_bounded():
+    """A candidate against the nominal's direction earns a negative control cost (a bonus) in
+    plain SMPPI; with ``bound_candidate_bonus`` it is floored at the nominal's 0, while the K noisy
+    samples keep their MPPI control cost unchanged."""
+    costs = {}
+    for bound in (False, True):
+        opt = SMPPI(SMPPIConfig.fast(bound_candidate_bonus=bound, smoothness_weight=0.0), KinematicBicycle(),
+                    generator=torch.Generator().manual_seed(0))
+        T, K = opt.config.horizon, opt.config.num_samples
+        opt.U = torch.full((T, 2), 0.05)  # nominal derivative, well inside the bounds
+        a0 = torch.zeros(2)
+        cand = torch.zeros(T, 1, 2)
+        cand[..., 0] = -0.8  # far the other way
+        A, P = opt._sample(a0, cand)
+        costs[bound] = opt.sample_costs(A, P, a0, torch.zeros(K + 1))
+    free, bounded = costs[False], costs[True]
+    assert free[K] < 0  # a bonus for being far from the nominal
+    assert bounded[K] == 0.0
+    torch.testing.assert_close(bounded[:K], free[:K])
