@@ -1,13 +1,15 @@
 """Drive OffRoad-v0 for a lap with SMPPI, print the paper-style row, save a plot and a video.
 
-    python examples/smppi_offroad.py [--dynamics ensemble|bicycle] [--provider elevation]
+    python examples/smppi_offroad.py [--dynamics ensemble|bicycle] [--provider metaverse]
                                      [--samples 5000] [--seed 0] [--controller-seed N]
                                      [--out outputs/smppi]
 
 The controller sees only the observation (cost map, estimated state, course path), the same
 thing an RL policy gets. The cost map is the env's 64 m square (128 x 128 at 0.5 m) so that the
 4 s horizon at 30 km/h stays on the map. Outputs: ``trajectory.png`` (the path coloured by
-vertical acceleration, on the top-down terrain), ``lap.mp4`` and ``summary.json``.
+vertical acceleration, on the top-down terrain, crosses where adapted weights were swapped in),
+``lap.mp4`` (the top-down view beside what the controller sees: the map's mean, its std with the
+lethal cells in black, and the chosen plan in cyan) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -73,7 +75,29 @@ def make_env(env_id: str = "OffRoad-v0", provider: str | None = None, max_steps:
     return gym.make(env_id, config=config, render_mode="rgb_array" if video else None)
 
 
-def save_plot(env: gym.Env, trail: np.ndarray, accel: np.ndarray, path: Path) -> None:
+def chosen_plan(controller: SMPPIController) -> np.ndarray | None:
+    """(T, 2) vehicle-frame positions [m] of the highest-weight rollout of the last ``act()``."""
+    opt = controller.optimizer
+    w, states = getattr(opt, "last_weights", None), getattr(opt, "last_states", None)
+    if w is None or states is None:
+        return None
+    return states[:, int(torch.argmax(w)), :2].detach().cpu().numpy()
+
+
+def video_frame(env: gym.Env, controller: SMPPIController) -> np.ndarray:
+    """The top-down view beside what the controller sees (mean | std and lethal cells, its plan)."""
+    from offroad_env.render import cost_map_panels
+
+    top = env.render()
+    p = top.shape[0] // 2
+    panels = cost_map_panels(env.unwrapped.last_cost_map, env.unwrapped.config.cost_map, chosen_plan(controller),
+                             pixels=p)
+    column = np.concatenate([panels[:, :p], panels[:, p + 4:]], axis=0)  # mean above, std / lethal below
+    return np.concatenate([top, column], axis=1)
+
+
+def save_plot(env: gym.Env, trail: np.ndarray, accel: np.ndarray, path: Path,
+              updates: np.ndarray | None = None) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -89,6 +113,10 @@ def save_plot(env: gym.Env, trail: np.ndarray, accel: np.ndarray, path: Path) ->
     sc = ax.scatter(trail[:, 0], trail[:, 1], c=np.abs(accel), s=4, cmap="inferno", vmin=0,
                     vmax=max(float(np.percentile(np.abs(accel), 99)), 1.0))
     fig.colorbar(sc, ax=ax, label="|vertical acceleration| [m/s²]", shrink=0.8)
+    if updates is not None and len(updates):
+        ax.scatter(trail[updates, 0], trail[updates, 1], marker="x", s=18, c="cyan", linewidths=0.8,
+                   label=f"adapted weights swapped in ({len(updates)})")
+        ax.legend(loc="lower left", fontsize=8)
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title("SMPPI lap on OffRoad-v0")
@@ -123,7 +151,8 @@ def main(argv: list[str] | None = None) -> dict:
     controller = build_controller(env, args.dynamics, args.samples, controller_seed)
     obs, info = env.reset(seed=args.seed)
     controller.reset()
-    frames, trail, accel, act_ms, progress_log = [], [], [], [], []
+    frames, trail, accel, act_ms, progress_log, updates = [], [], [], [], [], []
+    version = 0
     stalled = False
     window = int(round(args.stall_seconds * env.unwrapped.config.control_rate))  # steps
     t_start = time.perf_counter()
@@ -136,8 +165,12 @@ def main(argv: list[str] | None = None) -> dict:
         step_acc = info["motion_step"]["vertical_acc_max"]
         trail.append(pose[:2])
         accel.append(step_acc if np.isfinite(step_acc) else 0.0)
+        adaptation = (info.get("cost_map_info") or {}).get("adaptation")
+        if adaptation and adaptation["weights_version_in_use"] != version:
+            version = adaptation["weights_version_in_use"]
+            updates.append(len(trail) - 1)
         if not args.no_video and len(trail) % 2 == 0:
-            frames.append(env.render())
+            frames.append(video_frame(env, controller))
         if len(trail) % 50 == 0:
             print(f"step {len(trail):4d}  progress {info['progress']:6.1f} / {info['course_length']:.0f} m  "
                   f"speed {obs['state'][0]:4.1f} m/s  act {np.median(act_ms[-50:]):.0f} ms", file=sys.stderr)
@@ -157,8 +190,15 @@ def main(argv: list[str] | None = None) -> dict:
         or (["stalled"] if stalled else ["time"]),
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
         "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
+        "simulated_s": len(trail) / env.unwrapped.config.control_rate,
     }
-    save_plot(env, np.asarray(trail), np.asarray(accel), out / "trajectory.png")
+    map_info = info.get("cost_map_info")
+    if map_info:
+        a = map_info["adaptation"] or {}
+        summary["map"] = {"online_mse": map_info["online_mse"], "scored_labels": map_info["scored_labels"],
+                          **{k: a.get(k) for k in ("updates_applied", "updates_rejected", "updates_skipped",
+                                                    "worker_errors", "worker_restarts") if a}}
+    save_plot(env, np.asarray(trail), np.asarray(accel), out / "trajectory.png", np.asarray(updates, int))
     if frames:
         import imageio.v2 as imageio
 

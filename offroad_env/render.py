@@ -124,4 +124,40 @@ class TopDownRenderer:
         plt.pause(0.001)
 
 
-__all__ = ["TopDownRenderer"]
+def cost_map_panels(cost_map: CostMap, spec: CostMapSpec, plan: np.ndarray | None = None,
+                    pixels: int = 240) -> np.ndarray:
+    """What the controller sees, as two ``pixels`` x ``pixels`` panels side by side (uint8 RGB):
+
+    * left: the mean cost (white 0 -> red ``cost_scale``);
+    * right: the std (white 0 -> purple ``std_scale``), lethal cells (std = ``std_scale``, the
+      non-traversable and most uncertain ones) black;
+
+    unknown cells grey in both, forward up, the vehicle a blue mark at the centre, and ``plan``
+    ``(T, 2)`` (vehicle-frame x, y in m, e.g. the controller's chosen rollout) drawn in cyan.
+    """
+    n = spec.size
+    k = np.minimum((np.arange(pixels) * n) // pixels, n - 1)
+    ii, jj = np.meshgrid(k, k, indexing="ij")  # image row = map row (forward up), col = map col (left at 0)
+    known = cost_map.known[ii, jj]
+    m = np.clip(cost_map.mean[ii, jj] / spec.cost_scale, 0, 1)[..., None]
+    sd = np.clip(cost_map.std[ii, jj] / spec.std_scale, 0, 1)[..., None]
+    left = np.concatenate([np.ones_like(m), 1 - m, 1 - m], -1)
+    right = np.concatenate([1 - 0.4 * sd, 1 - sd, 1 - 0.2 * sd], -1)
+    right[(cost_map.std[ii, jj] >= spec.std_scale - 1e-6)] = 0.0
+    for panel in (left, right):
+        panel[~known] = 0.6
+    out = (np.concatenate([left, np.full((pixels, 4, 3), 1.0), right], axis=1) * 255).astype(np.uint8)
+    px = pixels / n  # pixels per cell
+    c0 = pixels // 2
+    for off in (0, pixels + 4):
+        out[c0 - 3:c0 + 3, off + c0 - 2:off + c0 + 2] = (20, 20, 200)
+    if plan is not None and len(plan):
+        plan = np.asarray(plan, np.float64)
+        rows = np.clip(((n / 2 - plan[:, 0] / spec.resolution) * px).astype(int), 0, pixels - 1)
+        cols = np.clip(((n / 2 - plan[:, 1] / spec.resolution) * px).astype(int), 0, pixels - 1)
+        for off in (0, pixels + 4):
+            out[rows, off + cols] = (0, 200, 220)
+    return out
+
+
+__all__ = ["TopDownRenderer", "cost_map_panels"]

@@ -6,6 +6,8 @@ import json
 import sys
 from pathlib import Path
 
+import numpy as np
+
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 sys.path.insert(0, str(EXAMPLES))
@@ -24,7 +26,8 @@ def test_train_sb3_ppo_smoke_and_resume(tmp_path) -> None:
 
 def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:
     """The reference controller finishes a lap of the easy tiny course from the observation
-    alone (elevation map from the LiDAR, EKF state), and the example writes its outputs."""
+    alone (OffRoad-v0's default map, the online-adapted METAVerse map from the LiDAR; EKF state),
+    and the example writes its outputs."""
     import smppi_offroad
 
     summary = smppi_offroad.main(["--preset", "tiny-easy", "--dynamics", "bicycle", "--samples", "1000",
@@ -33,6 +36,20 @@ def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["steps"] == summary["steps"] and saved["fallbacks"] == 0
     assert summary["success"] and summary["ended_by"] == ["lap_complete"], summary
+
+
+def test_smppi_video_shows_what_the_controller_sees(tmp_path) -> None:
+    """The video's frame: the top-down view beside the map's mean and std panels, with the plan."""
+    import imageio.v2 as imageio
+    import smppi_offroad
+
+    summary = smppi_offroad.main(["--preset", "tiny", "--dynamics", "bicycle", "--samples", "200",
+                                  "--max-steps", "8", "--out", str(tmp_path)])
+    frame = imageio.get_reader(tmp_path / "lap.mp4").get_data(1)
+    assert frame.shape == (480, 720, 3)
+    column = frame[:, 480:].astype(int)
+    assert (np.abs(column[..., 0] - column[..., 2]) > 30).any()  # coloured panels, not a blank column
+    assert summary["map"]["scored_labels"] >= 0 and "updates_applied" in summary["map"]
 
 
 def test_benchmark_navigation_runs_trials_and_resumes(tmp_path, capsys) -> None:
