@@ -44,7 +44,7 @@ class MetaverseMapConfig:
     preset: str = "cpu"  # model preset of the shipped weights
     adapt: bool = True  # online adaptation (``metaverse``) or the meta-learned weights (``metaverse_static``)
     online: Any = None  # traversability.online.OnlineConfig (None: its defaults)
-    nontrav_threshold: float = 0.5  # non-traversability probability at or above which a cell is lethal
+    nontrav_threshold: float = 0.4  # non-traversability probability at or above which a cell is lethal (docs/METAVERSE.md)
     blend: float = 0.5  # weight of the newest prediction of a cell against the fused value
     known_dilation: int = 1  # model cells around LiDAR-occupied cells that count as observed
     raster_margin: float = 8.0  # m of world raster beyond the farther of the model's and the map's reach
