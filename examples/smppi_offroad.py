@@ -140,6 +140,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", default="outputs/smppi")
     parser.add_argument("--no-video", action="store_true")
     parser.add_argument("--threads", type=int, default=1, help="torch threads (pybullet ray casts use the rest)")
+    parser.add_argument("--overlap", action="store_true",
+                        help="plan the next action on the current observation while the simulator steps "
+                             "(one control period of latency, as on a vehicle whose planner runs beside its sensing)")
     parser.add_argument("--stall-seconds", type=float, default=30.0,
                         help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     args = parser.parse_args(argv)
@@ -155,12 +158,28 @@ def main(argv: list[str] | None = None) -> dict:
     version = 0
     stalled = False
     window = int(round(args.stall_seconds * env.unwrapped.config.control_rate))  # steps
-    t_start = time.perf_counter()
-    while True:
+    def timed_act(o):
         t0 = time.perf_counter()
-        action = controller.act(obs)
+        a = controller.act(o)
         act_ms.append((time.perf_counter() - t0) * 1e3)
+        return a
+
+    pool = None
+    if args.overlap:
+        from concurrent.futures import ThreadPoolExecutor
+
+        pool = ThreadPoolExecutor(1, thread_name_prefix="planner")
+    t_start = time.perf_counter()
+    action = timed_act(obs)
+    while True:
+        # a_{k+1} is planned on o_k while the simulator applies a_k (with --overlap)
+        planned = None
+        if pool is not None:  # the plan starts from the action the vehicle is about to apply
+            ahead = dict(obs, state=obs["state"].copy())
+            ahead["state"][6:8] = action
+            planned = pool.submit(timed_act, ahead)
         obs, reward, terminated, truncated, info = env.step(action)
+        action = planned.result() if planned is not None else timed_act(obs)
         pose = info["true_pose"]
         step_acc = info["motion_step"]["vertical_acc_max"]
         trail.append(pose[:2])
@@ -179,6 +198,8 @@ def main(argv: list[str] | None = None) -> dict:
         if terminated or truncated or stalled:
             break
     wall = time.perf_counter() - t_start
+    if pool is not None:
+        pool.shutdown()
     stats = info["motion_episode"]
     print(format_header())
     print(format_row(stats, float(info.get("success", False)), name=f"SMPPI/{args.dynamics}"))
@@ -190,7 +211,7 @@ def main(argv: list[str] | None = None) -> dict:
         or (["stalled"] if stalled else ["time"]),
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
         "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
-        "simulated_s": len(trail) / env.unwrapped.config.control_rate,
+        "simulated_s": len(trail) / env.unwrapped.config.control_rate, "overlap": bool(args.overlap),
     }
     map_info = info.get("cost_map_info")
     if map_info:

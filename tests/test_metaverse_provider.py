@@ -223,3 +223,25 @@ def test_make_close_cycles_leave_no_thread_and_no_client(tiny_weights):
     left = [th for th in threading.enumerate() if th.ident not in before and th.is_alive()]
     assert not left, left
     assert not any(pb.isConnected(c) for c in range(256))
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnhandledThreadExceptionWarning")  # the thread is killed on purpose
+def test_a_dead_worker_thread_is_restarted_and_counted(monkeypatch):
+    rng = np.random.default_rng(3)
+    ad = _adapter(mode="thread", window_s=4.0, interval_s=1.0, settle_s=1.0)
+    real_run = ad._run
+
+    def die(job, epoch):  # something the per-update guard does not catch ends the thread
+        raise SystemExit("worker killed")
+
+    monkeypatch.setattr(ad, "_run", die)
+    _feed(ad, 4.0, rng)
+    deadline = time.monotonic() + 10
+    while ad.worker_alive and time.monotonic() < deadline:
+        time.sleep(0.01)
+    assert not ad.worker_alive and "worker died" in ad.stats.last_error
+    monkeypatch.setattr(ad, "_run", real_run)
+    _feed(ad, 3.0, rng)  # the next update starts a new worker
+    assert ad.wait_idle(30)
+    assert ad.stats.worker_restarts >= 1 and ad.worker_alive and ad.stats.updates_applied >= 1
+    ad.close()

@@ -269,6 +269,15 @@ class OnlineAdapter:
         self._thread.start()
 
     def _worker(self) -> None:
+        try:
+            self._serve()
+        except BaseException as exc:  # reported in info; the next update restarts the thread
+            self.stats.last_error = f"worker died: {type(exc).__name__}: {exc}"
+            with self._lock:
+                self._running = False
+            raise
+
+    def _serve(self) -> None:
         while True:
             with self._lock:
                 while self._job is None and not self._closed:
