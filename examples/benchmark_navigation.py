@@ -29,6 +29,18 @@ import smppi_offroad  # noqa: E402
 from offroad_env.metrics import format_header, format_row  # noqa: E402
 
 
+def _die_with_parent() -> None:
+    """Pool initialiser: on Linux, a worker gets SIGTERM when the benchmark process dies, so a
+    killed benchmark leaves no trial running on (and writing into its output folder)."""
+    try:
+        import ctypes
+        import signal
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--providers", nargs="+", default=["privileged", "elevation", "slope"])
@@ -39,6 +51,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--samples", type=int, default=5000)
     parser.add_argument("--preset", default=None)
     parser.add_argument("--out", default="outputs/navigation")
+    parser.add_argument("--overlap", action="store_true", help="smppi_offroad.py --overlap (plan while the simulator steps)")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads per trial")
     parser.add_argument("--workers", type=int, default=1,
                         help="trials run in parallel processes (one torch thread each); 2 on a 2-core machine")
     parser.add_argument("--force", action="store_true",
@@ -56,11 +70,13 @@ def main(argv: list[str] | None = None) -> dict:
                    str(cs), "--samples", str(args.samples), "--no-video", "--out", str(run_dir)]
             if args.preset:
                 cli += ["--preset", args.preset]
+            cli += ["--threads", str(args.threads)] + (["--overlap"] if args.overlap else [])
             done = run_dir / "summary.json"
             results.setdefault(provider, [])
             if done.exists() and not args.force:
                 summary = json.loads(done.read_text())
-                if summary.get("samples", args.samples) == args.samples and summary.get("controller_seed", seed) == cs:
+                if (summary.get("samples", args.samples) == args.samples and summary.get("controller_seed", seed) == cs
+                        and summary.get("overlap", False) == args.overlap):
                     print(f"{run_dir}: reusing summary.json", file=sys.stderr)
                     results[provider].append(summary)
                     continue
@@ -69,7 +85,8 @@ def main(argv: list[str] | None = None) -> dict:
         import concurrent.futures as cf
         import multiprocessing as mp
 
-        with cf.ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn")) as pool:
+        with cf.ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"),
+                                    initializer=_die_with_parent) as pool:
             futures = {pool.submit(smppi_offroad.main, cli): provider for provider, cli in pending}
             for fut in cf.as_completed(futures):
                 results[futures[fut]].append(fut.result())

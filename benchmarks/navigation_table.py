@@ -1,0 +1,78 @@
+"""Markdown table of lap attempts from the ``summary.json`` files of ``examples/benchmark_navigation.py``.
+
+    .venv/bin/python benchmarks/navigation_table.py outputs/navigation_mv [more folders ...]
+
+One row per (provider, dynamics, samples, overlap) found: laps / attempts with a 95 % Wilson
+interval, how the failed attempts ended, the laps' wall time against their simulated time
+(median ratio: <= 1 is real time), the median act() time, the vertical acceleration (mean of
+the per-attempt means, max of the maxima), and for learned maps the mean online MSE and the
+adaptation updates applied / rejected per attempt.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+
+def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """95 % Wilson score interval of a success rate k / n."""
+    if n == 0:
+        return math.nan, math.nan
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, c - h), min(1.0, c + h)
+
+
+def rows(folders: list[Path]) -> list[dict]:
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for folder in folders:
+        for f in sorted(folder.glob("*/summary.json")):
+            s = json.loads(f.read_text())
+            groups[(s["provider"], s["dynamics"], s["samples"], s.get("overlap", False))].append(s)
+    out = []
+    for (provider, dynamics, samples, overlap), runs in groups.items():
+        k, n = sum(r["success"] for r in runs), len(runs)
+        fails = [f"{r['ended_by'][0]} at {r['progress_m']:.0f} m (world {r['seed']}, sampler {r['controller_seed']})"
+                 for r in runs if not r["success"]]
+        laps = [r for r in runs if r["success"]]
+        ratio = [r["wall_s"] / r["simulated_s"] for r in laps if r.get("simulated_s")]
+        maps = [r["map"] for r in runs if r.get("map")]
+        out.append({
+            "name": f"{provider} / {dynamics}, K = {samples}" + (", overlap" if overlap else ""),
+            "k": k, "n": n, "ci": wilson(k, n), "fails": fails,
+            "wall": [r["wall_s"] for r in laps], "ratio": float(np.median(ratio)) if ratio else math.nan,
+            "act_ms": float(np.median([r["act_ms_median"] for r in runs])),
+            "acc_mean": float(np.nanmean([r["motion"]["vertical_acc_mean"] for r in runs])),
+            "acc_max": float(np.nanmax([r["motion"]["vertical_acc_max"] for r in runs])),
+            "mse": float(np.mean([m["online_mse"] for m in maps if m.get("online_mse") is not None])) if maps else math.nan,
+            "updates": (float(np.mean([m.get("updates_applied", 0) for m in maps])),
+                        float(np.mean([m.get("updates_rejected", 0) for m in maps]))) if maps else None,
+        })
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("folders", type=Path, nargs="+")
+    args = ap.parse_args()
+    print("| map / dynamics | laps | 95 % interval | laps' wall time | wall / simulated (median) | act() median | "
+          "vertical acc. mean / max [m/s²] | online MSE | updates applied / rejected per attempt | how the others ended |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows(args.folders):
+        wall = f"{min(r['wall']):.0f}-{max(r['wall']):.0f} s" if r["wall"] else "-"
+        upd = f"{r['updates'][0]:.0f} / {r['updates'][1]:.0f}" if r["updates"] and r["updates"][0] else "-"
+        mse = f"{r['mse']:.1f}" if math.isfinite(r["mse"]) else "-"
+        print(f"| {r['name']} | **{r['k']} of {r['n']}** ({r['k'] / r['n']:.2f}) | {r['ci'][0]:.2f}-{r['ci'][1]:.2f} | "
+              f"{wall} | {r['ratio']:.2f} | {r['act_ms']:.0f} ms | {r['acc_mean']:.2f} / {r['acc_max']:.1f} | {mse} | "
+              f"{upd} | {'; '.join(r['fails']) or '-'} |")
+
+
+if __name__ == "__main__":
+    main()
