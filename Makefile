@@ -21,11 +21,10 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 
 install: $(VENV)/.installed
 
-# The oracle `privileged` map stands in for the METAVerse map until it lands: the rule-based
-# `elevation` map (OffRoad-v0's default) takes tall grass for obstacles and walls off grassland
-# (over 10 worlds x 2 sampler seeds it laps 6 of 20 attempts, privileged 19: docs/PERFORMANCE.md).
+# OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (over 10 worlds x
+# 2 sampler seeds it laps 17 of 20 attempts; privileged 19, elevation 6: docs/PERFORMANCE.md).
 demo: install
-	$(BIN)/python examples/smppi_offroad.py --provider privileged
+	$(BIN)/python examples/smppi_offroad.py
 
 test: install
 	$(BIN)/python -m pytest

@@ -22,15 +22,8 @@ import numpy as np
 import torch
 
 import offroad_env  # noqa: F401
+from controllers.pure_pursuit import pure_pursuit_action
 from offroad_env import env_preset
-
-
-def pursue(obs) -> np.ndarray:
-    path = obs["path"]
-    goal = path[int(np.argmax(np.hypot(path[:, 0], path[:, 1]) > 8.0))]
-    alpha = np.arctan2(goal[1], goal[0])
-    steer = np.arctan2(2 * 2.9 * np.sin(alpha), np.hypot(*goal)) / 0.6
-    return np.array([np.clip(steer, -1, 1), -0.1], np.float32)
 
 
 def run(spec: str, steps: int, warmup: int, seed: int) -> dict:
@@ -41,7 +34,7 @@ def run(spec: str, steps: int, warmup: int, seed: int) -> dict:
     times, info, sim_s = [], {}, 0.0
     for k in range(steps):
         t0 = time.perf_counter()
-        obs, _, term, trunc, info = env.step(pursue(obs))
+        obs, _, term, trunc, info = env.step(pure_pursuit_action(obs))
         times.append(time.perf_counter() - t0)
         sim_s += 0.1
         if term or trunc:

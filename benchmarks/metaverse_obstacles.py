@@ -19,15 +19,8 @@ import numpy as np
 import torch
 
 import offroad_env  # noqa: F401
+from controllers.pure_pursuit import pure_pursuit_action
 from offroad_env import env_preset
-
-
-def pursue(obs) -> np.ndarray:
-    path = obs["path"]
-    goal = path[int(np.argmax(np.hypot(path[:, 0], path[:, 1]) > 8.0))]
-    alpha = np.arctan2(goal[1], goal[0])
-    steer = np.arctan2(2 * 2.9 * np.sin(alpha), np.hypot(*goal)) / 0.6
-    return np.array([np.clip(steer, -1, 1), -0.1], np.float32)
 
 
 def footprint_radius(f, margin: float) -> float:
@@ -42,7 +35,7 @@ def survey(seed: int, steps: int, provider: str) -> dict:
     obst = [f for f in world.plan.features if f.role == "obstacle"]
     best, seen, veg_vals, ground_vals = np.zeros(len(obst)), np.zeros(len(obst), bool), [], []
     for k in range(steps):
-        obs, _, term, trunc, _ = env.step(pursue(obs))
+        obs, _, term, trunc, _ = env.step(pure_pursuit_action(obs))
         if k % 10 == 0:
             g = prov._g
             a, b = np.meshgrid(np.arange(g), np.arange(g), indexing="ij")

@@ -14,6 +14,7 @@ import pytest
 import torch
 
 import offroad_env  # noqa: F401
+from controllers.pure_pursuit import pure_pursuit_action
 from offroad_env import env_preset
 from offroad_env.costmaps import available_providers, saturated_mean_is_obstacle
 from offroad_env.env import OffRoadEnv
@@ -46,12 +47,8 @@ def tiny_env(weights, preset: str = "tiny", provider: str = "metaverse", **onlin
 
 
 def pursue(obs) -> np.ndarray:
-    """Pure pursuit on the observed path at a moderate speed (the map does not steer it)."""
-    path = obs["path"]
-    goal = path[int(np.argmax(np.hypot(path[:, 0], path[:, 1]) > 7.0))]
-    alpha = np.arctan2(goal[1], goal[0])
-    steer = np.arctan2(2 * 2.9 * np.sin(alpha), np.hypot(*goal)) / 0.6
-    return np.array([np.clip(steer, -1, 1), -0.25], np.float32)
+    """Follow the observed path at a moderate speed (the map does not steer it)."""
+    return pure_pursuit_action(obs, lookahead=7.0, longitudinal=-0.25)
 
 
 def drive(env: OffRoadEnv, seed: int, steps: int):
