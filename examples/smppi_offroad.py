@@ -179,7 +179,13 @@ def main(argv: list[str] | None = None) -> dict:
             ahead["state"][6:8] = action
             planned = pool.submit(timed_act, ahead)
         obs, reward, terminated, truncated, info = env.step(action)
-        action = planned.result() if planned is not None else timed_act(obs)
+        progress_log.append(info["progress"])
+        stalled = len(progress_log) > window and progress_log[-1] - progress_log[-1 - window] < 1.0
+        done = terminated or truncated or stalled
+        if planned is not None:
+            action = planned.result()
+        elif not done:  # no plan after the attempt's last step
+            action = timed_act(obs)
         pose = info["true_pose"]
         step_acc = info["motion_step"]["vertical_acc_max"]
         trail.append(pose[:2])
@@ -193,9 +199,7 @@ def main(argv: list[str] | None = None) -> dict:
         if len(trail) % 50 == 0:
             print(f"step {len(trail):4d}  progress {info['progress']:6.1f} / {info['course_length']:.0f} m  "
                   f"speed {obs['state'][0]:4.1f} m/s  act {np.median(act_ms[-50:]):.0f} ms", file=sys.stderr)
-        progress_log.append(info["progress"])
-        stalled = len(progress_log) > window and progress_log[-1] - progress_log[-1 - window] < 1.0
-        if terminated or truncated or stalled:
+        if done:
             break
     wall = time.perf_counter() - t_start
     if pool is not None:

@@ -156,6 +156,7 @@ class OnlineAdapter:
         self._running = False
         self._closed = False
         self._thread: threading.Thread | None = None
+        self._epoch = 0  # bumped by every reset that drops the weights: results of older jobs are dropped
         self.reset(force=True)
 
     # ------------------------------------------------------------------------- episode
@@ -165,6 +166,8 @@ class OnlineAdapter:
             self._job = None
             self._frames: deque = deque(maxlen=max(2, int(math.ceil(self.cfg.window_s / self.cfg.frame_period_s)) + 8))
             self._cost = OnlineCost(self.imu_rate, buffer_s=self.cfg.buffer_s)
+            self._imu_pushes = 0  # IMU pushes so far: the key of the settled-cost cache
+            self._settled: tuple[int, np.ndarray, np.ndarray] | None = None
             n = int(round(self.cfg.buffer_s * self.imu_rate))
             self._traj_t: deque = deque(maxlen=n)
             self._traj_pose: deque = deque(maxlen=n)
@@ -174,7 +177,7 @@ class OnlineAdapter:
             if force or self.cfg.reset_per_episode:
                 self._published = (0, self.meta_params)
                 self.stats = AdaptationStats()
-                self._epoch = getattr(self, "_epoch", 0) + 1  # results of older jobs are dropped
+                self._epoch += 1
         self._loaded_version = -1
         self._sync_inference_weights()
 
@@ -187,6 +190,7 @@ class OnlineAdapter:
             raise ValueError(f"poses must be finite with shape (m, 7), got {poses.shape}")
         if len(imu):
             self._cost.push(imu)
+            self._imu_pushes += 1
         with self._lock:
             for row in poses:
                 if not self._traj_t or row[0] > self._traj_t[-1]:
@@ -210,7 +214,11 @@ class OnlineAdapter:
     # ------------------------------------------------------------------------ labelling
     def settled_labels(self, since: float = -math.inf) -> LabelPoints:
         """Self-labelled world points of the buffer whose cost has settled (time > ``since``)."""
-        t, c = self._cost.recent(self.cfg.buffer_s, settle_s=self.cfg.settle_s)
+        if self._settled is None or self._settled[0] != self._imu_pushes:
+            # the wavelet transform of the whole buffer (~10 ms): once per IMU push, however
+            # many callers (the update and the provider's online MSE) ask in one step
+            self._settled = (self._imu_pushes, *self._cost.recent(self.cfg.buffer_s, settle_s=self.cfg.settle_s))
+        _, t, c = self._settled
         with self._lock:
             traj_t, traj_pose = np.asarray(self._traj_t), np.asarray(self._traj_pose)
         keep = t > since

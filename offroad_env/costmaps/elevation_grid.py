@@ -29,8 +29,8 @@ import numpy as np
 
 from .base import CostMap, CostMapSpec, cell_centres
 
-__all__ = ["ElevationGridConfig", "ElevationGrid", "GridCostProvider", "parse_pose",
-           "validate_cloud"]
+__all__ = ["ElevationGridConfig", "ElevationGrid", "GridCostProvider", "centred_origin", "parse_pose",
+           "raster_cell", "shifted", "validate_cloud"]
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,21 @@ def parse_pose(pose: Any) -> tuple[np.ndarray, np.ndarray]:
     return rot, np.array([x, y, z])
 
 
-def _shifted(a: np.ndarray, di: int, dj: int, fill: Any) -> np.ndarray:
+def centred_origin(x: float, y: float, resolution: float, size: int) -> tuple[int, int]:
+    """Integer world-cell origin of a ``size`` x ``size`` world-aligned raster centred on (x, y) [m]."""
+    return math.floor(x / resolution) - size // 2, math.floor(y / resolution) - size // 2
+
+
+def raster_cell(wx: np.ndarray, wy: np.ndarray, origin: tuple[int, int], resolution: float,
+                size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World coordinates [m] -> indices (a, b) of the raster with ``origin``, and an inside mask;
+    cell ``[a, b]`` covers ``x in [(ox + a) res, (ox + a + 1) res)``, likewise y."""
+    a = np.floor(wx / resolution).astype(np.int64) - origin[0]
+    b = np.floor(wy / resolution).astype(np.int64) - origin[1]
+    return a, b, (a >= 0) & (a < size) & (b >= 0) & (b < size)
+
+
+def shifted(a: np.ndarray, di: int, dj: int, fill: Any) -> np.ndarray:
     """``a`` moved so that new[i, j] = old[i + di, j + dj]; uncovered cells get ``fill``."""
     g0, g1 = a.shape
     out = np.full_like(a, fill)
@@ -144,29 +158,24 @@ class ElevationGrid:
         self._last_xy: np.ndarray | None = None
 
     def _recentre(self, x: float, y: float) -> None:
-        g, res = self.size, self.resolution
-        new = (math.floor(x / res) - g // 2, math.floor(y / res) - g // 2)
+        new = centred_origin(x, y, self.resolution, self.size)
         if self.origin is None:
             self.origin = new
             return
         di, dj = new[0] - self.origin[0], new[1] - self.origin[1]
         if di or dj:
-            self.height = _shifted(self.height, di, dj, 0.0)
-            self.var = _shifted(self.var, di, dj, self.config.max_var)
-            self.spread = _shifted(self.spread, di, dj, 0.0)
-            self.du = _shifted(self.du, di, dj, 0.0)
-            self.dv = _shifted(self.dv, di, dj, 0.0)
-            self.known = _shifted(self.known, di, dj, False)
+            self.height = shifted(self.height, di, dj, 0.0)
+            self.var = shifted(self.var, di, dj, self.config.max_var)
+            self.spread = shifted(self.spread, di, dj, 0.0)
+            self.du = shifted(self.du, di, dj, 0.0)
+            self.dv = shifted(self.dv, di, dj, 0.0)
+            self.known = shifted(self.known, di, dj, False)
             self.origin = new
 
     def cell_index(self, wx: np.ndarray, wy: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """World coordinates [m] -> grid indices (a, b) and an inside mask."""
         assert self.origin is not None
-        res = self.resolution
-        a = np.floor(wx / res).astype(np.int64) - self.origin[0]
-        b = np.floor(wy / res).astype(np.int64) - self.origin[1]
-        inside = (a >= 0) & (a < self.size) & (b >= 0) & (b < self.size)
-        return a, b, inside
+        return raster_cell(wx, wy, self.origin, self.resolution, self.size)
 
     def integrate(self, cloud: np.ndarray, pose: Any) -> None:
         """Fuse one sweep (vehicle-frame (N, 3) cloud) taken at the estimated ``pose``."""

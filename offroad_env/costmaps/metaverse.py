@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from .base import CostMap, CostMapSpec, cell_centres, register_provider
-from .elevation_grid import _shifted, validate_cloud
+from .elevation_grid import centred_origin, raster_cell, shifted, validate_cloud
 
 __all__ = ["MetaverseMapConfig", "MetaverseProvider"]
 
@@ -65,8 +65,7 @@ class MetaverseProvider:
     saturated_mean_is_obstacle = False  # obstacles are std = std_scale cells (non-traversability)
 
     def __init__(self, spec: CostMapSpec, config: MetaverseMapConfig | None = None, **overrides: Any) -> None:
-        import torch  # noqa: F401  (imported here: `import offroad_env` stays light)
-
+        # imported here: `import offroad_env` stays light (torch loads with the first learned map)
         from traversability.model.checkpoint import load_checkpoint, shipped_path
         from traversability.online import OnlineAdapter, OnlineConfig
 
@@ -117,24 +116,22 @@ class MetaverseProvider:
 
     # ------------------------------------------------------------------------ raster
     def _recentre(self, x: float, y: float) -> None:
-        g, res = self._g, self.spec.resolution
-        new = (math.floor(x / res) - g // 2, math.floor(y / res) - g // 2)
+        g = self._g
+        new = centred_origin(x, y, self.spec.resolution, g)
         if self.origin is not None and max(abs(new[0] - self.origin[0]), abs(new[1] - self.origin[1])) < g // 8:
             return  # re-centre by whole cells, and only once the vehicle has moved g/8 cells
         if self.origin is not None:
             di, dj = new[0] - self.origin[0], new[1] - self.origin[1]
-            self.mean = _shifted(self.mean, di, dj, 0.0)
-            self.var = _shifted(self.var, di, dj, 0.0)
-            self.nontrav = _shifted(self.nontrav, di, dj, 0.0)
-            self.known = _shifted(self.known, di, dj, False)
+            self.mean = shifted(self.mean, di, dj, 0.0)
+            self.var = shifted(self.var, di, dj, 0.0)
+            self.nontrav = shifted(self.nontrav, di, dj, 0.0)
+            self.known = shifted(self.known, di, dj, False)
         self.origin = new
 
     def _index(self, wxy: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """World points (n, 2) -> flat raster index (n,), inside mask (n,)."""
-        res, g = self.spec.resolution, self._g
-        a = np.floor(wxy[:, 0] / res).astype(np.int64) - self.origin[0]
-        b = np.floor(wxy[:, 1] / res).astype(np.int64) - self.origin[1]
-        inside = (a >= 0) & (a < g) & (b >= 0) & (b < g)
+        g = self._g
+        a, b, inside = raster_cell(wxy[:, 0], wxy[:, 1], self.origin, self.spec.resolution, g)
         return np.where(inside, a * g + b, 0), inside
 
     @staticmethod
@@ -162,7 +159,6 @@ class MetaverseProvider:
 
     # ------------------------------------------------------------------------ update
     def update(self, cloud: np.ndarray, pose: Any, speed: float) -> CostMap:
-        import torch
         from scipy.ndimage import binary_dilation
 
         cloud = validate_cloud(cloud)
@@ -185,7 +181,7 @@ class MetaverseProvider:
         pred = ad.predict(cloud.astype(np.float32, copy=False), float(speed))
         mu = pred.mu[0].numpy().clip(min=0.0)
         sigma = pred.sigma[0].numpy()
-        nt = torch.sigmoid(pred.nontrav[0]).numpy()
+        nt = pred.nontrav_prob[0].numpy()
         observed = pred.occupied[0].numpy()
         if self.config.known_dilation:
             observed = binary_dilation(observed, iterations=self.config.known_dilation)
