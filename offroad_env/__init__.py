@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import gymnasium as gym
 
-from .config import EnvConfig, RewardConfig, env_preset
+from .config import EnvConfig, RewardConfig, env_preset, reward_preset
 
 ENV_IDS = {
     "OffRoad-v0": "default",
@@ -32,4 +32,4 @@ def register_envs() -> None:
 
 register_envs()
 
-__all__ = ["ENV_IDS", "EnvConfig", "RewardConfig", "env_preset", "register_envs"]
+__all__ = ["ENV_IDS", "EnvConfig", "RewardConfig", "env_preset", "register_envs", "reward_preset"]

@@ -20,7 +20,11 @@ REWARD_COSTS = ("wavelet", "rms")
 
 @dataclass(frozen=True)
 class RewardConfig:
-    """Per-step reward ``r = w_p·progress - w_c·cost - penalties + lap bonus``."""
+    """Per-step reward ``r = w_p·progress - w_c·cost - w_l·(offset / half_width)² - penalties + lap bonus``.
+
+    The defaults are the ``"lap"`` reward of OffRoad-v0 (a lap attempt scored as the paper scores
+    it); :func:`reward_preset` ``"drive"`` is the one an RL agent learns from (OffRoad-fast-v0).
+    """
 
     progress_weight: float = 1.0  # per metre of course progress in the step
     cost_weight: float = 0.5  # per unit of experienced traversability cost (mean over the step)
@@ -28,13 +32,35 @@ class RewardConfig:
     rollover_penalty: float = 100.0  # once, when roll or pitch passes the threshold
     collision_penalty: float = 50.0  # once, on touching an obstacle
     lap_bonus: float = 100.0  # once, on completing the lap
+    lateral_weight: float = 0.0  # per step, times (lateral offset / half-width)^2 (dimensionless)
+    stall_penalty: float = 0.0  # once, when the episode ends as stalled (EnvConfig.stall_seconds)
 
     def __post_init__(self) -> None:
         for name in ("progress_weight", "cost_weight", "off_course_penalty", "rollover_penalty",
-                     "collision_penalty", "lap_bonus"):
+                     "collision_penalty", "lap_bonus", "lateral_weight", "stall_penalty"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"RewardConfig.{name}: must be a finite number >= 0, got {v!r}")
+
+
+REWARD_PRESETS = ("lap", "drive")
+
+
+def reward_preset(name: str) -> RewardConfig:
+    """Named rewards. ``"lap"``: OffRoad-v0's (progress, experienced cost, 50/100/50 exit penalties,
+    lap bonus), under which an agent that has not yet learned to steer earns most by standing
+    still (-50 for leaving against +1 a metre, no cost of time). ``"drive"``: small exit
+    penalties (10, 20 for a rollover), the same penalty for stalling (with
+    ``EnvConfig.stall_seconds``), and a shaping term on the lateral offset, so that every metre
+    driven before a mistake is worth more than stopping, and the experienced cost weighed at 0.1
+    (at 0.5 a pure-pursuit lap of the fast world at 6.7 m/s earns -0.2 a step: driving at all
+    loses); OffRoad-fast-v0's default."""
+    if name == "lap":
+        return RewardConfig()
+    if name == "drive":
+        return RewardConfig(progress_weight=1.0, cost_weight=0.1, off_course_penalty=10.0, rollover_penalty=20.0,
+                            collision_penalty=10.0, lap_bonus=100.0, lateral_weight=0.1, stall_penalty=10.0)
+    raise ValueError(f"reward_preset: unknown reward {name!r}; known: {REWARD_PRESETS}")
 
 
 @dataclass(frozen=True)
@@ -51,7 +77,9 @@ class EnvConfig:
     target_speed: float = 30 / 3.6  # m/s, the paper's 30 km/h, reported in the state vector
     rollover_angle: float = 1.0  # rad, |roll| or |pitch| beyond which the episode ends
     off_course_margin: float = 0.5  # m beyond the half-width before "off course"
-    reward: RewardConfig = field(default_factory=RewardConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)  # reward_preset("lap"); "drive" for RL
+    stall_seconds: float = 0.0  # s; > 0: the episode ends (terminated, "stalled") after this long with
+    stall_progress: float = 1.0  # m ... less than this much course progress
     reward_cost: str = "wavelet"  # "wavelet" (paper eq. 1 on the IMU) or "rms" (cheap proxy)
     world_mode: str = "reuse"  # "reuse" the built world, a "new" world each reset, or a "pool"
     pool_size: int = 4  # worlds in the pool for world_mode="pool"
@@ -75,6 +103,10 @@ class EnvConfig:
             v = getattr(self, name)
             if not (isinstance(v, int) and v >= 1):
                 bad(name, f"must be an int >= 1, got {v!r}")
+        for name in ("stall_seconds", "stall_progress"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                bad(name, f"must be a finite number >= 0, got {v!r}")
         if not (isinstance(self.off_course_margin, (int, float)) and math.isfinite(self.off_course_margin)
                 and self.off_course_margin >= 0):
             bad("off_course_margin", f"must be a finite number >= 0, got {self.off_course_margin!r}")
@@ -96,7 +128,8 @@ class EnvConfig:
 
 def env_preset(name: str) -> EnvConfig:
     """Named presets: ``default`` (OffRoad-v0), ``fast`` (RL: privileged raster map, no LiDAR,
-    100 Hz physics, cheap reward cost), ``adaptation`` (the adaptation scene), ``tiny`` and
+    100 Hz physics, cheap reward cost, the ``"drive"`` reward, 10 s stall limit, a pool of 4
+    worlds drawn per reset), ``adaptation`` (the adaptation scene), ``tiny`` and
     ``tiny-fast`` (the default and fast settings on a 72 m world, for tests and smoke runs), and
     ``tiny-easy`` (the tiny world with gentle unpaved ground and no obstacles)."""
     base = EnvConfig()
@@ -104,7 +137,8 @@ def env_preset(name: str) -> EnvConfig:
         return base
     if name == "fast":
         sim = replace(base.sim, physics_rate=100.0, solver_iterations=8)
-        return replace(base, sim=sim, provider="fast", use_lidar=False, reward_cost="rms")
+        return replace(base, sim=sim, provider="fast", use_lidar=False, reward_cost="rms",
+                       reward=reward_preset("drive"), stall_seconds=10.0, world_mode="pool", pool_size=4)
     if name == "adaptation":
         sim = replace(base.sim, terrain=replace(base.sim.terrain, scene="adaptation"))
         return replace(base, sim=sim)
@@ -117,5 +151,5 @@ def env_preset(name: str) -> EnvConfig:
         if name == "tiny-easy":  # gentle unpaved ground, no obstacles: a course any driver should finish
             sim = replace(sim, terrain=replace(sim.terrain, classes=("unpaved",), feature_density=0.3,
                                                obstacle_count=0))
-        return replace(like, sim=sim, max_episode_steps=300)
+        return replace(like, sim=sim, max_episode_steps=300, world_mode="reuse")  # one world: quick tests
     raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, tiny, tiny-fast, tiny-easy")

@@ -7,11 +7,14 @@ speed controller (docs/INTERFACES.md). Out-of-range actions are clipped; non-fin
 Observation ``Dict``: ``cost_map`` (C=3, H, W) [mean, std, known] in the vehicle frame,
 ``state`` (10,) and ``path`` (P, 2), laid out in docs/INTERFACES.md.
 
-Reward per step: ``w_p · progress [m] - w_c · cost - penalties + lap bonus``, where ``cost`` is
+Reward per step: ``w_p · progress [m] - w_c · cost - w_l · (offset / half_width)² - penalties +
+lap bonus`` (weights in :class:`~offroad_env.config.RewardConfig`), where ``cost`` is
 the traversability cost the vehicle experiences: the paper's eq. 1 (Morlet wavelet power of the
 IMU's gravity-removed z specific force) averaged over the step, or, with ``reward_cost="rms"``,
 the mean square of the gravity-removed z specific force over the step divided by 10 (m²/s⁴).
-Every component is in ``info["reward_terms"]``.
+Every component is in ``info["reward_terms"]``. With ``stall_seconds > 0`` an episode whose
+course progress over the last ``stall_seconds`` is below ``stall_progress`` m ends (terminated,
+``info["stalled"]``) with ``stall_penalty``.
 """
 
 from __future__ import annotations
@@ -132,6 +135,7 @@ class OffRoadEnv(gym.Env):
         self._online_cost = OnlineCost(self._sim_cfg.imu.rate, buffer_s=12.0)
         q = world.course.query(s.position[0], s.position[1], s.yaw)
         self._course_index, self._progress, self._steps = q.index, 0.0, 0
+        self._progress_log: list[float] = [0.0]  # course progress [m] after each step, for the stall test
         self._prev_action = np.zeros(2, dtype=np.float32)
         self._trail: list[np.ndarray] = [s.position[:2].copy()]
         self._returns = 0.0
@@ -169,18 +173,27 @@ class OffRoadEnv(gym.Env):
         off_course = abs(q.lateral_offset) > world.course.half_width + cfg.off_course_margin
         rolled = abs(s.rpy[0]) > cfg.rollover_angle or abs(s.rpy[1]) > cfg.rollover_angle
         lap = self._progress >= world.course.length - 1.0
+        self._progress_log.append(self._progress)
+        window = int(round(cfg.stall_seconds * cfg.control_rate))
+        stalled = bool(window > 0 and len(self._progress_log) > window and not lap
+                       and self._progress_log[-1] - self._progress_log[-1 - window] < cfg.stall_progress)
+        if window > 0 and len(self._progress_log) > window + 1:
+            del self._progress_log[0]
         w = cfg.reward
         terms = {
             "progress": w.progress_weight * progress,
             "cost": -w.cost_weight * cost,
+            "lateral": -w.lateral_weight * min((q.lateral_offset / world.course.half_width) ** 2, 4.0),
             "off_course": -w.off_course_penalty * off_course,
             "rollover": -w.rollover_penalty * rolled,
             "collision": -w.collision_penalty * rec.collided,
             "lap_bonus": w.lap_bonus * lap,
+            "stall": -w.stall_penalty * stalled,
         }
+        terms = {k: float(v) for k, v in terms.items()}
         reward = float(sum(terms.values()))
         self._returns += reward
-        terminated = bool(off_course or rolled or rec.collided or lap)
+        terminated = bool(off_course or rolled or rec.collided or lap or stalled)
         truncated = bool(self._steps >= cfg.max_episode_steps and not terminated)
         obs = self._observe(s)
         info: dict[str, Any] = {
@@ -189,6 +202,7 @@ class OffRoadEnv(gym.Env):
             "terrain_class": world.terrain_class_at(s.position[0], s.position[1]),
             "motion_step": self.motion.step_summary(), "motion_episode": self.motion.episode_summary(),
             "off_course": off_course, "rollover": rolled, "collision": rec.collided, "lap_complete": lap,
+            "stalled": stalled,
             "true_pose": np.array([s.position[0], s.position[1], s.yaw]), "estimated_pose": self.ekf.state[:3],
         }
         map_info = getattr(self.provider, "info", None)

@@ -26,7 +26,7 @@ def tiny_for(env_id: str):
     return replace(cfg, sim=replace(TINY.sim, physics_rate=cfg.sim.physics_rate,
                                     solver_iterations=cfg.sim.solver_iterations,
                                     terrain=replace(TINY.sim.terrain, scene=cfg.sim.terrain.scene)),
-                   max_episode_steps=50)
+                   max_episode_steps=50, world_mode="reuse")
 
 
 def test_registration_is_idempotent_and_both_spellings_work() -> None:
@@ -196,6 +196,30 @@ def test_info_has_reward_terms_motion_stats_and_success_flag() -> None:
     assert terms["cost"] == pytest.approx(-TINY.reward.cost_weight * info["experienced_cost"])
     assert terms["off_course"] == terms["rollover"] == terms["collision"] == terms["lap_bonus"] == 0
     assert info["motion_episode"]["vertical_acc_max"] >= 0 and "vertical_vel_mean" in info["motion_step"]
+    env.close()
+
+
+def test_drive_reward_ends_a_stall_and_scores_the_lateral_offset() -> None:
+    """OffRoad-fast-v0's "drive" reward: standing still ends the episode after stall_seconds
+    with the stall penalty; the lateral term is -w_l (offset / half-width)^2; "lap" is the default."""
+    assert offroad_env.reward_preset("lap") == offroad_env.RewardConfig()
+    assert env_preset("fast").reward == offroad_env.reward_preset("drive")
+    with pytest.raises(ValueError, match="unknown reward"):
+        offroad_env.reward_preset("fastest")
+    cfg = replace(TINY, reward=offroad_env.reward_preset("drive"), stall_seconds=2.0, max_episode_steps=100)
+    env = OffRoadEnv(config=cfg)
+    env.reset(seed=0)
+    steps = 0
+    while True:
+        obs, r, term, trunc, info = env.step(np.array([0.0, -1.0], np.float32))  # brake: stand still
+        steps += 1
+        terms = info["reward_terms"]
+        half = env.world.course.half_width
+        assert terms["lateral"] == pytest.approx(-cfg.reward.lateral_weight * (info["lateral_offset"] / half) ** 2)
+        if term or trunc:
+            break
+    assert term and info["stalled"] and steps == 20 and not info["success"]
+    assert terms["stall"] == -cfg.reward.stall_penalty and r == pytest.approx(sum(terms.values()))
     env.close()
 
 
