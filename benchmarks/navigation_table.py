@@ -18,16 +18,12 @@ from pathlib import Path
 
 import numpy as np
 
+from offroad_env.metrics import wilson_interval
+
 
 def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
     """95 % Wilson score interval of a success rate k / n."""
-    if n == 0:
-        return math.nan, math.nan
-    p = k / n
-    d = 1 + z * z / n
-    c = (p + z * z / (2 * n)) / d
-    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
-    return max(0.0, c - h), min(1.0, c + h)
+    return wilson_interval(k, n, z)
 
 
 def rows(folders: list[Path]) -> list[dict]:

@@ -1,16 +1,28 @@
-"""Table III analogue: SMPPI laps of OffRoad-v0 over several seeds, per cost-map provider.
+"""The navigation benchmark, the analogue of Table III (metaverse.tex Sec. IV-B2).
 
-    python examples/benchmark_navigation.py --providers privileged elevation --seeds 0 1 2 3
-                                            [--controller-seeds 0 1] [--dynamics ensemble]
-                                            [--out outputs/navigation]
+    python examples/benchmark_navigation.py                    # every row x 15 evaluation worlds
+    python examples/benchmark_navigation.py --quick            # <= 3 min: the tiny scene, 10 s a row
+    python examples/benchmark_navigation.py --rows privileged elevation --seeds 1000 1001
 
-Trials whose ``summary.json`` exists are reused (``--force`` re-runs them), so a killed run
-resumes where it stopped.  Each (provider, seed, controller seed) is one lap attempt of
-`examples/smppi_offroad.py` (no video): the seed picks the world and the episode, the controller
-seed the sampler's random stream (by default the world's seed, one trial per world); a trial fails
-when the vehicle leaves the course, rolls over or hits an obstacle before completing the lap, as
-in the paper. Prints one row per provider: success rate and the six motion statistics (mean of
-the per-trial means, max of the per-trial maxima), and writes ``results.json``.
+Each row drives the same vehicle on the same worlds: the ``evaluation`` preset
+(``OffRoad-evaluation-v0``: rough, profiled-road and grassland ground with large irregular bumps, a
+~200 m course, a vehicle outside the data's family), reset seeds 1000-1014 (the data's worlds come
+from the collector's seed streams, the rule maps were tuned on seeds 500-502). SMPPI rows
+(:func:`smppi_offroad.main`, ``--samples`` trajectories, the shipped ensemble) differ only in the
+cost map: the rule-based ``elevation`` and ``slope`` maps with the constants of
+``benchmarks/tune_rule_maps.py``, the non-meta ``baseline`` network, ``metaverse_static``,
+``metaverse`` (online adaptation) and the ``privileged`` map as a reference. An ``sb3:<name>``
+row drives a Stable-Baselines3 policy (``--sb3 NAME=path.zip``, by default
+``outputs/sb3_ppo_fast/ppo_final.zip`` if it exists) on the map it was trained on.
+
+A trial succeeds on a full lap without leaving the course, colliding or rolling over (30 s with
+< 1 m of progress ends it as stalled). Trials whose ``summary.json`` exists are reused, so a
+killed run resumes; ``--workers`` runs them in parallel (one torch thread each). Outputs in
+``--out``: ``<row>/<seed>/`` per trial (summary.json, trail.npz, trajectory.png),
+``results.json``, ``table.md`` and ``table.csv`` (success with a 95 % Wilson interval, then the
+mean and max of the six motion statistics in the paper's column order: mean of the trials' means,
+max of their maxima) and ``trajectories.png`` (Fig. 5: each row's path on the first world,
+coloured by vertical acceleration).
 """
 
 from __future__ import annotations
@@ -19,6 +31,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -26,12 +39,36 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).parent))
 import smppi_offroad  # noqa: E402
 
-from offroad_env.metrics import format_header, format_row  # noqa: E402
+from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval  # noqa: E402
+
+# Constants of the rule-based maps, chosen by benchmarks/tune_rule_maps.py on tuning worlds
+# 500-502 (docs/RESULTS.md, "Fair baselines"); every rule map got the same four candidates' search.
+TUNED_OPTIONS: dict[str, dict] = {
+    "elevation": {"config": {"max_step": 0.5, "max_spread_std": 0.3}},
+    "slope": {"config": {"max_slope_deg": 45.0, "max_roughness": 0.25}},
+}
+SMPPI_ROWS: dict[str, tuple[str, dict]] = {  # row -> (provider, provider options)
+    "elevation": ("elevation", TUNED_OPTIONS["elevation"]),
+    "slope": ("slope", TUNED_OPTIONS["slope"]),
+    "elevation_default": ("elevation", {}),  # the providers' own constants, before the search
+    "slope_default": ("slope", {}),
+    "baseline": ("baseline", {}),
+    "metaverse_static": ("metaverse_static", {}),
+    "metaverse": ("metaverse", {}),
+    "privileged": ("privileged", {}),
+}
+DEFAULT_ROWS = ("elevation", "slope", "baseline", "metaverse_static", "metaverse", "privileged")
+ROW_TITLES = {"elevation": "Elevation Based", "slope": "Slope Based", "elevation_default": "Elevation (untuned)",
+              "slope_default": "Slope (untuned)", "baseline": "Non-meta baseline network",
+              "metaverse_static": "METAVerse (static)", "metaverse": "METAVerse + online adaptation",
+              "privileged": "Privileged map (reference)"}
+DEFAULT_SB3 = Path("outputs/sb3_ppo_fast/ppo_final.zip")
+EVAL_SEEDS = list(range(1000, 1015))
 
 
 def _die_with_parent() -> None:
-    """Pool initialiser: on Linux, a worker gets SIGTERM when the benchmark process dies, so a
-    killed benchmark leaves no trial running on (and writing into its output folder)."""
+    """Pool initialiser: on Linux a worker gets SIGTERM when the benchmark dies, so a killed
+    benchmark leaves no trial running on (and writing into its output folder)."""
     try:
         import ctypes
         import signal
@@ -41,72 +78,213 @@ def _die_with_parent() -> None:
         pass
 
 
+def run_trial(task: dict) -> dict:
+    """One trial (a picklable task dict, so it runs in a pool worker); returns its summary."""
+    if task["kind"] == "sb3":
+        import train_sb3
+
+        s = train_sb3.sb3_trial(task["model"], task["seed"], task["dir"], preset=task["preset"],
+                                max_steps=task["max_steps"])
+    else:
+        s = smppi_offroad.main(task["cli"])
+    s["row"] = task["row"]
+    return s
+
+
+def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
+    tasks = []
+    for row in args.rows:
+        for seed, cs in [(seed, cs) for seed in args.seeds for cs in (args.controller_seeds or [seed])]:
+            run_dir = Path(args.out) / row / (str(seed) if cs == seed else f"{seed}_c{cs}")
+            task = {"row": row, "seed": seed, "controller_seed": cs, "dir": str(run_dir), "preset": args.preset,
+                    "max_steps": args.max_steps}
+            if row.startswith("sb3:"):
+                task.update(kind="sb3", model=sb3[row[4:]])
+            else:
+                provider, options = SMPPI_ROWS[row]
+                cli = ["--provider", provider, "--seed", str(seed), "--samples", str(args.samples), "--preset",
+                       args.preset, "--max-steps", str(args.max_steps), "--no-video", "--out", str(run_dir),
+                       "--dynamics", args.dynamics, "--threads", "1", "--controller-seed", str(cs)]
+                cli += ["--overlap"] if args.overlap else []
+                if options:
+                    cli += ["--provider-options", json.dumps(options)]
+                task.update(kind="smppi", cli=cli, options=options)
+            tasks.append(task)
+    return tasks
+
+
+def reusable(task: dict, args: argparse.Namespace) -> dict | None:
+    """The trial's saved summary if it was run with the same settings."""
+    f = Path(task["dir"]) / "summary.json"
+    if args.force or not f.exists():
+        return None
+    s = json.loads(f.read_text())
+    same = s.get("preset") == args.preset and s.get("seed") == task["seed"]
+    if task["kind"] == "smppi":
+        same &= (s.get("samples") == args.samples and s.get("provider_options", {}) == task["options"]
+                 and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == args.overlap)
+    if not same or not (Path(task["dir"]) / "trail.npz").exists():
+        return None
+    s["row"] = task["row"]
+    return s
+
+
+def aggregate(runs: list[dict]) -> dict:
+    """Success k/n with its 95 % Wilson interval; per statistic the mean of the trials' means and
+    the max of their maxima; how the failures ended."""
+    k, n = sum(bool(r["success"]) for r in runs), len(runs)
+    motion = {}
+    for name in STAT_NAMES:
+        motion[f"{name}_mean"] = float(np.nanmean([r["motion"][f"{name}_mean"] for r in runs]))
+        motion[f"{name}_max"] = float(np.nanmax([r["motion"][f"{name}_max"] for r in runs]))
+    lo, hi = wilson_interval(k, n)
+    return {"laps": k, "trials": n, "success_rate": k / n, "ci95": [lo, hi], "motion": motion,
+            "progress_mean_m": float(np.mean([r["progress_m"] for r in runs])),
+            "failures": [f"{r['ended_by'][0]} at {r['progress_m']:.0f} m (seed {r['seed']})"
+                         for r in runs if not r["success"]],
+            "wall_s": float(sum(r["wall_s"] for r in runs)), "seeds": [r["seed"] for r in runs]}
+
+
+def write_tables(rows: dict[str, dict], out: Path) -> None:
+    cols = [f"{n} {s} [{STAT_UNITS[n]}]" for n in STAT_NAMES for s in ("mean", "max")]
+    md = ["| Method | Success | 95 % interval | " + " | ".join(cols) + " |",
+          "|---" * (3 + len(cols)) + "|"]
+    csv = ["method,laps,trials,success_rate,ci95_low,ci95_high," + ",".join(
+        f"{n}_{s}" for n in STAT_NAMES for s in ("mean", "max"))]
+    for row, r in rows.items():
+        vals = [r["motion"][f"{n}_{s}"] for n in STAT_NAMES for s in ("mean", "max")]
+        title = ROW_TITLES.get(row, row)
+        md.append(f"| {title} | {r['laps']}/{r['trials']} ({r['success_rate']:.2f}) | {r['ci95'][0]:.2f}-"
+                  f"{r['ci95'][1]:.2f} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
+        csv.append(f"{row},{r['laps']},{r['trials']},{r['success_rate']:.4f},{r['ci95'][0]:.4f},{r['ci95'][1]:.4f},"
+                   + ",".join(f"{v:.6g}" for v in vals))
+    for name, lines in (("table.md", md), ("table.csv", csv)):
+        tmp = out / f"{name}.tmp"
+        tmp.write_text("\n".join(lines) + "\n")
+        os.replace(tmp, out / name)
+
+
+def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) -> None:
+    """Fig. 5 analogue: every row's path on world ``seed`` over the top-down terrain, coloured by
+    the step's max |vertical acceleration|."""
+    import gymnasium as gym
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import offroad_env
+    from offroad_env.render import TopDownRenderer
+
+    env = gym.make("OffRoad-v0", config=offroad_env.env_preset(preset).with_overrides(provider="privileged"))
+    env.reset(seed=seed)
+    world = env.unwrapped.world
+    background = TopDownRenderer(world, env.unwrapped.config.cost_map).background
+    half = world.config.terrain.size / 2
+    env.close()
+    names = list(rows)
+    cols = min(len(names), 4)
+    nrows = (len(names) + cols - 1) // cols
+    fig, axes = plt.subplots(nrows, cols, figsize=(4 * cols, 4 * nrows + 0.5), squeeze=False)
+    sc = None
+    for ax, row in zip(axes.ravel(), names):
+        ax.imshow(background, extent=(-half, half, -half, half))
+        f = out / row / str(seed) / "trail.npz"
+        if f.exists():
+            tr = np.load(f)
+            sc = ax.scatter(tr["xy"][:, 0], tr["xy"][:, 1], c=np.abs(tr["vertical_acc"]), s=3, cmap="inferno",
+                            vmin=0, vmax=15)
+            run = next((r for r in rows[row]["runs"] if r["seed"] == seed), None)
+            verdict = ("lap" if run["success"] else run["ended_by"][0]) if run else ""
+            ax.set_title(f"{ROW_TITLES.get(row, row)}\n{verdict}", fontsize=9)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    for ax in axes.ravel()[len(names):]:
+        ax.axis("off")
+    if sc is not None:
+        fig.colorbar(sc, ax=axes.ravel().tolist(), label="|vertical acceleration| [m/s²]", shrink=0.6)
+    fig.suptitle(f"Trajectories on evaluation world {seed} ({preset})")
+    tmp = out / "trajectories.tmp.png"
+    fig.savefig(tmp, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, out / "trajectories.png")
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--providers", nargs="+", default=["privileged", "elevation", "slope"])
-    parser.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3])
+    parser.add_argument("--rows", nargs="+", default=None, help=f"rows: {list(SMPPI_ROWS)} and sb3:<name>")
+    parser.add_argument("--sb3", nargs="*", default=None,
+                        help="NAME=path.zip policies (rows sb3:NAME); none given: ppo_fast if trained, bare --sb3: none")
+    parser.add_argument("--seeds", nargs="+", type=int, default=EVAL_SEEDS, help="reset seeds of the worlds")
     parser.add_argument("--controller-seeds", nargs="+", type=int, default=None,
-                        help="sampler seeds tried on every world (default: one trial, the world's seed)")
-    parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
-    parser.add_argument("--samples", type=int, default=5000)
-    parser.add_argument("--preset", default=None)
-    parser.add_argument("--out", default="outputs/navigation")
+                        help="SMPPI sampler seeds tried on every world (default: one trial, the world's seed)")
     parser.add_argument("--overlap", action="store_true", help="smppi_offroad.py --overlap (plan while the simulator steps)")
-    parser.add_argument("--threads", type=int, default=1, help="torch threads per trial")
-    parser.add_argument("--workers", type=int, default=1,
-                        help="trials run in parallel processes (one torch thread each); 2 on a 2-core machine")
-    parser.add_argument("--force", action="store_true",
-                        help="re-run trials whose summary.json exists (default: reuse them, so a killed run resumes)")
+    parser.add_argument("--preset", default="evaluation", help="env preset of the worlds (default: the evaluation scene)")
+    parser.add_argument("--samples", type=int, default=2000, help="SMPPI sampled trajectories K")
+    parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
+    parser.add_argument("--max-steps", type=int, default=1200)
+    parser.add_argument("--workers", type=int, default=2, help="trials in parallel (one per core)")
+    parser.add_argument("--out", default="outputs/navigation_eval")
+    parser.add_argument("--force", action="store_true", help="re-run trials whose summary.json exists")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run (<= 3 min on 2 cores): tiny evaluation world, one seed, 100 steps, K=500")
     args = parser.parse_args(argv)
+    if args.quick:
+        args.preset, args.seeds, args.max_steps, args.samples = "tiny-evaluation", args.seeds[:1], 100, 500
+        if args.out == parser.get_default("out"):
+            args.out = "outputs/navigation_quick"
+    sb3 = dict(s.split("=", 1) for s in args.sb3) if args.sb3 is not None else (
+        {"ppo_fast": str(DEFAULT_SB3)} if DEFAULT_SB3.exists() else {})
+    if args.rows is None:
+        args.rows = list(DEFAULT_ROWS) + [f"sb3:{name}" for name in sb3]
+    for row in args.rows:
+        if row.startswith("sb3:") and row[4:] not in sb3:
+            parser.error(f"row {row}: no policy given (--sb3 {row[4:]}=path.zip)")
+        if not row.startswith("sb3:") and row not in SMPPI_ROWS:
+            parser.error(f"unknown row {row!r}; known: {list(SMPPI_ROWS)} and sb3:<name>")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results: dict[str, list[dict]] = {}
-    pending: list[tuple[str, list[str]]] = []
-    for provider in args.providers:
-        trials = [(seed, cs) for seed in args.seeds for cs in (args.controller_seeds or [seed])]
-        for seed, cs in trials:
-            run_dir = out / (f"{provider}_{args.dynamics}_{seed}" + ("" if cs == seed else f"_c{cs}"))
-            cli = ["--provider", provider, "--dynamics", args.dynamics, "--seed", str(seed), "--controller-seed",
-                   str(cs), "--samples", str(args.samples), "--no-video", "--out", str(run_dir)]
-            if args.preset:
-                cli += ["--preset", args.preset]
-            cli += ["--threads", str(args.threads)] + (["--overlap"] if args.overlap else [])
-            done = run_dir / "summary.json"
-            results.setdefault(provider, [])
-            if done.exists() and not args.force:
-                summary = json.loads(done.read_text())
-                if (summary.get("samples", args.samples) == args.samples and summary.get("controller_seed", seed) == cs
-                        and summary.get("overlap", False) == args.overlap):
-                    print(f"{run_dir}: reusing summary.json", file=sys.stderr)
-                    results[provider].append(summary)
-                    continue
-            pending.append((provider, cli))
+    tasks = plan_tasks(args, sb3)
+    runs: list[dict] = []
+    pending = []
+    for t in tasks:
+        s = reusable(t, args)
+        if s is not None:
+            runs.append(s)
+        else:
+            pending.append(t)
+    print(f"{len(tasks)} trials, {len(tasks) - len(pending)} reused, {len(pending)} to run on {args.workers} workers",
+          file=sys.stderr)
+    t0 = time.perf_counter()
+    from tqdm import tqdm
+
     if args.workers > 1 and len(pending) > 1:
         import concurrent.futures as cf
         import multiprocessing as mp
 
         with cf.ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"),
                                     initializer=_die_with_parent) as pool:
-            futures = {pool.submit(smppi_offroad.main, cli): provider for provider, cli in pending}
-            for fut in cf.as_completed(futures):
-                results[futures[fut]].append(fut.result())
+            futures = [pool.submit(run_trial, t) for t in pending]
+            for fut in tqdm(cf.as_completed(futures), total=len(futures), desc="trials"):
+                runs.append(fut.result())
     else:
-        for provider, cli in pending:
-            results[provider].append(smppi_offroad.main(cli))
-    print(format_header())
+        for t in tqdm(pending, desc="trials"):
+            runs.append(run_trial(t))
     rows = {}
-    for provider, runs in results.items():
-        runs.sort(key=lambda r: (r["seed"], r["controller_seed"]))
-        keys = [k for k in runs[0]["motion"] if k != "n_samples"]
-        agg = {k: float(np.nanmax([r["motion"][k] for r in runs]) if k.endswith("_max")
-                        else np.nanmean([r["motion"][k] for r in runs])) for k in keys}
-        success = float(np.mean([r["success"] for r in runs]))
-        rows[provider] = {"success_rate": success, "motion": agg, "runs": runs}
-        print(format_row(agg, success, name=f"{provider}/{args.dynamics}"))
+    for row in args.rows:
+        mine = sorted((r for r in runs if r["row"] == row), key=lambda r: (r["seed"], r.get("controller_seed", 0)))
+        rows[row] = {**aggregate(mine), "runs": mine}
+    meta = {"preset": args.preset, "seeds": args.seeds, "samples": args.samples, "dynamics": args.dynamics,
+            "max_steps": args.max_steps, "controller_seeds": args.controller_seeds, "overlap": args.overlap,
+            "wall_s_this_call": time.perf_counter() - t0, "quick": args.quick,
+            "sb3": sb3, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
     tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps(rows, indent=2, default=float))
+    tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=float))
     os.replace(tmp, out / "results.json")
-    return rows
+    write_tables(rows, out)
+    plot_trajectories(rows, out, args.preset, args.seeds[0])
+    print((out / "table.md").read_text())
+    return {"meta": meta, "rows": rows}
 
 
 if __name__ == "__main__":

@@ -9,7 +9,8 @@ thing an RL policy gets. The cost map is the env's 64 m square (128 x 128 at 0.5
 4 s horizon at 30 km/h stays on the map. Outputs: ``trajectory.png`` (the path coloured by
 vertical acceleration, on the top-down terrain, crosses where adapted weights were swapped in),
 ``lap.mp4`` (the top-down view beside what the controller sees: the map's mean, its std with the
-lethal cells in black, and the chosen plan in cyan) and ``summary.json``.
+lethal cells in black, and the chosen plan in cyan), ``trail.npz`` (path, vertical acceleration,
+weight swaps) and ``summary.json``.
 """
 
 from __future__ import annotations
@@ -63,14 +64,17 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
 
 
 def make_env(env_id: str = "OffRoad-v0", provider: str | None = None, max_steps: int = 1200,
-             preset: str | None = None, video: bool = False) -> gym.Env:
+             preset: str | None = None, video: bool = False, provider_options: dict | None = None) -> gym.Env:
     """The env this example drives: the id's preset (or ``preset``) with the 64 m cost map
-    (128 x 128 at 0.5 m), ``max_steps`` and, if given, ``provider`` (default: the preset's)."""
+    (128 x 128 at 0.5 m), ``max_steps`` and, if given, ``provider`` (default: the preset's) with
+    ``provider_options`` (its keyword arguments)."""
     # fields are overridden on the config itself: gym.make would take max_episode_steps for its
     # own TimeLimit wrapper and never pass it to the env
     overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": max_steps}
     if provider:
         overrides["provider"] = provider
+    if provider_options:
+        overrides["provider_options"] = dict(provider_options)
     config = offroad_env.env_preset(preset or offroad_env.ENV_IDS.get(env_id, "default")).with_overrides(**overrides)
     return gym.make(env_id, config=config, render_mode="rgb_array" if video else None)
 
@@ -126,11 +130,24 @@ def save_plot(env: gym.Env, trail: np.ndarray, accel: np.ndarray, path: Path,
     os.replace(tmp, path)
 
 
+def save_trail(path: Path, trail: np.ndarray, accel: np.ndarray, updates: np.ndarray, **extra: np.ndarray) -> None:
+    """The attempt's path ``xy`` (N, 2) [m, world frame], each step's max |vertical acceleration|
+    ``vertical_acc`` [m/s^2], the steps at which adapted weights were swapped in (``updates``) and
+    ``extra`` arrays (the example's: ``rates``, each step's max |roll|, |pitch| rate [rad/s];
+    ``scored``, the learned map's scored labels [x, y, predicted, measured] and ``scored_region``,
+    the terrain region of each), for the benchmarks' figures."""
+    tmp = path.with_name(path.stem + ".tmp.npz")
+    np.savez(tmp, xy=trail.astype(np.float32), vertical_acc=accel.astype(np.float32), updates=updates, **extra)
+    os.replace(tmp, path)
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--env", default="OffRoad-v0")
     parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
     parser.add_argument("--provider", default=None, help="cost-map provider (default: the env's)")
+    parser.add_argument("--provider-options", type=json.loads, default=None,
+                        help='JSON keyword arguments of the provider, e.g. \'{"config": {"max_roughness": 0.25}}\'')
     parser.add_argument("--samples", type=int, default=5000, help="SMPPI sampled trajectories K")
     parser.add_argument("--seed", type=int, default=0, help="world and episode seed (env.reset)")
     parser.add_argument("--controller-seed", type=int, default=None,
@@ -147,14 +164,15 @@ def main(argv: list[str] | None = None) -> dict:
                         help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
-    env = make_env(args.env, args.provider, args.max_steps, args.preset, video=not args.no_video)
+    env = make_env(args.env, args.provider, args.max_steps, args.preset, video=not args.no_video,
+                   provider_options=args.provider_options)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     controller_seed = args.seed if args.controller_seed is None else args.controller_seed
     controller = build_controller(env, args.dynamics, args.samples, controller_seed)
     obs, info = env.reset(seed=args.seed)
     controller.reset()
-    frames, trail, accel, act_ms, progress_log, updates = [], [], [], [], [], []
+    frames, trail, accel, act_ms, progress_log, updates, rates = [], [], [], [], [], [], []
     version = 0
     stalled = False
     window = int(round(args.stall_seconds * env.unwrapped.config.control_rate))  # steps
@@ -190,6 +208,8 @@ def main(argv: list[str] | None = None) -> dict:
         step_acc = info["motion_step"]["vertical_acc_max"]
         trail.append(pose[:2])
         accel.append(step_acc if np.isfinite(step_acc) else 0.0)
+        rr, pr = info["motion_step"]["roll_rate_max"], info["motion_step"]["pitch_rate_max"]
+        rates.append([rr, pr] if np.isfinite(rr) and np.isfinite(pr) else [0.0, 0.0])
         adaptation = (info.get("cost_map_info") or {}).get("adaptation")
         if adaptation and adaptation["weights_version_in_use"] != version:
             version = adaptation["weights_version_in_use"]
@@ -214,6 +234,7 @@ def main(argv: list[str] | None = None) -> dict:
         "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)]
         or (["stalled"] if stalled else ["time"]),
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
+        "provider_options": args.provider_options or {}, "preset": args.preset, "world_seed": env.unwrapped.world.seed,
         "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
         "simulated_s": len(trail) / env.unwrapped.config.control_rate, "overlap": bool(args.overlap),
     }
@@ -224,6 +245,12 @@ def main(argv: list[str] | None = None) -> dict:
                           **{k: a.get(k) for k in ("updates_applied", "updates_rejected", "updates_skipped",
                                                     "worker_errors", "worker_restarts") if a}}
     save_plot(env, np.asarray(trail), np.asarray(accel), out / "trajectory.png", np.asarray(updates, int))
+    scored = getattr(env.unwrapped.provider, "scored_labels_log", None)
+    scored = scored() if scored is not None else np.zeros((0, 4), np.float32)
+    plan = env.unwrapped.world.plan
+    region = np.array([plan.region_at(float(x), float(y)).index for x, y in scored[:, :2]], int)
+    save_trail(out / "trail.npz", np.asarray(trail), np.asarray(accel), np.asarray(updates, int),
+               rates=np.asarray(rates, np.float32).reshape(-1, 2), scored=scored, scored_region=region)
     if frames:
         import imageio.v2 as imageio
 

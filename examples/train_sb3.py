@@ -135,6 +135,52 @@ def evaluate(path: str | Path, env_id: str, episodes: int, seed: int, config: of
     return result
 
 
+def sb3_trial(model_path: str | Path, seed: int, out: str | Path, preset: str = "evaluation",
+              max_steps: int = 1200, stall_seconds: float = 30.0, provider: str = "fast") -> dict:
+    """One lap attempt of a trained policy, scored like ``examples/smppi_offroad.py`` scores SMPPI
+    (same world for the same reset ``seed`` and ``preset``, same physics, a lap without leaving the
+    course, colliding or rolling over, ended after ``stall_seconds`` with < 1 m of progress), on
+    the cost map it was trained on (``provider``, 64 x 64 at 0.5 m); writes ``summary.json`` and
+    ``trail.npz`` into ``out`` and returns the summary."""
+    import time
+
+    import torch
+    from stable_baselines3 import PPO, SAC
+
+    torch.set_num_threads(1)
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    model = (SAC if "sac" in Path(model_path).name else PPO).load(model_path, device="cpu")
+    config = offroad_env.env_preset(preset).with_overrides(
+        provider=provider, use_lidar=provider not in ("fast", "privileged"), max_episode_steps=max_steps,
+        stall_seconds=stall_seconds, world_mode="reuse")
+    env = gym.make("OffRoad-v0", config=config)
+    obs, info = env.reset(seed=seed)
+    trail, accel, t0 = [], [], time.perf_counter()
+    done = False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc
+        trail.append(info["true_pose"][:2])
+        acc = info["motion_step"]["vertical_acc_max"]
+        accel.append(acc if np.isfinite(acc) else 0.0)
+    wall = time.perf_counter() - t0
+    ended = [k for k in ("lap_complete", "off_course", "rollover", "collision", "stalled") if info.get(k)]
+    summary = {"success": bool(info.get("success")), "progress_m": float(info["progress"]),
+               "course_length_m": float(info["course_length"]), "steps": len(trail), "wall_s": wall,
+               "ended_by": ended or ["time"], "motion": info["motion_episode"], "provider": provider,
+               "controller": f"sb3:{Path(model_path).name}", "seed": seed, "controller_seed": seed, "preset": preset,
+               "world_seed": env.unwrapped.world.seed, "simulated_s": len(trail) / config.control_rate}
+    tmp = out / "trail.tmp.npz"
+    np.savez(tmp, xy=np.asarray(trail, np.float32), vertical_acc=np.asarray(accel, np.float32),
+             updates=np.zeros(0, int))
+    os.replace(tmp, out / "trail.npz")
+    _atomic_json(out / "summary.json", summary)
+    env.close()
+    return summary
+
+
 def training_episodes(run_dir: Path) -> dict[str, list[float]]:
     """Every training episode in the Monitor CSVs (one per env, appended on resume): the step at
     which it ended (its env's steps times the number of envs, which step in lockstep), return,

@@ -8,6 +8,9 @@ Importing the package registers the environment ids (idempotently):
   (no per-step ray casting), 100 Hz physics, cheap reward cost.
 - ``OffRoad-adaptation-v0``: the adaptation scene (three bump types of one look, different
   hidden severity; paper Sec. IV-B3).
+- ``OffRoad-evaluation-v0``: the navigation benchmark (Table III analogue): rough, profiled-road
+  and grassland ground with large irregular bumps, a ~200 m course, a vehicle outside the data's
+  family.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ ENV_IDS = {
     "OffRoad-v0": "default",
     "OffRoad-fast-v0": "fast",
     "OffRoad-adaptation-v0": "adaptation",
+    "OffRoad-evaluation-v0": "evaluation",
 }
 
 

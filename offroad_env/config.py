@@ -126,12 +126,26 @@ class EnvConfig:
         return with_overrides(self, overrides)
 
 
+EVALUATION_VEHICLE_OVERRIDES: dict[str, float] = {
+    "mass": 2900.0,  # kg; the data vehicles: 1500-2600
+    "wheelbase": 3.3,  # m; data: 2.6-3.1
+    "suspension_stiffness": 87000.0,  # N/m per corner, 1.45 x the preset; data: 0.7-1.3 x
+    "suspension_damping": 3000.0,  # N s/m per corner, 0.6 x the preset; data: 0.7-1.3 x
+}
+"""The navigation benchmark's vehicle: heavier, longer, stiffer and less damped than every vehicle
+of the data's family (offroad_env.collect.collector.VehicleFamily), as the paper drove a vehicle
+other than its data vehicles (Sec. IV-B2); tyres (friction 1.0) within the family's range."""
+
+
 def env_preset(name: str) -> EnvConfig:
     """Named presets: ``default`` (OffRoad-v0), ``fast`` (RL: privileged raster map, no LiDAR,
     100 Hz physics, cheap reward cost, the ``"drive"`` reward, 10 s stall limit, a pool of 4
     worlds drawn per reset), ``adaptation`` (the adaptation scene), ``tiny`` and
     ``tiny-fast`` (the default and fast settings on a 72 m world, for tests and smoke runs), and
-    ``tiny-easy`` (the tiny world with gentle unpaved ground and no obstacles)."""
+    ``tiny-easy`` (the tiny world with gentle unpaved ground and no obstacles), ``evaluation`` (the
+    navigation benchmark, Table III: the evaluation scene on a ~200 m course with 9 obstacles,
+    driven by :data:`EVALUATION_VEHICLE_OVERRIDES`), ``tiny-evaluation`` and ``tiny-adaptation`` (those
+    scenes on the tiny world)."""
     base = EnvConfig()
     if name == "default":
         return base
@@ -142,6 +156,23 @@ def env_preset(name: str) -> EnvConfig:
     if name == "adaptation":
         sim = replace(base.sim, terrain=replace(base.sim.terrain, scene="adaptation"))
         return replace(base, sim=sim)
+    if name == "tiny-adaptation":
+        from .sim.config import sim_preset
+
+        sim = sim_preset("tiny")
+        return replace(base, sim=replace(sim, terrain=replace(sim.terrain, scene="adaptation")), max_episode_steps=400)
+    if name in ("evaluation", "tiny-evaluation"):
+        from .sim.config import CourseConfig, sim_preset
+
+        sim = base.sim if name == "evaluation" else sim_preset("tiny")
+        terrain = replace(sim.terrain, scene="evaluation")
+        course = sim.course
+        if name == "evaluation":
+            terrain = replace(terrain, size=110.0, obstacle_count=9)
+            course = CourseConfig(mean_radius=32.0, radius_variation=0.2, n_harmonics=3)
+        vehicle = replace(sim.vehicle, **EVALUATION_VEHICLE_OVERRIDES)
+        return replace(base, sim=replace(sim, terrain=terrain, course=course, vehicle=vehicle),
+                       max_episode_steps=base.max_episode_steps if name == "evaluation" else 400)
     if name in ("tiny", "tiny-fast", "tiny-easy"):
         from .sim.config import sim_preset
 
@@ -152,4 +183,5 @@ def env_preset(name: str) -> EnvConfig:
             sim = replace(sim, terrain=replace(sim.terrain, classes=("unpaved",), feature_density=0.3,
                                                obstacle_count=0))
         return replace(like, sim=sim, max_episode_steps=300, world_mode="reuse")  # one world: quick tests
-    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, tiny, tiny-fast, tiny-easy")
+    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, evaluation, tiny, "
+                     "tiny-fast, tiny-easy, tiny-evaluation, tiny-adaptation")

@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Mapping
 
-__all__ = ["STAT_NAMES", "STAT_UNITS", "MotionStats", "format_row", "format_header"]
+__all__ = ["STAT_NAMES", "STAT_UNITS", "MotionStats", "format_row", "format_header", "wilson_interval"]
 
 STAT_NAMES: tuple[str, ...] = (
     "vertical_vel", "vertical_acc", "roll_rate", "pitch_rate", "roll_acc", "pitch_acc",
@@ -150,3 +150,16 @@ def format_row(summary: Mapping[str, float], success_rate: float, name: str = ""
                 raise ValueError(f"summary lacks {key!r}")
             cells.append(f"{float(summary[key]):.4f}")
     return " & ".join(cells) + r" \\"
+
+
+def wilson_interval(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
+    """Wilson score interval of a success rate ``k / n`` (95 % for ``z = 1.96``); NaNs for n = 0."""
+    if n == 0:
+        return math.nan, math.nan
+    if not 0 <= k <= n:
+        raise ValueError(f"wilson_interval: need 0 <= k <= n, got k={k}, n={n}")
+    p = k / n
+    d = 1 + z * z / n
+    c = (p + z * z / (2 * n)) / d
+    h = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / d
+    return max(0.0, c - h), min(1.0, c + h)

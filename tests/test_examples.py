@@ -7,6 +7,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -52,21 +53,60 @@ def test_smppi_video_shows_what_the_controller_sees(tmp_path) -> None:
     assert summary["map"]["scored_labels"] >= 0 and "updates_applied" in summary["map"]
 
 
-def test_benchmark_navigation_runs_trials_and_resumes(tmp_path, capsys) -> None:
-    """One world, two sampler seeds: two trial folders, a results.json, and a second call that
-    reuses the saved summaries instead of driving again."""
+def _recomputed_row(trial_dirs: list[Path]) -> list[float]:
+    """A table row recomputed from the trials' own summary.json files: laps, trials, then per
+    statistic the mean of the trials' means and the max of their maxima."""
+    from offroad_env.metrics import STAT_NAMES
+
+    runs = [json.loads((d / "summary.json").read_text()) for d in trial_dirs]
+    vals = [float(sum(r["success"] for r in runs)), float(len(runs))]
+    for n in STAT_NAMES:
+        vals += [float(np.mean([r["motion"][f"{n}_mean"] for r in runs])), max(r["motion"][f"{n}_max"] for r in runs)]
+    return vals
+
+
+def test_benchmark_navigation_quick_mode_table_comes_from_the_trials(tmp_path, capsys) -> None:
+    """``--quick`` drives every default row on the tiny evaluation world; the CSV and markdown
+    tables have one row per method and the paper's 12 motion columns, every number equals what
+    the trials' own summary.json files give, and a second call reuses the trials."""
     import benchmark_navigation
 
-    args = ["--providers", "elevation", "--seeds", "0", "--controller-seeds", "0", "1", "--dynamics", "bicycle",
-            "--samples", "300", "--preset", "tiny-easy", "--out", str(tmp_path)]
-    rows = benchmark_navigation.main(args)
-    runs = rows["elevation"]["runs"]
-    assert [r["controller_seed"] for r in runs] == [0, 1] and all(r["seed"] == 0 for r in runs)
-    assert (tmp_path / "elevation_bicycle_0" / "summary.json").exists()
-    assert (tmp_path / "elevation_bicycle_0_c1" / "summary.json").exists()
-    assert rows["elevation"]["success_rate"] == sum(r["success"] for r in runs) / 2
+    args = ["--quick", "--out", str(tmp_path), "--workers", "2", "--sb3"]
+    result = benchmark_navigation.main(args)
+    rows = list(benchmark_navigation.DEFAULT_ROWS)
+    assert list(result["rows"]) == rows and result["meta"]["quick"]
+    csv = (tmp_path / "table.csv").read_text().splitlines()
+    assert len(csv) == 1 + len(rows) and all(len(line.split(",")) == 4 + 2 + 12 for line in csv)
+    md = (tmp_path / "table.md").read_text().splitlines()
+    assert len(md) == 2 + len(rows) and all(line.count("|") == 16 for line in md)
+    for line, row in zip(csv[1:], rows):
+        cells = line.split(",")
+        assert cells[0] == row
+        got = [float(cells[1]), float(cells[2])] + [float(v) for v in cells[6:]]
+        trial_dirs = sorted((tmp_path / row).iterdir())
+        assert len(trial_dirs) == 1 and (trial_dirs[0] / "trail.npz").exists()
+        assert got == pytest.approx(_recomputed_row(trial_dirs), rel=1e-5)
+        steps = json.loads((trial_dirs[0] / "summary.json").read_text())["steps"]
+        assert 1 <= steps <= 100
+    assert (tmp_path / "trajectories.png").stat().st_size > 10_000
     capsys.readouterr()
     again = benchmark_navigation.main(args)
-    assert capsys.readouterr().err.count("reusing summary.json") == 2
-    assert again["elevation"]["success_rate"] == rows["elevation"]["success_rate"]
-    assert json.loads((tmp_path / "results.json").read_text())["elevation"]["success_rate"] == rows["elevation"]["success_rate"]
+    assert f"{len(rows)} reused" in capsys.readouterr().err
+    assert again["rows"]["privileged"]["motion"] == result["rows"]["privileged"]["motion"]
+
+
+def test_benchmark_adaptation_quick_mode(tmp_path) -> None:
+    """``--quick``: both settings on the tiny adaptation scene, the per-bump-type table built from
+    the learned map's scored labels, and the Fig. 6 plots."""
+    import benchmark_adaptation
+
+    summary = benchmark_adaptation.main(["--quick", "--out", str(tmp_path), "--workers", "2"])
+    assert set(summary["rows"]) == {"metaverse_static", "metaverse"}
+    for row, per_bump in summary["bump_types"].items():
+        tr = np.load(tmp_path / row / "2000" / "trail.npz")
+        assert len(tr["scored"]) == sum(v["labels"] for v in per_bump.values()) > 0
+        sel = tr["scored_region"] % 3 == 0
+        first = per_bump[benchmark_adaptation.BUMP_TYPES[0]]
+        assert first["measured_mean"] == pytest.approx(float(tr["scored"][sel, 3].mean()), rel=1e-5)
+    assert (tmp_path / "vertical_acc.png").exists() and (tmp_path / "rotation.png").exists()
+    assert (tmp_path / "bump_types.md").read_text().count("| bump #") >= 1

@@ -1,7 +1,7 @@
 """Traversability cost maps for the ``cost_map`` observation (docs/INTERFACES.md).
 
 Importing this package registers the learned METAVerse map (``"metaverse"``, online-adapted,
-and ``"metaverse_static"``: :mod:`.metaverse`), the rule-based baselines of the paper's Sec. IV-B,
+and ``"metaverse_static"``; ``"baseline"``, the non-meta network: :mod:`.metaverse`), the rule-based baselines of the paper's Sec. IV-B,
 ``"elevation"`` (:mod:`.elevation`) and ``"slope"`` (:mod:`.slope`), and the privileged oracles
 ``"privileged"`` and ``"fast"`` (:mod:`.privileged`). Other modules add theirs with
 :func:`register_provider`.

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from ..sim.config import with_overrides
 from .base import CostMapSpec, register_provider
 from .elevation_grid import ElevationGridConfig, GridCostProvider
 
@@ -77,8 +78,11 @@ class ElevationProvider(GridCostProvider):
         return cost, std, known
 
 
-def _factory(spec: CostMapSpec, **kwargs) -> ElevationProvider:
-    return ElevationProvider(spec, **kwargs)
+def _factory(spec: CostMapSpec, config: ElevationCostConfig | dict | None = None, **kwargs) -> ElevationProvider:
+    """``config`` may be a dict of ElevationCostConfig fields (e.g. from JSON); unknown names raise."""
+    if isinstance(config, dict):
+        config = with_overrides(ElevationCostConfig(), config)
+    return ElevationProvider(spec, config=config, **kwargs)
 
 
 register_provider("elevation", _factory)

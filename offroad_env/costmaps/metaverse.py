@@ -7,7 +7,8 @@ resolution (the newest prediction weighs ``blend``: adaptation changes the weigh
 predictions fade), and the vehicle-frame observation grid is sampled from that raster. With
 ``metaverse`` the network's weights are adapted online (:class:`traversability.online.OnlineAdapter`,
 Sec. III-B) from self-labels of the IMU the env passes through :meth:`MetaverseProvider.observe_motion`;
-``metaverse_static`` keeps the meta-learned weights.
+``metaverse_static`` keeps the meta-learned weights; ``baseline`` is the same map from the non-meta
+baseline network (the same architecture trained by plain regression on the same data, Sec. IV-A).
 
 Channels (docs/INTERFACES.md): mean = ``mu`` in normalised cost units (label / label_scale,
 clipped at 0; 1.0 is a high-but-common cost), std = ``sqrt(sigma)`` (eq. 3's sigma is a
@@ -42,6 +43,7 @@ __all__ = ["MetaverseMapConfig", "MetaverseProvider"]
 class MetaverseMapConfig:
     weights: str | None = None  # checkpoint path; None = the shipped metaverse_<preset>.pt
     preset: str = "cpu"  # model preset of the shipped weights
+    kind: str = "metaverse"  # shipped weights taken when weights=None: "metaverse" or "baseline" (non-meta)
     adapt: bool = True  # online adaptation (``metaverse``) or the meta-learned weights (``metaverse_static``)
     online: Any = None  # traversability.online.OnlineConfig (None: its defaults)
     nontrav_threshold: float = 0.4  # non-traversability probability at or above which a cell is lethal (docs/METAVERSE.md)
@@ -71,7 +73,7 @@ class MetaverseProvider:
 
         cfg = replace(config or MetaverseMapConfig(), **overrides)
         self.spec, self.config = spec, cfg
-        path = cfg.weights if cfg.weights is not None else shipped_path("metaverse", cfg.preset)
+        path = cfg.weights if cfg.weights is not None else shipped_path(cfg.kind, cfg.preset)
         model, payload = load_checkpoint(path)  # CheckpointError naming the file if unusable
         self.weights_path = str(path)
         self.label_scale = float(payload["label_scale"])
@@ -103,6 +105,7 @@ class MetaverseProvider:
         self._clock: float | None = None  # s, time of the newest IMU row of this episode
         self._sq_err, self._n_err, self._last_mse_t, self._mse_label_t = 0.0, 0, -math.inf, -math.inf
         self._recent_err: list[float] = []
+        self._scored: list[np.ndarray] = []  # (n, 4) blocks: x [m], y [m], predicted, measured (label units)
 
     def observe_motion(self, imu: np.ndarray) -> None:
         """The IMU rows ``(n, 7)`` of the control period that just ended (the env calls this
@@ -212,7 +215,9 @@ class MetaverseProvider:
         ok = inside & self.known.reshape(-1)[idx]
         if not ok.any():
             return
-        err = (self.mean.reshape(-1)[idx[ok]] * self.label_scale - labels.cost[ok]) ** 2
+        predicted = self.mean.reshape(-1)[idx[ok]] * self.label_scale
+        err = (predicted - labels.cost[ok]) ** 2
+        self._scored.append(np.column_stack([labels.xy[ok], predicted, labels.cost[ok]]).astype(np.float32))
         self._sq_err += float(err.sum())
         self._n_err += int(ok.sum())
         self._recent_err.append(float(err.mean()))
@@ -227,6 +232,12 @@ class MetaverseProvider:
                 "online_mse_latest": self._recent_err[-1] if self._recent_err else None,
                 "scored_labels": self._n_err, "adaptation": a if self.config.adapt else None}
 
+    def scored_labels_log(self) -> np.ndarray:
+        """Every label scored this episode: (N, 4) float32 rows ``[x, y, predicted, measured]``
+        (world m; the map's mean at the cell when the label settled, and the label, in label
+        units), the raw material of the online MSE."""
+        return np.concatenate(self._scored) if self._scored else np.zeros((0, 4), np.float32)
+
     def close(self) -> None:
         """Stop the adaptation worker (idempotent)."""
         self.adapter.close()
@@ -234,3 +245,5 @@ class MetaverseProvider:
 
 register_provider("metaverse", lambda spec, **kw: MetaverseProvider(spec, **kw), overwrite=True)
 register_provider("metaverse_static", lambda spec, **kw: MetaverseProvider(spec, adapt=False, **kw), overwrite=True)
+register_provider("baseline", lambda spec, **kw: MetaverseProvider(spec, adapt=False, kind="baseline", **kw),
+                  overwrite=True)

@@ -29,6 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import ndimage
 
+from ..sim.config import with_overrides
 from .base import CostMapSpec, register_provider
 from .elevation_grid import ElevationGridConfig, GridCostProvider
 
@@ -119,8 +120,11 @@ class SlopeProvider(GridCostProvider):
         return cost, np.where(valid, std, 0.0), valid
 
 
-def _factory(spec: CostMapSpec, **kwargs) -> SlopeProvider:
-    return SlopeProvider(spec, **kwargs)
+def _factory(spec: CostMapSpec, config: SlopeCostConfig | dict | None = None, **kwargs) -> SlopeProvider:
+    """``config`` may be a dict of SlopeCostConfig fields (e.g. from JSON); unknown names raise."""
+    if isinstance(config, dict):
+        config = with_overrides(SlopeCostConfig(), config)
+    return SlopeProvider(spec, config=config, **kwargs)
 
 
 register_provider("slope", _factory)

@@ -13,6 +13,9 @@ from typing import Any
 TERRAIN_CLASSES: tuple[str, ...] = ("unpaved", "grassland", "profiled_road", "rough")
 """Terrain classes, modelled on the paper's evaluation categories (Sec. IV-A, Table I)."""
 
+SCENES: tuple[str, ...] = ("mixed", "adaptation", "evaluation")
+"""Terrain scenes: the classes along the course, the adaptation scene, the navigation evaluation scene."""
+
 
 def _check(cond: bool, cls: str, name: str, msg: str) -> None:
     if not cond:
@@ -84,7 +87,8 @@ class TerrainConfig:
     undulation_wavelength: float = 50.0  # m, dominant wavelength of the base undulation
     region_length: float = 45.0  # m of course arc length per terrain region
     classes: tuple[str, ...] = TERRAIN_CLASSES  # terrain classes laid along the course
-    scene: str = "mixed"  # "mixed" (classes along the course) or "adaptation" (Sec. IV-B3)
+    scene: str = "mixed"  # "mixed" (classes along the course), "adaptation" (Sec. IV-B3) or "evaluation"
+    # (Sec. IV-B2: rough, profiled-road and grassland regions, each with large irregular bumps; classes ignored)
     feature_density: float = 1.0  # multiplier on the number of feature bodies per region
     obstacle_count: int = 14  # non-traversable rocks and trees near the course
     obstacle_clearance: float = 0.5  # m, on-course obstacles stand at least this far inside the edge
@@ -112,10 +116,10 @@ class TerrainConfig:
                 f"unknown class {name!r}; known: {TERRAIN_CLASSES}",
             )
         _check(
-            self.scene in ("mixed", "adaptation"),
+            self.scene in SCENES,
             "TerrainConfig",
             "scene",
-            f"must be 'mixed' or 'adaptation', got {self.scene!r}",
+            f"must be one of {SCENES}, got {self.scene!r}",
         )
 
 

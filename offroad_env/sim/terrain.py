@@ -253,6 +253,23 @@ def rough_features(rng: np.random.Generator, course: Course, region: Region, den
     return out
 
 
+def large_bump_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
+    """The evaluation scene's addition to every region: large, irregularly patterned bumps across
+    the track (elongated caps of 1-3 m radius and 0.12-0.4 m height at random headings, about one
+    every 5 m of course), where a map that only classifies the ground is not enough."""
+    place, hw, out = _placer(course), course.half_width, []
+    length = region.arc_end - region.arc_start
+    for _ in range(int(density * length / 5.0)):
+        r = rng.uniform(1.0, 3.0)
+        out.append(_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
+                            (r, r * rng.uniform(0.35, 0.9), rng.uniform(0.12, 0.4)), region.index, "bump",
+                            rng.uniform(0, np.pi)))
+    return out
+
+
+EVALUATION_CLASSES: tuple[str, ...] = ("rough", "profiled_road", "grassland")
+"""Ground of the evaluation scene (paper Sec. IV-B2: rough and profiled-road ground, some grassland)."""
+
 SUB_TERRAINS: dict[str, Callable[..., list[FeatureSpec]]] = {
     "unpaved": unpaved_features,
     "grassland": grassland_features,
@@ -359,8 +376,9 @@ def plan_terrain(config: TerrainConfig, course: Course, rng: np.random.Generator
         for i in range(n_regions):
             regions.append(Region(i, "rough", bounds[i], bounds[i + 1], ADAPTATION_BUMP_PARAMS[i % 3]))
     else:
-        order = list(config.classes) * (n_regions // len(config.classes) + 1)
-        order = [order[k] for k in rng.permutation(n_regions)] if len(config.classes) > 1 else order
+        classes = EVALUATION_CLASSES if config.scene == "evaluation" else config.classes
+        order = list(classes) * (n_regions // len(classes) + 1)
+        order = [order[k] for k in rng.permutation(n_regions)] if len(classes) > 1 else order
         for i in range(n_regions):
             cls = order[i]
             regions.append(Region(i, cls, bounds[i], bounds[i + 1], draw_hidden_params(rng, cls)))
@@ -371,6 +389,8 @@ def plan_terrain(config: TerrainConfig, course: Course, rng: np.random.Generator
             features += adaptation_features(rng, course, region, config.feature_density)
             continue
         features += SUB_TERRAINS[region.terrain_class](rng, course, region, config.feature_density)
+        if config.scene == "evaluation":
+            features += large_bump_features(rng, course, region, config.feature_density)
         if region.terrain_class == "profiled_road":
             carve_potholes(rng, heights, axis, course, region, config.feature_density)
     features += _obstacles(rng, course, regions, config)

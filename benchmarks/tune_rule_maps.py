@@ -1,0 +1,95 @@
+"""The fair-baseline search of the navigation benchmark: the same small grid of constants for each
+rule-based map, driven by the same SMPPI controller on tuning worlds disjoint from the
+evaluation worlds.
+
+    .venv/bin/python benchmarks/tune_rule_maps.py [--seeds 500 501 502] [--workers 2]
+                                                  [--out outputs/tune_rule_maps]
+
+Each map gets four candidates: its shipped constants and three that loosen the terms that
+saturate (a saturated rule-map cell is an obstacle to SMPPI, so an over-eager term walls off the
+course). A candidate is scored by laps, then mean course progress, then lower mean vertical
+acceleration, over the tuning worlds (reset seeds 500-502 of the ``evaluation`` preset; the
+benchmark's worlds are 1000-1014). Prints the ranking and writes ``tuning.json``; the winners go
+into ``examples/benchmark_navigation.py``'s ``TUNED_OPTIONS`` by hand (docs/RESULTS.md records it).
+Trials are reused when their summary exists, so a killed search resumes.
+"""
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import json
+import multiprocessing as mp
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
+import benchmark_navigation  # noqa: E402
+
+CANDIDATES: dict[str, list[dict]] = {
+    "elevation": [{}, {"max_step": 0.5}, {"max_step": 0.5, "max_spread_std": 0.3},
+                  {"max_step": 0.8, "max_spread_std": 0.3}],
+    "slope": [{}, {"max_roughness": 0.25}, {"max_slope_deg": 45.0, "max_roughness": 0.25},
+              {"max_slope_deg": 45.0, "max_roughness": 0.5}],
+}
+
+
+def main(argv: list[str] | None = None) -> dict:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--seeds", nargs="+", type=int, default=[500, 501, 502])
+    ap.add_argument("--maps", nargs="+", default=list(CANDIDATES))
+    ap.add_argument("--samples", type=int, default=2000)
+    ap.add_argument("--preset", default="evaluation")
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--out", default="outputs/tune_rule_maps")
+    args = ap.parse_args(argv)
+    out = Path(args.out)
+    tasks = []
+    for provider in args.maps:
+        for i, cand in enumerate(CANDIDATES[provider]):
+            for seed in args.seeds:
+                run_dir = out / f"{provider}_{i}" / str(seed)
+                options = {"config": cand} if cand else {}
+                cli = ["--provider", provider, "--seed", str(seed), "--samples", str(args.samples), "--preset",
+                       args.preset, "--no-video", "--out", str(run_dir), "--threads", "1"]
+                cli += ["--provider-options", json.dumps(options)] if options else []
+                tasks.append({"kind": "smppi", "row": f"{provider}_{i}", "seed": seed, "cli": cli, "dir": str(run_dir),
+                              "candidate": cand, "provider": provider})
+    done, pending = [], []
+    for t in tasks:
+        f = Path(t["dir"]) / "summary.json"
+        (done if f.exists() else pending).append(t)
+    results = {t["dir"]: json.loads((Path(t["dir"]) / "summary.json").read_text()) for t in done}
+    print(f"{len(tasks)} trials, {len(done)} reused", file=sys.stderr)
+    with cf.ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"),
+                                initializer=benchmark_navigation._die_with_parent) as pool:
+        futures = {pool.submit(benchmark_navigation.run_trial, t): t for t in pending}
+        for k, fut in enumerate(cf.as_completed(futures), 1):
+            results[futures[fut]["dir"]] = fut.result()
+            print(f"[{len(done) + k}/{len(tasks)}] {futures[fut]['row']} seed {futures[fut]['seed']}", file=sys.stderr)
+    ranking: dict[str, list[dict]] = {}
+    for provider in args.maps:
+        rows = []
+        for i, cand in enumerate(CANDIDATES[provider]):
+            runs = [results[t["dir"]] for t in tasks if t["row"] == f"{provider}_{i}"]
+            rows.append({"candidate": cand, "laps": int(sum(r["success"] for r in runs)), "trials": len(runs),
+                         "progress_mean_m": float(np.mean([r["progress_m"] for r in runs])),
+                         "vertical_acc_mean": float(np.mean([r["motion"]["vertical_acc_mean"] for r in runs])),
+                         "ended_by": [r["ended_by"][0] for r in runs]})
+        rows.sort(key=lambda r: (-r["laps"], -r["progress_mean_m"], r["vertical_acc_mean"]))
+        ranking[provider] = rows
+        print(f"\n{provider}: (laps, mean progress, mean vertical acc.) on seeds {args.seeds}")
+        for r in rows:
+            print(f"  {json.dumps(r['candidate']) or '{}':50s} {r['laps']}/{r['trials']}  {r['progress_mean_m']:6.1f} m  "
+                  f"{r['vertical_acc_mean']:.3f} m/s^2  {r['ended_by']}")
+    result = {"seeds": args.seeds, "samples": args.samples, "preset": args.preset, "ranking": ranking}
+    tmp = out / "tuning.json.tmp"
+    tmp.write_text(json.dumps(result, indent=2))
+    os.replace(tmp, out / "tuning.json")
+    return result
+
+
+if __name__ == "__main__":
+    main()

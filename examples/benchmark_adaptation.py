@@ -1,0 +1,163 @@
+"""The adaptation benchmark, the analogue of Table IV and Fig. 6 (metaverse.tex Sec. IV-B3).
+
+    python examples/benchmark_adaptation.py              # 5 trials with and 5 without adaptation
+    python examples/benchmark_adaptation.py --quick      # <= 3 min smoke run on the tiny scene
+
+The adaptation scene (``OffRoad-adaptation-v0``): bump fields of one footprint and look whose
+hidden severity cycles by region (bump #1 hard, #2 soft and deformable, #3 hard and springy).
+SMPPI with the shipped ensemble drives each world (reset seeds 2000-2004) twice, on the
+meta-learned map without adaptation (``metaverse_static``) and with online adaptation
+(``metaverse``); the trials run through :mod:`benchmark_navigation` (resumable, parallel).
+
+Outputs in ``--out``: the trials, ``table.md`` / ``table.csv`` (success and the mean / max motion
+statistics per setting, as Table IV reports the means), ``bump_types.md`` and ``adaptation.json``
+(per bump type, pooled over the trials: the map's mean predicted cost at the cells the wheels
+then drove, against the cost the vehicle measured there, with and without adaptation),
+``vertical_acc.png`` (Fig. 6b: |vertical acceleration| over time on the first world, both
+settings, the first swap of adapted weights marked) and ``rotation.png`` (Fig. 6a: both paths
+coloured by the rotational impact sqrt(roll rate^2 + pitch rate^2)).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+import benchmark_navigation  # noqa: E402
+
+SETTINGS = {"metaverse_static": "without adaptation", "metaverse": "with online adaptation"}
+BUMP_TYPES = ("bump #1 (hard)", "bump #2 (soft)", "bump #3 (springy)")  # region index % 3, ADAPTATION_BUMP_PARAMS
+
+
+def bump_table(out: Path, rows: dict) -> dict:
+    """Per setting and bump type: mean predicted vs measured cost and the MSE of the scored labels."""
+    table: dict[str, dict] = {}
+    for row in SETTINGS:
+        pred, meas, kind = [], [], []
+        for run in rows[row]["runs"]:
+            tr = np.load(out / row / str(run["seed"]) / "trail.npz")
+            if "scored" not in tr or len(tr["scored"]) == 0:
+                continue
+            pred.append(tr["scored"][:, 2])
+            meas.append(tr["scored"][:, 3])
+            kind.append(tr["scored_region"] % 3)
+        table[row] = {}
+        if not pred:
+            continue
+        p, m, k = np.concatenate(pred), np.concatenate(meas), np.concatenate(kind)
+        for b, name in enumerate(BUMP_TYPES):
+            sel = k == b
+            if sel.any():
+                table[row][name] = {"labels": int(sel.sum()), "predicted_mean": float(p[sel].mean()),
+                                    "measured_mean": float(m[sel].mean()),
+                                    "mse": float(np.mean((p[sel] - m[sel]) ** 2))}
+    lines = ["| bump type | measured cost (mean) | predicted, without adaptation | MSE without | "
+             "predicted, with adaptation | MSE with | labels (without / with) |", "|---|---|---|---|---|---|---|"]
+    for name in BUMP_TYPES:
+        a, b = table["metaverse_static"].get(name), table["metaverse"].get(name)
+        if a is None or b is None:
+            continue
+        meas = (a["measured_mean"] * a["labels"] + b["measured_mean"] * b["labels"]) / (a["labels"] + b["labels"])
+        lines.append(f"| {name} | {meas:.2f} | {a['predicted_mean']:.2f} | {a['mse']:.1f} | {b['predicted_mean']:.2f} | "
+                     f"{b['mse']:.1f} | {a['labels']} / {b['labels']} |")
+    tmp = out / "bump_types.md.tmp"
+    tmp.write_text("\n".join(lines) + "\n")
+    os.replace(tmp, out / "bump_types.md")
+    return table
+
+
+def _save(fig, path: Path) -> None:
+    import matplotlib.pyplot as plt
+
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=100, bbox_inches="tight")
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def plot_figures(out: Path, seed: int, preset: str, control_rate: float = 10.0) -> None:
+    """Fig. 6b (vertical acceleration over time) and Fig. 6a (paths coloured by rotational impact)."""
+    import gymnasium as gym
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import offroad_env
+    from offroad_env.render import TopDownRenderer
+
+    trails = {row: np.load(out / row / str(seed) / "trail.npz") for row in SETTINGS
+              if (out / row / str(seed) / "trail.npz").exists()}
+    fig, ax = plt.subplots(figsize=(9, 3.5))
+    for row, tr in trails.items():
+        t = np.arange(len(tr["vertical_acc"])) / control_rate
+        ax.plot(t, np.abs(tr["vertical_acc"]), lw=0.8, label=SETTINGS[row])
+        if len(tr["updates"]):
+            ax.axvline(tr["updates"][0] / control_rate, color="k", ls="--", lw=1,
+                       label=f"adaptation begins ({tr['updates'][0] / control_rate:.1f} s)")
+    ax.set_xlabel("time [s]")
+    ax.set_ylabel("|vertical acceleration| [m/s²]\n(max per 0.1 s step)")
+    ax.set_title(f"Vertical acceleration on adaptation world {seed}")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    _save(fig, out / "vertical_acc.png")
+
+    env = gym.make("OffRoad-v0", config=offroad_env.env_preset(preset).with_overrides(provider="privileged"))
+    env.reset(seed=seed)
+    world = env.unwrapped.world
+    background = TopDownRenderer(world, env.unwrapped.config.cost_map).background
+    half = world.config.terrain.size / 2
+    env.close()
+    fig, axes = plt.subplots(1, len(trails), figsize=(5 * len(trails), 5), squeeze=False)
+    sc = None
+    for ax, (row, tr) in zip(axes[0], trails.items()):
+        ax.imshow(background, extent=(-half, half, -half, half))
+        impact = np.hypot(tr["rates"][:, 0], tr["rates"][:, 1]) if "rates" in tr else np.zeros(len(tr["xy"]))
+        sc = ax.scatter(tr["xy"][:, 0], tr["xy"][:, 1], c=impact, s=3, cmap="inferno", vmin=0, vmax=1.0)
+        ax.set_title(SETTINGS[row], fontsize=10)
+        ax.set_xticks([])
+        ax.set_yticks([])
+    if sc is not None:
+        fig.colorbar(sc, ax=axes.ravel().tolist(), label="rotational impact sqrt(roll² + pitch² rate) [rad/s]",
+                     shrink=0.7)
+    _save(fig, out / "rotation.png")
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[2000, 2001, 2002, 2003, 2004])
+    parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", default="outputs/adaptation_eval")
+    parser.add_argument("--quick", action="store_true", help="smoke run: tiny scene, one seed, 150 steps, K=500")
+    parser.add_argument("--force", action="store_true")
+    args = parser.parse_args(argv)
+    preset, max_steps, samples, seeds = "adaptation", 1500, args.samples, args.seeds
+    if args.quick:
+        preset, max_steps, samples, seeds = "tiny-adaptation", 150, 500, seeds[:1]
+        if args.out == parser.get_default("out"):
+            args.out = "outputs/adaptation_quick"
+    cli = ["--rows", *SETTINGS, "--preset", preset, "--seeds", *map(str, seeds), "--samples", str(samples),
+           "--max-steps", str(max_steps), "--workers", str(args.workers), "--out", args.out]
+    cli += ["--force"] if args.force else []
+    result = benchmark_navigation.main(cli)
+    out = Path(args.out)
+    table = bump_table(out, result["rows"])
+    plot_figures(out, seeds[0], preset)
+    summary = {"meta": {**result["meta"], "benchmark": "adaptation"}, "bump_types": table,
+               "rows": {row: {k: v for k, v in r.items() if k != "runs"} for row, r in result["rows"].items()}}
+    tmp = out / "adaptation.json.tmp"
+    tmp.write_text(json.dumps(summary, indent=2, default=float))
+    os.replace(tmp, out / "adaptation.json")
+    print((out / "bump_types.md").read_text())
+    return summary
+
+
+if __name__ == "__main__":
+    main()
