@@ -29,7 +29,7 @@ def wilson(k: int, n: int, z: float = 1.96) -> tuple[float, float]:
 def rows(folders: list[Path]) -> list[dict]:
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for folder in folders:
-        for f in sorted(folder.glob("*/summary.json")):
+        for f in sorted(folder.glob("**/summary.json")):
             s = json.loads(f.read_text())
             groups[(s["provider"], s["dynamics"], s["samples"], s.get("overlap", False))].append(s)
     out = []

@@ -2,13 +2,13 @@
 rule-based map, driven by the same SMPPI controller on tuning worlds disjoint from the
 evaluation worlds.
 
-    .venv/bin/python benchmarks/tune_rule_maps.py [--seeds 500 501 502] [--workers 2]
+    .venv/bin/python benchmarks/tune_rule_maps.py [--seeds 500 501] [--workers 2]
                                                   [--out outputs/tune_rule_maps]
 
 Each map gets four candidates: its shipped constants and three that loosen the terms that
 saturate (a saturated rule-map cell is an obstacle to SMPPI, so an over-eager term walls off the
 course). A candidate is scored by laps, then mean course progress, then lower mean vertical
-acceleration, over the tuning worlds (reset seeds 500-502 of the ``evaluation`` preset; the
+acceleration, over the tuning worlds (reset seeds 500 and 501 of the ``evaluation`` preset; the
 benchmark's worlds are 1000-1014). Prints the ranking and writes ``tuning.json``; the winners go
 into ``examples/benchmark_navigation.py``'s ``TUNED_OPTIONS`` by hand (docs/RESULTS.md records it).
 Trials are reused when their summary exists, so a killed search resumes.
@@ -38,7 +38,7 @@ CANDIDATES: dict[str, list[dict]] = {
 
 def main(argv: list[str] | None = None) -> dict:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--seeds", nargs="+", type=int, default=[500, 501, 502])
+    ap.add_argument("--seeds", nargs="+", type=int, default=[500, 501])
     ap.add_argument("--maps", nargs="+", default=list(CANDIDATES))
     ap.add_argument("--samples", type=int, default=2000)
     ap.add_argument("--preset", default="evaluation")

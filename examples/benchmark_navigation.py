@@ -7,13 +7,13 @@
 Each row drives the same vehicle on the same worlds: the ``evaluation`` preset
 (``OffRoad-evaluation-v0``: rough, profiled-road and grassland ground with large irregular bumps, a
 ~200 m course, a vehicle outside the data's family), reset seeds 1000-1014 (the data's worlds come
-from the collector's seed streams, the rule maps were tuned on seeds 500-502). SMPPI rows
+from the collector's seed streams, the rule maps were tuned on seeds 500 and 501). SMPPI rows
 (:func:`smppi_offroad.main`, ``--samples`` trajectories, the shipped ensemble) differ only in the
 cost map: the rule-based ``elevation`` and ``slope`` maps with the constants of
 ``benchmarks/tune_rule_maps.py``, the non-meta ``baseline`` network, ``metaverse_static``,
 ``metaverse`` (online adaptation) and the ``privileged`` map as a reference. An ``sb3:<name>``
-row drives a Stable-Baselines3 policy (``--sb3 NAME=path.zip``, by default
-``outputs/sb3_ppo_fast/ppo_final.zip`` if it exists) on the map it was trained on.
+row drives a Stable-Baselines3 policy (``--sb3 NAME=path.zip``; by default the shipped
+``examples/policies/ppo_fast.zip``) on the map it was trained on.
 
 A trial succeeds on a full lap without leaving the course, colliding or rolling over (30 s with
 < 1 m of progress ends it as stalled). Trials whose ``summary.json`` exists are reused, so a
@@ -42,7 +42,7 @@ import smppi_offroad  # noqa: E402
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval  # noqa: E402
 
 # Constants of the rule-based maps, chosen by benchmarks/tune_rule_maps.py on tuning worlds
-# 500-502 (docs/RESULTS.md, "Fair baselines"); every rule map got the same four candidates' search.
+# 500 and 501 (docs/RESULTS.md, "Fair baselines"); every rule map got the same four candidates' search.
 TUNED_OPTIONS: dict[str, dict] = {
     "elevation": {"config": {"max_step": 0.5, "max_spread_std": 0.3}},
     "slope": {"config": {"max_slope_deg": 45.0, "max_roughness": 0.25}},
@@ -62,7 +62,7 @@ ROW_TITLES = {"elevation": "Elevation Based", "slope": "Slope Based", "elevation
               "slope_default": "Slope (untuned)", "baseline": "Non-meta baseline network",
               "metaverse_static": "METAVerse (static)", "metaverse": "METAVerse + online adaptation",
               "privileged": "Privileged map (reference)"}
-DEFAULT_SB3 = Path("outputs/sb3_ppo_fast/ppo_final.zip")
+DEFAULT_SB3 = Path(__file__).parent / "policies" / "ppo_fast.zip"  # PPO, 300k steps on OffRoad-fast-v0 (RESULTS.md)
 EVAL_SEEDS = list(range(1000, 1015))
 
 
@@ -76,6 +76,11 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
     except (OSError, AttributeError):
         pass
+
+
+def row_dir(row: str) -> str:
+    """A row's folder name (``sb3:ppo_fast`` -> ``sb3_ppo_fast``)."""
+    return row.replace(":", "_")
 
 
 def run_trial(task: dict) -> dict:
@@ -95,7 +100,7 @@ def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
     tasks = []
     for row in args.rows:
         for seed, cs in [(seed, cs) for seed in args.seeds for cs in (args.controller_seeds or [seed])]:
-            run_dir = Path(args.out) / row / (str(seed) if cs == seed else f"{seed}_c{cs}")
+            run_dir = Path(args.out) / row_dir(row) / (str(seed) if cs == seed else f"{seed}_c{cs}")
             task = {"row": row, "seed": seed, "controller_seed": cs, "dir": str(run_dir), "preset": args.preset,
                     "max_steps": args.max_steps}
             if row.startswith("sb3:"):
@@ -153,7 +158,7 @@ def write_tables(rows: dict[str, dict], out: Path) -> None:
         f"{n}_{s}" for n in STAT_NAMES for s in ("mean", "max"))]
     for row, r in rows.items():
         vals = [r["motion"][f"{n}_{s}"] for n in STAT_NAMES for s in ("mean", "max")]
-        title = ROW_TITLES.get(row, row)
+        title = ROW_TITLES.get(row, f"SB3 policy {row[4:]}" if row.startswith("sb3:") else row)
         md.append(f"| {title} | {r['laps']}/{r['trials']} ({r['success_rate']:.2f}) | {r['ci95'][0]:.2f}-"
                   f"{r['ci95'][1]:.2f} | " + " | ".join(f"{v:.3f}" for v in vals) + " |")
         csv.append(f"{row},{r['laps']},{r['trials']},{r['success_rate']:.4f},{r['ci95'][0]:.4f},{r['ci95'][1]:.4f},"
@@ -189,7 +194,7 @@ def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) 
     sc = None
     for ax, row in zip(axes.ravel(), names):
         ax.imshow(background, extent=(-half, half, -half, half))
-        f = out / row / str(seed) / "trail.npz"
+        f = out / row_dir(row) / str(seed) / "trail.npz"
         if f.exists():
             tr = np.load(f)
             sc = ax.scatter(tr["xy"][:, 0], tr["xy"][:, 1], c=np.abs(tr["vertical_acc"]), s=3, cmap="inferno",
@@ -214,7 +219,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rows", nargs="+", default=None, help=f"rows: {list(SMPPI_ROWS)} and sb3:<name>")
     parser.add_argument("--sb3", nargs="*", default=None,
-                        help="NAME=path.zip policies (rows sb3:NAME); none given: ppo_fast if trained, bare --sb3: none")
+                        help="NAME=path.zip policies (rows sb3:NAME); default: the shipped ppo_fast; a bare --sb3: none")
     parser.add_argument("--seeds", nargs="+", type=int, default=EVAL_SEEDS, help="reset seeds of the worlds")
     parser.add_argument("--controller-seeds", nargs="+", type=int, default=None,
                         help="SMPPI sampler seeds tried on every world (default: one trial, the world's seed)")

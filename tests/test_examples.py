@@ -69,11 +69,12 @@ def test_benchmark_navigation_quick_mode_table_comes_from_the_trials(tmp_path, c
     """``--quick`` drives every default row on the tiny evaluation world; the CSV and markdown
     tables have one row per method and the paper's 12 motion columns, every number equals what
     the trials' own summary.json files give, and a second call reuses the trials."""
+    assert benchmark_navigation.DEFAULT_SB3.exists()
     import benchmark_navigation
 
-    args = ["--quick", "--out", str(tmp_path), "--workers", "2", "--sb3"]
+    args = ["--quick", "--out", str(tmp_path), "--workers", "2"]
     result = benchmark_navigation.main(args)
-    rows = list(benchmark_navigation.DEFAULT_ROWS)
+    rows = list(benchmark_navigation.DEFAULT_ROWS) + ["sb3:ppo_fast"]  # the shipped PPO policy
     assert list(result["rows"]) == rows and result["meta"]["quick"]
     csv = (tmp_path / "table.csv").read_text().splitlines()
     assert len(csv) == 1 + len(rows) and all(len(line.split(",")) == 4 + 2 + 12 for line in csv)
@@ -83,7 +84,7 @@ def test_benchmark_navigation_quick_mode_table_comes_from_the_trials(tmp_path, c
         cells = line.split(",")
         assert cells[0] == row
         got = [float(cells[1]), float(cells[2])] + [float(v) for v in cells[6:]]
-        trial_dirs = sorted((tmp_path / row).iterdir())
+        trial_dirs = sorted((tmp_path / benchmark_navigation.row_dir(row)).iterdir())
         assert len(trial_dirs) == 1 and (trial_dirs[0] / "trail.npz").exists()
         assert got == pytest.approx(_recomputed_row(trial_dirs), rel=1e-5)
         steps = json.loads((trial_dirs[0] / "summary.json").read_text())["steps"]
