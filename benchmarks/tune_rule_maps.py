@@ -7,8 +7,8 @@ evaluation worlds.
 
 Each map gets four candidates: its shipped constants and three that loosen the terms that
 saturate (a saturated rule-map cell is an obstacle to SMPPI, so an over-eager term walls off the
-course). A candidate is scored by laps, then mean course progress, then lower mean vertical
-acceleration, over the tuning worlds (reset seeds 500 and 501 of the ``evaluation`` preset; the
+course). A candidate is scored by laps, then lower mean vertical acceleration (the paper's
+measure of a smoother ride), then mean course progress, over the tuning worlds (reset seeds 500 and 501 of the ``evaluation`` preset; the
 benchmark's worlds are 1000-1014). Prints the ranking and writes ``tuning.json``; the winners go
 into ``examples/benchmark_navigation.py``'s ``TUNED_OPTIONS`` by hand (docs/RESULTS.md records it).
 Trials are reused when their summary exists, so a killed search resumes.
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
                          "progress_mean_m": float(np.mean([r["progress_m"] for r in runs])),
                          "vertical_acc_mean": float(np.mean([r["motion"]["vertical_acc_mean"] for r in runs])),
                          "ended_by": [r["ended_by"][0] for r in runs]})
-        rows.sort(key=lambda r: (-r["laps"], -r["progress_mean_m"], r["vertical_acc_mean"]))
+        rows.sort(key=lambda r: (-r["laps"], r["vertical_acc_mean"], -r["progress_mean_m"]))
         ranking[provider] = rows
         print(f"\n{provider}: (laps, mean progress, mean vertical acc.) on seeds {args.seeds}")
         for r in rows:

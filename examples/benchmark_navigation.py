@@ -42,10 +42,10 @@ import smppi_offroad  # noqa: E402
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval  # noqa: E402
 
 # Constants of the rule-based maps, chosen by benchmarks/tune_rule_maps.py on tuning worlds
-# 500 and 501 (docs/RESULTS.md, "Fair baselines"); every rule map got the same four candidates' search.
+# 500 and 501 on 2026-12-16 (docs/RESULTS.md, "Fair baselines"); each rule map had the same four candidates.
 TUNED_OPTIONS: dict[str, dict] = {
-    "elevation": {"config": {"max_step": 0.5, "max_spread_std": 0.3}},
-    "slope": {"config": {"max_slope_deg": 45.0, "max_roughness": 0.25}},
+    "elevation": {"config": {"max_step": 0.5}},  # 2/2 laps, 2.07 m/s^2 (shipped constants: 0/2)
+    "slope": {"config": {"max_roughness": 0.25}},  # 2/2 laps, 1.91 m/s^2 (shipped constants: 0/2)
 }
 SMPPI_ROWS: dict[str, tuple[str, dict]] = {  # row -> (provider, provider options)
     "elevation": ("elevation", TUNED_OPTIONS["elevation"]),
@@ -125,6 +125,8 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
         return None
     s = json.loads(f.read_text())
     same = s.get("preset") == args.preset and s.get("seed") == task["seed"]
+    if task["kind"] == "sb3":
+        same &= s.get("controller") == f"sb3:{Path(task['model']).name}"
     if task["kind"] == "smppi":
         same &= (s.get("samples") == args.samples and s.get("provider_options", {}) == task["options"]
                  and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == args.overlap)
