@@ -69,8 +69,9 @@ def test_benchmark_navigation_quick_mode_table_comes_from_the_trials(tmp_path, c
     """``--quick`` drives every default row on the tiny evaluation world; the CSV and markdown
     tables have one row per method and the paper's 12 motion columns, every number equals what
     the trials' own summary.json files give, and a second call reuses the trials."""
-    assert benchmark_navigation.DEFAULT_SB3.exists()
     import benchmark_navigation
+
+    assert benchmark_navigation.DEFAULT_SB3.exists()
 
     args = ["--quick", "--out", str(tmp_path), "--workers", "2"]
     result = benchmark_navigation.main(args)

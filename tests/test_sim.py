@@ -121,6 +121,23 @@ def test_soft_and_hard_regions_of_equal_geometry_ride_differently() -> None:
     assert hard > 1.3 * soft, (hard, soft)  # measured here: 14.4 vs 9.1 m/s^2
 
 
+def test_evaluation_scene_has_its_classes_and_large_bumps() -> None:
+    """The navigation benchmark's scene: only rough, profiled-road and grassland regions (whatever
+    ``classes`` says), and in every region caps of >= 1 m radius beyond what its class places."""
+    from offroad_env.sim.terrain import EVALUATION_CLASSES, plan_terrain
+    from offroad_env.sim.track import Course
+
+    rng = np.random.default_rng(3)
+    course = Course(TINY.course, rng)
+    ev = plan_terrain(replace(TINY.terrain, scene="evaluation", classes=("unpaved",)), course, rng)
+    assert {r.terrain_class for r in ev.regions} <= set(EVALUATION_CLASSES)
+    for region in ev.regions:
+        big = [f for f in ev.features if f.region == region.index and f.kind == "cap" and f.dims[0] >= 1.0
+               and f.role == "bump"]
+        length = region.arc_end - region.arc_start
+        assert len(big) >= int(length / 5.0), (region.terrain_class, len(big))
+
+
 @pytest.mark.parametrize("delta", [0.15, 0.3])
 def test_turning_radius_matches_kinematic_bicycle(delta: float) -> None:
     with World(FLAT_CFG, seed=4) as world:
