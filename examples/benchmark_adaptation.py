@@ -83,14 +83,10 @@ def _save(fig, path: Path) -> None:
 
 def plot_figures(out: Path, seed: int, preset: str, control_rate: float = 10.0) -> None:
     """Fig. 6b (vertical acceleration over time) and Fig. 6a (paths coloured by rotational impact)."""
-    import gymnasium as gym
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    import offroad_env
-    from offroad_env.render import TopDownRenderer
 
     trails = {row: np.load(out / row / str(seed) / "trail.npz") for row in SETTINGS
               if (out / row / str(seed) / "trail.npz").exists()}
@@ -108,12 +104,7 @@ def plot_figures(out: Path, seed: int, preset: str, control_rate: float = 10.0) 
     ax.grid(alpha=0.3)
     _save(fig, out / "vertical_acc.png")
 
-    env = gym.make("OffRoad-v0", config=offroad_env.env_preset(preset).with_overrides(provider="privileged"))
-    env.reset(seed=seed)
-    world = env.unwrapped.world
-    background = TopDownRenderer(world, env.unwrapped.config.cost_map).background
-    half = world.config.terrain.size / 2
-    env.close()
+    background, half = benchmark_navigation.world_background(preset, seed)
     fig, axes = plt.subplots(1, len(trails), figsize=(5 * len(trails), 5), squeeze=False)
     sc = None
     for ax, (row, tr) in zip(axes[0], trails.items()):

@@ -171,14 +171,9 @@ def write_tables(rows: dict[str, dict], out: Path) -> None:
         os.replace(tmp, out / name)
 
 
-def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) -> None:
-    """Fig. 5 analogue: every row's path on world ``seed`` over the top-down terrain, coloured by
-    the step's max |vertical acceleration|."""
+def world_background(preset: str, seed: int) -> tuple[np.ndarray, float]:
+    """The top-down terrain image of world ``seed`` of ``preset`` and the world's half-size [m]."""
     import gymnasium as gym
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
     import offroad_env
     from offroad_env.render import TopDownRenderer
@@ -189,6 +184,18 @@ def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) 
     background = TopDownRenderer(world, env.unwrapped.config.cost_map).background
     half = world.config.terrain.size / 2
     env.close()
+    return background, half
+
+
+def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) -> None:
+    """Fig. 5 analogue: every row's path on world ``seed`` over the top-down terrain, coloured by
+    the step's max |vertical acceleration|."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    background, half = world_background(preset, seed)
     names = list(rows)
     cols = min(len(names), 4)
     nrows = (len(names) + cols - 1) // cols
