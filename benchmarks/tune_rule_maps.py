@@ -16,9 +16,7 @@ Trials are reused when their summary exists, so a killed search resumes.
 from __future__ import annotations
 
 import argparse
-import concurrent.futures as cf
 import json
-import multiprocessing as mp
 import os
 import sys
 from pathlib import Path
@@ -63,12 +61,8 @@ def main(argv: list[str] | None = None) -> dict:
         (done if f.exists() else pending).append(t)
     results = {t["dir"]: json.loads((Path(t["dir"]) / "summary.json").read_text()) for t in done}
     print(f"{len(tasks)} trials, {len(done)} reused", file=sys.stderr)
-    with cf.ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"),
-                                initializer=benchmark_navigation._die_with_parent) as pool:
-        futures = {pool.submit(benchmark_navigation.run_trial, t): t for t in pending}
-        for k, fut in enumerate(cf.as_completed(futures), 1):
-            results[futures[fut]["dir"]] = fut.result()
-            print(f"[{len(done) + k}/{len(tasks)}] {futures[fut]['row']} seed {futures[fut]['seed']}", file=sys.stderr)
+    for task, summary in benchmark_navigation.run_trials(pending, args.workers):
+        results[task["dir"]] = summary
     ranking: dict[str, list[dict]] = {}
     for provider in args.maps:
         rows = []

@@ -96,6 +96,24 @@ def run_trial(task: dict) -> dict:
     return s
 
 
+def run_trials(tasks: list[dict], workers: int) -> list[tuple[dict, dict]]:
+    """Run ``tasks`` (in ``workers`` spawned processes when more than one), with a progress bar;
+    ``(task, summary)`` pairs in the order they finished."""
+    from tqdm import tqdm
+
+    if workers <= 1 or len(tasks) <= 1:
+        return [(t, run_trial(t)) for t in tqdm(tasks, desc="trials")]
+    import concurrent.futures as cf
+    import multiprocessing as mp
+
+    done = []
+    with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent) as pool:
+        futures = {pool.submit(run_trial, t): t for t in tasks}
+        for fut in tqdm(cf.as_completed(futures), total=len(futures), desc="trials"):
+            done.append((futures[fut], fut.result()))
+    return done
+
+
 def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
     tasks = []
     for row in args.rows:
@@ -270,20 +288,7 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{len(tasks)} trials, {len(tasks) - len(pending)} reused, {len(pending)} to run on {args.workers} workers",
           file=sys.stderr)
     t0 = time.perf_counter()
-    from tqdm import tqdm
-
-    if args.workers > 1 and len(pending) > 1:
-        import concurrent.futures as cf
-        import multiprocessing as mp
-
-        with cf.ProcessPoolExecutor(args.workers, mp_context=mp.get_context("spawn"),
-                                    initializer=_die_with_parent) as pool:
-            futures = [pool.submit(run_trial, t) for t in pending]
-            for fut in tqdm(cf.as_completed(futures), total=len(futures), desc="trials"):
-                runs.append(fut.result())
-    else:
-        for t in tqdm(pending, desc="trials"):
-            runs.append(run_trial(t))
+    runs += [summary for _, summary in run_trials(pending, args.workers)]
     rows = {}
     for row in args.rows:
         mine = sorted((r for r in runs if r["row"] == row), key=lambda r: (r["seed"], r.get("controller_seed", 0)))

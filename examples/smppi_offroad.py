@@ -248,7 +248,7 @@ def main(argv: list[str] | None = None) -> dict:
     scored = getattr(env.unwrapped.provider, "scored_labels_log", None)
     scored = scored() if scored is not None else np.zeros((0, 4), np.float32)
     plan = env.unwrapped.world.plan
-    region = np.array([plan.region_at(float(x), float(y)).index for x, y in scored[:, :2]], int)
+    region = plan.region_raster[plan.raster_index(scored[:, 0], scored[:, 1])].astype(int)  # Region.index
     save_trail(out / "trail.npz", np.asarray(trail), np.asarray(accel), np.asarray(updates, int),
                rates=np.asarray(rates, np.float32).reshape(-1, 2), scored=scored, scored_region=region)
     if frames:

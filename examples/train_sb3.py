@@ -101,6 +101,26 @@ def train(args: argparse.Namespace) -> Path:
     return final
 
 
+def drive_episode(model, env: gym.Env, seed: int) -> tuple[dict, list[np.ndarray], list[float]]:
+    """One episode of the deterministic policy from ``reset(seed=seed)``: the last ``info``, the
+    true (x, y) [m] after each step and each step's max |vertical acceleration| [m/s^2]."""
+    obs, info = env.reset(seed=seed)
+    trail, accel, done = [], [], False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, _, term, trunc, info = env.step(action)
+        done = term or trunc
+        trail.append(info["true_pose"][:2])
+        acc = info["motion_step"]["vertical_acc_max"]
+        accel.append(acc if np.isfinite(acc) else 0.0)
+    return info, trail, accel
+
+
+def ended_by(info: dict) -> list[str]:
+    """How an episode ended, from its last ``info``: the flags set, or ``["time"]``."""
+    return [k for k in ("lap_complete", "off_course", "rollover", "collision", "stalled") if info.get(k)] or ["time"]
+
+
 def evaluate(path: str | Path, env_id: str, episodes: int, seed: int, config: offroad_env.EnvConfig,
              verbose: bool = True) -> dict:
     """The deterministic policy on ``episodes`` worlds (reset seeds ``seed``, ``seed + 1``, ...),
@@ -112,15 +132,9 @@ def evaluate(path: str | Path, env_id: str, episodes: int, seed: int, config: of
     env = gym.make(env_id, config=config.with_overrides(world_mode="reuse"))
     runs = []
     for ep in range(episodes):
-        obs, _ = env.reset(seed=seed + ep)
-        done = False
-        while not done:
-            action, _ = model.predict(obs, deterministic=True)
-            obs, _, term, trunc, info = env.step(action)
-            done = term or trunc
-        ended = [k for k in ("lap_complete", "off_course", "rollover", "collision", "stalled") if info.get(k)]
+        info, _, _ = drive_episode(model, env, seed + ep)
         runs.append({"seed": seed + ep, "progress_m": float(info["progress"]), "success": bool(info.get("success")),
-                     "ended_by": ended or ["time"], "course_length_m": float(info["course_length"]),
+                     "ended_by": ended_by(info), "course_length_m": float(info["course_length"]),
                      "motion": info["motion_episode"]})
     env.close()
     mean = {k: float(np.nanmean([r["motion"][k] for r in runs])) for k in runs[0]["motion"]}
@@ -155,21 +169,12 @@ def sb3_trial(model_path: str | Path, seed: int, out: str | Path, preset: str = 
         provider=provider, use_lidar=provider not in ("fast", "privileged"), max_episode_steps=max_steps,
         stall_seconds=stall_seconds, world_mode="reuse")
     env = gym.make("OffRoad-v0", config=config)
-    obs, info = env.reset(seed=seed)
-    trail, accel, t0 = [], [], time.perf_counter()
-    done = False
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, term, trunc, info = env.step(action)
-        done = term or trunc
-        trail.append(info["true_pose"][:2])
-        acc = info["motion_step"]["vertical_acc_max"]
-        accel.append(acc if np.isfinite(acc) else 0.0)
+    t0 = time.perf_counter()
+    info, trail, accel = drive_episode(model, env, seed)
     wall = time.perf_counter() - t0
-    ended = [k for k in ("lap_complete", "off_course", "rollover", "collision", "stalled") if info.get(k)]
     summary = {"success": bool(info.get("success")), "progress_m": float(info["progress"]),
                "course_length_m": float(info["course_length"]), "steps": len(trail), "wall_s": wall,
-               "ended_by": ended or ["time"], "motion": info["motion_episode"], "provider": provider,
+               "ended_by": ended_by(info), "motion": info["motion_episode"], "provider": provider,
                "controller": f"sb3:{Path(model_path).name}", "seed": seed, "controller_seed": seed, "preset": preset,
                "world_seed": env.unwrapped.world.seed, "simulated_s": len(trail) / config.control_rate}
     tmp = out / "trail.tmp.npz"
