@@ -27,7 +27,7 @@ def _t(duration: float, fs: float = FS) -> np.ndarray:
 
 
 def _mid(x: np.ndarray, frac: float = 0.3) -> np.ndarray:
-    k = int(len(x) * frac)
+    k = int(x.shape[-1] * frac)
     return x[..., k:-k]
 
 
@@ -64,11 +64,43 @@ def test_sinusoid_power_peaks_at_its_scale(n):
     cfg = CostConfig()
     f = cfg.frequencies[n]
     t = _t(max(40.0, 12 / f))
-    power = _mid(wavelet_power(G + np.sin(2 * np.pi * f * t), FS, cfg)).mean(axis=1)
-    rectified = power / cfg.scales(FS)
-    assert int(np.argmax(rectified)) == n
-    # Liu et al. rectification: a unit sine at its own scale gives ~0.78 whatever the frequency
-    assert 0.6 < rectified[n] < 0.95
+    power = _mid(wavelet_power(G + np.sin(2 * np.pi * f * t), FS, cfg))
+    rectified = power / cfg.rectifier(FS)[:, None]
+    assert int(np.argmax(rectified.mean(axis=1))) == n
+    # the scale rectification made exact: a unit sine costs 1.0 at its own scale, at every scale,
+    # and (phase-free power) at every instant
+    assert rectified[n].mean() == pytest.approx(1.0, abs=0.03)
+    assert rectified[n].std() < 0.03 * rectified[n].mean()
+    # the total over the scales is the same for every f_n up to the edge scales' missing neighbour
+    total = _mid(traversability_cost(G + np.sin(2 * np.pi * f * t), FS, cfg)).mean()
+    assert 0.97 <= total < 1.3
+
+
+def test_real_morlet_power_swings_with_the_phase():
+    """The old labels' wavelet ('morl') is real: its power of a steady sine oscillates at twice the
+    sine's frequency; the default complex Morlet's does not."""
+    t = _t(40)
+    x = G + np.sin(2 * np.pi * 1.28 * t)
+    ripple = {}
+    for w in ("morl", "cmor0.5-1.0"):
+        c = _mid(traversability_cost(x, FS, CostConfig(wavelet=w)))
+        ripple[w] = c.std() / c.mean()
+    assert ripple["morl"] > 0.3 and ripple["cmor0.5-1.0"] < 0.03
+    with pytest.raises(ValueError, match="wavelet"):
+        CostConfig(wavelet="db4")
+
+
+def test_phase_free_cost_follows_a_smooth_envelope():
+    """An amplitude-modulated 2.56 Hz vibration (envelope period 8 s): the cost tracks A(t)^2
+    (correlation > 0.98, never the zeros of |w|^2 of a real wavelet)."""
+    t = _t(60)
+    env = 1.0 + 0.8 * np.sin(2 * np.pi * t / 8.0)
+    c = _mid(traversability_cost(G + env * np.sin(2 * np.pi * 2.56 * t), FS))
+    e2 = _mid(env**2)
+    assert np.corrcoef(c, e2)[0, 1] > 0.98
+    assert c.min() > 0.5 * e2.min()
+    real = _mid(traversability_cost(G + env * np.sin(2 * np.pi * 2.56 * t), FS, CostConfig(wavelet="morl")))
+    assert np.corrcoef(real, e2)[0, 1] < np.corrcoef(c, e2)[0, 1] - 0.05
 
 
 def _bump_drive(speed: float, duration: float = 30.0) -> np.ndarray:
@@ -149,7 +181,7 @@ def test_projection_onto_wheel_patches():
     cost_t = np.arange(0, 10.0, 1 / FS)
     cost = np.where(np.abs(cost_t - 4.0) < 0.01, 7.0, 0.0)
     veh = VehicleGeometry()
-    labels = make_label_points(traj_t, pose, cost_t, cost, veh, LabelConfig())
+    labels = make_label_points(traj_t, pose, cost_t, cost, veh, LabelConfig(attribution="all"))
     np.testing.assert_allclose(labels.speed, 5.0, rtol=1e-6)
     pts = frame_label_points(labels, pose[0], 0.0, 10.0)
     c, m = rasterise_labels(pts, grid)
@@ -168,6 +200,36 @@ def test_projection_onto_wheel_patches():
 
     v = world_to_vehicle(np.array([[100.0, 53.0]]), np.array([100.0, 50.0, 0, 0, 0, math.pi / 2]))
     np.testing.assert_allclose(v, [[3.0, 0.0]], atol=1e-12)
+
+
+def test_axle_attribution_puts_an_impact_under_the_axle_that_met_it():
+    """A straight drive at 5 m/s over one bump at x = 20 m: the IMU feels the front axle meet it
+    (reference point at 20 - L/2) and, L / v later, the rear axle (reference at 20 + L/2). With
+    "all" each impact is also put one wheelbase away (ghosts at 20 -+ L); "axle_min" keeps the cost
+    at the bump only."""
+    grid = BevGrid(0.0, 51.2, -25.6, 25.6, 0.2)
+    veh = VehicleGeometry()
+    traj_t = np.arange(0, 12.0, 0.01)
+    pose = np.zeros((traj_t.size, 6))
+    pose[:, 0] = 5.0 * traj_t
+    cost_t = np.arange(0, 12.0, 1 / FS)
+    t_front, t_rear = (20.0 - veh.wheelbase / 2) / 5.0, (20.0 + veh.wheelbase / 2) / 5.0
+    cost = 0.05 + 8.0 * (np.exp(-((cost_t - t_front) / 0.08) ** 2) + 0.7 * np.exp(-((cost_t - t_rear) / 0.08) ** 2))
+    along = {}
+    for mode in ("all", "axle_min"):
+        lab = make_label_points(traj_t, pose, cost_t, cost, veh, LabelConfig(attribution=mode))
+        c, m = rasterise_labels(frame_label_points(lab, pose[0], 0.0, 12.0), grid)
+        _, j, _ = grid.cell_index(np.array([[0.0, veh.track / 2]]))
+        xs = grid.x_min + (np.arange(grid.H) + 0.5) * grid.resolution
+        row = c[:, j[0]]
+        along[mode] = lambda x0, row=row, xs=xs, m=m[:, j[0]]: float(row[(np.abs(xs - x0) < 0.3) & m].max())
+    for mode in ("all", "axle_min"):
+        assert along[mode](20.0) > 4.0  # the bump is labelled in both
+    for ghost in (20.0 - veh.wheelbase, 20.0 + veh.wheelbase):
+        assert along["all"](ghost) > 2.5  # a wheelbase away: the old attribution's ghost
+        assert along["axle_min"](ghost) < 0.5  # gone
+    with pytest.raises(ValueError, match="attribution"):
+        LabelConfig(attribution="front")
 
 
 def test_rasterise_mean_and_mask():

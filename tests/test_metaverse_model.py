@@ -35,7 +35,9 @@ def test_presets_match_the_paper_and_fit_the_grid():
     p = model_preset("paper")
     assert p.grid.shape == (256, 256) and p.resolution == 0.2 and p.max_points_per_pillar == 20
     assert p.pillar_channels == 128 and p.dense_channels == 64 and p.levels == 5
-    assert p.fourier_features == 10 and p.fourier_std == 5.0 and (p.z_min, p.z_max) == (-5.0, 10.0)
+    assert p.fourier_features == 10 and (p.z_min, p.z_max) == (-5.0, 10.0)
+    # eq. 2 on the normalised speed clip(v / 20 m/s, 0, 1), b ~ N(0, 2^2) (docs/METAVERSE.md)
+    assert p.speed_scale == 20.0 and p.fourier_std == 2.0
     assert model_preset("cpu").grid.shape == (128, 128) and model_preset("cpu").levels == 5
     with pytest.raises(ValueError, match="unknown model preset"):
         model_preset("huge")
@@ -99,13 +101,48 @@ def test_fourier_features_are_fixed_by_the_seed_and_follow_eq2():
     c = fourier_frequencies(ModelConfig(**{**TINY.to_dict(), "fourier_seed": 1, "unet_widths": TINY.unet_widths}))
     assert not torch.equal(a, c)
     big = fourier_frequencies(ModelConfig(fourier_features=4000))
-    assert abs(float(big.std()) - 5.0) < 0.3  # b_i ~ N(0, 5^2)
-    v = torch.tensor([0.0, 2.0])
-    ff = fourier_features(v, a)
-    assert ff.shape == (2, 20)
-    np.testing.assert_allclose(ff[1, 0].item(), math.cos(2 * math.pi * a[0].item() * 2.0), atol=1e-5)
-    np.testing.assert_allclose(ff[1, 1].item(), math.sin(2 * math.pi * a[0].item() * 2.0), atol=1e-5)
+    assert abs(float(big.std()) - 2.0) < 0.15  # b_i ~ N(0, 2^2)
+    v = torch.tensor([0.0, 2.0, 30.0])
+    ff = fourier_features(v, a, speed_scale=20.0)
+    assert ff.shape == (3, 20)
+    np.testing.assert_allclose(ff[1, 0].item(), math.cos(2 * math.pi * a[0].item() * 0.1), atol=1e-5)
+    np.testing.assert_allclose(ff[1, 1].item(), math.sin(2 * math.pi * a[0].item() * 0.1), atol=1e-5)
+    assert torch.equal(ff[2], fourier_features(torch.tensor([20.0]), a, 20.0)[0])  # clamped at 1
+    raw = fourier_features(v, a)  # speed_scale 0: the paper's literal eq. 2 on m/s
+    np.testing.assert_allclose(raw[1, 0].item(), math.cos(2 * math.pi * a[0].item() * 2.0), atol=1e-5)
     assert torch.equal(MetaVerseNet(TINY).fourier_b, a)  # stored as a buffer (so in checkpoints)
+
+
+def _speed_fit_r2(speed_scale: float, fourier_std: float) -> float:
+    """Train the tiny network's head on one ground cloud whose every cell costs f(v) (a smooth
+    sigmoid of speed over 0-15 m/s); held-out R^2 of the predicted cost against f."""
+    cfg = ModelConfig(**{**TINY.to_dict(), "unet_widths": TINY.unet_widths, "speed_scale": speed_scale,
+                         "fourier_std": fourier_std})
+    torch.manual_seed(0)
+    rng = np.random.default_rng(0)
+    net = MetaVerseNet(cfg)
+    cloud = ground_cloud(rng, cfg=cfg)
+    f = lambda v: 0.2 + 0.6 / (1 + np.exp(-(v - 7.0) / 1.5))  # noqa: E731
+    opt = torch.optim.Adam(net.parameters(), lr=1e-2)
+    mask = np.ones((16,) + cfg.grid.shape, bool)
+    for _ in range(250):
+        v = rng.uniform(0, 15, 16)
+        b = make_batch([cloud] * 16, v, np.broadcast_to(f(v)[:, None, None], mask.shape), mask, cfg, 1.0)
+        mu, _, _ = net(b.pillars, b.speed, with_nontrav=False)
+        loss = ((mu - b.cost) ** 2).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    v = np.linspace(0.3, 14.7, 49)
+    pred = net.predict([cloud] * len(v), v).mu.mean(dim=(1, 2)).numpy()
+    return 1.0 - float(np.mean((pred - f(v)) ** 2) / np.var(f(v)))
+
+
+def test_normalised_speed_features_let_the_head_fit_a_smooth_speed_curve():
+    """Eq. 2 on clip(v / 20, 0, 1) with b ~ N(0, 2^2) (the presets) fits a smooth speed-cost curve on
+    held-out speeds; the paper's literal form (raw m/s, b ~ N(0, 5^2)) hashes the speed and cannot."""
+    assert _speed_fit_r2(20.0, 2.0) >= 0.95
+    assert _speed_fit_r2(0.0, 5.0) < 0.5
 
 
 def test_gaussian_nll_ignores_unlabelled_cells():

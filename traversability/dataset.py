@@ -84,7 +84,8 @@ class EpisodeWriter:
         self._f = h5py.File(self.tmp, "w")
         self._pts = self._f.create_dataset("lidar/points", (0, 3), np.float32, maxshape=(None, 3), chunks=(16384, 3),
                                           compression=compression)
-        self._offsets, self._frames = [0], {k: [] for k in ("t", "pose", "speed", "velocity", "terrain_class")}
+        self._offsets, self._frames = [0], {k: [] for k in ("t", "pose", "speed", "velocity", "terrain_class",
+                                                               "region")}
         self._imu: list[np.ndarray] = []
         self._traj_t: list[np.ndarray] = []
         self._traj_pose: list[np.ndarray] = []
@@ -94,9 +95,10 @@ class EpisodeWriter:
         self._footprint_roles: np.ndarray | None = None
 
     def add_frame(self, t: float, pose: np.ndarray, velocity: np.ndarray, points: np.ndarray,
-                  terrain_class: int, speed: float | None = None) -> None:
+                  terrain_class: int, speed: float | None = None, region: int = -1) -> None:
         """One sweep: time [s], world pose [x,y,z,roll,pitch,yaw], vehicle-frame planar velocity
-        [vx, vy] m/s, cloud (N, 3) vehicle frame, class id of the terrain under the vehicle."""
+        [vx, vy] m/s, cloud (N, 3) vehicle frame, class id of the terrain under the vehicle, and the
+        index of the world region under it (-1 = unknown; the local-consistency report uses it)."""
         pose, velocity = _finite("pose", pose, (6,)), _finite("velocity", velocity, (2,))
         pts = _finite("points", points, (-1, 3)).astype(np.float32)
         if not math.isfinite(t) or (self._frames["t"] and t <= self._frames["t"][-1]):
@@ -111,7 +113,7 @@ class EpisodeWriter:
         self._pts[n0:] = pts
         self._offsets.append(n0 + len(pts))
         for k, v in (("t", float(t)), ("pose", pose), ("speed", speed), ("velocity", velocity),
-                     ("terrain_class", int(terrain_class))):
+                     ("terrain_class", int(terrain_class)), ("region", int(region))):
             self._frames[k].append(v)
 
     def add_imu(self, rows: np.ndarray) -> None:
@@ -196,6 +198,8 @@ class EpisodeWriter:
         f["frames/t"], f["frames/pose"] = fr["t"].astype(np.float64), fr["pose"]
         f["frames/speed"], f["frames/velocity"] = fr["speed"].astype(np.float32), fr["velocity"].astype(np.float32)
         f["frames/terrain_class"], f["frames/label_range"] = fr["terrain_class"].astype(np.int16), lr.astype(np.int64)
+        if np.any(fr["region"] >= 0):
+            f["frames/region"] = fr["region"].astype(np.int16)
         f["imu"], f["trajectory/t"], f["trajectory/pose"] = imu, traj_t, traj_pose
         f["cost/t"], f["cost/value"] = cost_t, cost.astype(np.float32)
         if self._ctrl_t:
@@ -287,6 +291,9 @@ class Episode:
         self.t, self.pose = f["frames/t"][:], f["frames/pose"][:]
         self.speed, self.velocity = f["frames/speed"][:], f["frames/velocity"][:]
         self.terrain_class, self.label_range = f["frames/terrain_class"][:], f["frames/label_range"][:]
+        # optional world region under the vehicle per frame (-1 where the file has none)
+        self.region = (f["frames/region"][:].astype(np.int64) if "frames/region" in f
+                       else np.full(len(self.t), -1, np.int64))
         self.offsets, self.imu = f["lidar/offsets"][:], f["imu"][:]
         self.cost_t, self.cost = f["cost/t"][:], f["cost/value"][:]
         self.labels = LabelPoints(f["labels/xy"][:], f["labels/cost"][:], f["labels/t"][:], f["labels/speed"][:])

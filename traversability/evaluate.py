@@ -2,13 +2,19 @@
 
     python -m traversability.evaluate --data data/sim --baseline B.pt --meta M.pt --out outputs/metaverse/eval
 
-On the held-out (``test``) episodes of the checkpoints' split:
+On the held-out (``test``) episodes of the checkpoints' split, or with ``--split all`` on every
+episode of ``--data`` (a collection of another seed, which no checkpoint saw):
 
 * **Table II analogue** (``table2.md`` / ``table2.csv``): per category (the terrain class of each
   meta-eval frame) the MSE of the predicted cost on the meta-eval window's labelled cells, for the
   baseline, METAVerse without adaptation and METAVerse after ``N_A`` inner steps on the meta-train
-  window (the trained alpha). MSE in squared label units (eq. 1 with the dataset's rectification),
-  beside the labels' own variance (the MSE of predicting each category's mean).
+  window (the trained alpha). MSE in squared **normalised cost units** of the METAVerse checkpoint
+  (its :class:`~traversability.normalise.CostNormaliser`, [0, 1] as in the paper; every model's
+  prediction is mapped to label units by its own normaliser and back by METAVerse's), beside the
+  labels' own variance in the same units (the MSE of predicting each category's mean), and the
+  Spearman rank correlation between predicted and labelled cells.
+* **Map contrast** (``contrast.md``): mean predicted cost [label units] on observed bump cells and
+  on observed bare ground of test frames, and their ratio (does the picture show the terrain?).
 * **Fig. 4a analogue** (``fig4a.png``): MSE over all categories against adaptation steps 0..S for
   METAVerse and for the baseline adapted the same way (METAVerse's alpha and inner clip).
 * **Non-traversability** (``nontrav.md`` / ``.csv``): on observed cells of test frames, the share of
@@ -40,6 +46,7 @@ from .ground_truth import GROUND, role_grid
 from .model.batch import FrameBatch, frames_to_batch
 from .model.checkpoint import load_checkpoint
 from .model.network import MetaVerseNet
+from .normalise import CostNormaliser
 
 ROLES = ("obstacle", "vegetation", "bump", "puddle", "ground")
 
@@ -53,46 +60,99 @@ class EvalConfig:
     threshold: float = 0.5  # non-traversability probability at or above which a cell is marked
 
 
-def _sq_err(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:
-    from torch.func import functional_call
-
-    with torch.no_grad():
-        mu, _, _ = functional_call(model, {**params, **dict(model.named_buffers())}, (batch.pillars, batch.speed))
-    return (mu - batch.cost) ** 2
-
-
 def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Sequence[Episode], n_frames: int,
-                      cfg: EvalConfig, lr: float, grad_clip: float = 0.0, progress: bool = True) -> dict:
-    """Per model, step and category: summed squared error [label units^2] and labelled-cell count.
-    Every model is adapted alike: plain SGD steps at ``lr`` (inner gradient clipped at ``grad_clip``)."""
-    wc = WindowConfig(n_train=n_frames, n_eval=n_frames, stride_s=cfg.stride_s)
+                      cfg: EvalConfig, lr: float, grad_clip: float = 0.0, progress: bool = True,
+                      norm: CostNormaliser | None = None, keep_steps: Sequence[int] = (),
+                      window: tuple[float, float] = (8.0, 8.0)) -> dict:
+    """Per model, step and category: summed squared error [``norm`` units^2] and labelled-cell
+    count. Every model is adapted alike in its own units: plain SGD steps at ``lr`` (inner gradient
+    clipped at ``grad_clip``). ``norm``: the units of the scores (default: the first model's).
+    ``keep_steps``: steps whose (prediction, label) pairs are kept per category for rank statistics.
+    ``window``: (M, K) [s], the meta-train and meta-eval spans (the checkpoint's, :func:`window_of`)."""
+    wc = WindowConfig(past_s=window[0], future_s=window[1], n_train=n_frames, n_eval=n_frames, stride_s=cfg.stride_s)
     any_model = next(iter(models.values()))[0]
     ds = WindowDataset(episodes, wc, any_model.cfg.grid, augment=None)
     idx = np.unique(np.linspace(0, len(ds) - 1, min(cfg.max_windows, len(ds))).astype(int)) if len(ds) else []
     cats = list(EVAL_CATEGORIES)
     acc = {name: np.zeros((cfg.max_steps + 1, len(cats), 2)) for name in models}
-    label_sum = np.zeros((len(cats), 3))  # count, sum, sum of squares of labels (label units)
+    label_sum = np.zeros((len(cats), 3))  # count, sum, sum of squares of labels (norm units)
+    norm = norm or next(iter(models.values()))[1]["normaliser"]
+    pairs = {(name, s): {c: [] for c in cats} for name in models for s in keep_steps}
     for w in tqdm(idx, desc="adaptation", disable=not progress):
         sup_fs, qry_fs = ds.load(int(w), np.random.default_rng(0))
         ep = ds.episodes[qry_fs.episode]
         frame_cat = [ep.class_names[c] for c in ep.terrain_class[qry_fs.frames]]
         for name, (model, payload) in models.items():
-            scale = float(payload["label_scale"])
-            sup, qry = frames_to_batch(sup_fs, model.cfg, scale), frames_to_batch(qry_fs, model.cfg, scale)
+            own = payload["normaliser"]
+            sup, qry = frames_to_batch(sup_fs, model.cfg, own), frames_to_batch(qry_fs, model.cfg, own)
+            target = norm.forward(torch.from_numpy(qry_fs.cost))
             params = {n: p.detach() for n, p in parameters_of(model).items()}
             for step in range(cfg.max_steps + 1):
                 if step:
                     params = adapt(model, params, sup, 1, lr, "all", grad_clip=grad_clip)
-                se = _sq_err(model, params, qry) * scale ** 2
+                pred = norm.forward(own.inverse(_predict(model, params, qry)))
+                se = (pred - target) ** 2
                 for f, cat in enumerate(frame_cat):
                     if cat in cats:
                         m = qry.mask[f]
                         acc[name][step, cats.index(cat)] += (float(se[f][m].sum()), int(m.sum()))
+                        if (name, step) in pairs:
+                            pairs[(name, step)][cat].append(np.stack([pred[f][m].numpy(), target[f][m].numpy()], 1))
         for f, cat in enumerate(frame_cat):
             if cat in cats:
-                c = qry_fs.cost[f][qry_fs.mask[f]].astype(np.float64)
+                c = norm.forward(qry_fs.cost[f][qry_fs.mask[f]].astype(np.float64))
                 label_sum[cats.index(cat)] += (c.size, c.sum(), (c ** 2).sum())
-    return {"acc": acc, "labels": label_sum, "categories": cats, "windows": len(idx)}
+    ranks = {key: {c: spearman(np.concatenate(v)) if v else float("nan") for c, v in per.items()}
+             for key, per in pairs.items()}
+    return {"acc": acc, "labels": label_sum, "categories": cats, "windows": len(idx), "spearman": ranks}
+
+
+def window_of(train_config: dict) -> tuple[float, float]:
+    """(M, K) [s] a METAVerse checkpoint was meta-trained with (8 s each before the option existed)."""
+    w = float(train_config.get("window_s", 8.0))
+    return w, w
+
+
+def spearman(pairs: np.ndarray) -> float:
+    """Spearman rank correlation of the columns of ``pairs (n, 2)`` (average ranks for ties)."""
+    from scipy.stats import spearmanr
+
+    if len(pairs) < 3 or np.ptp(pairs[:, 0]) == 0 or np.ptp(pairs[:, 1]) == 0:
+        return float("nan")
+    return float(spearmanr(pairs[:, 0], pairs[:, 1]).statistic)
+
+
+def map_contrast(model: MetaVerseNet, payload: dict, episodes: Sequence[Episode], cfg: EvalConfig) -> dict:
+    """Mean predicted cost [label units] on observed bump cells and on observed bare ground of up to
+    ``cfg.nontrav_frames`` frames spread over ``episodes``, and their ratio."""
+    frames = [(e, k) for e, ep in enumerate(episodes) if len(ep.footprints) for k in range(ep.n_frames)]
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(cfg.nontrav_frames, len(frames))).astype(int)) if frames else []
+    sums = {"bump": [0.0, 0], "ground": [0.0, 0]}
+    for i in pick:
+        e, k = frames[int(i)]
+        ep = episodes[e]
+        pred = model.predict([ep.points(k)], [float(ep.speed[k])])
+        mu = payload["normaliser"].inverse(pred.mu[0].numpy())
+        obs = pred.occupied[0].numpy()
+        roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], model.cfg.grid)
+        for r, code in (("bump", FOOTPRINT_ROLES.index("bump")), ("ground", GROUND)):
+            sel = obs & (roles == code)
+            sums[r][0] += float(mu[sel].sum())
+            sums[r][1] += int(sel.sum())
+    out = {r: (s / n if n else float("nan")) for r, (s, n) in sums.items()}
+    out["ratio"] = out["bump"] / out["ground"] if out["ground"] else float("nan")
+    out["cells"] = {r: n for r, (_, n) in sums.items()}
+    out["frames"] = len(pick)
+    return out
+
+
+def _predict(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:
+    from torch.func import functional_call
+
+    with torch.no_grad():
+        mu, _, _ = functional_call(model, {**params, **dict(model.named_buffers())}, (batch.pillars, batch.speed),
+                                   {"with_nontrav": False})
+    return mu
 
 
 def nontrav_sweep(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig,
@@ -143,6 +203,10 @@ def write_table2(res: dict, n_steps: int, out: Path, extra: Sequence[str] = ()) 
     for name in extra:
         row(name, name, "no", 0)
         row(name, name, f"yes ({n_steps} steps)", n_steps)
+    for (name, step), per in res.get("spearman", {}).items():
+        label = {"baseline": "Baseline", "metaverse": "METAVerse"}.get(name, name)
+        rows.append([f"(Spearman) {label}", "no" if step == 0 else f"yes ({step} steps)"]
+                    + [f"{per[c]:.3f}" for c in cats] + ["-"])
     var = [(s2 / n - (s / n) ** 2) if n else float("nan") for n, s, s2 in lab]
     n_all, s_all, s2_all = lab.sum(axis=0)
     rows.append(["(label variance)", "-"] + [f"{v:.3f}" for v in var]
@@ -178,7 +242,7 @@ def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
         a = res["acc"][name].sum(axis=1)
         ax.plot(np.arange(len(a)), [_mse(r) for r in a], marker="o", label=label)
     ax.set_xlabel("adaptation steps on tau(t-M, t)")
-    ax.set_ylabel("MSE on tau(t, t+K) [label units$^2$]")
+    ax.set_ylabel("MSE on tau(t, t+K) [normalised cost$^2$]")
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
@@ -235,7 +299,7 @@ def plot_training(runs: dict[str, Path], path: Path) -> bool:
     return drawn
 
 
-def plot_frame(model: MetaVerseNet, ep: Episode, k: int, label_scale: float, path: Path) -> None:
+def plot_frame(model: MetaVerseNet, ep: Episode, k: int, norm: CostNormaliser, path: Path) -> None:
     """One frame, bird's-eye (x forward up, y left to the left): the world's bodies with the frame's
     LiDAR heights and the cells the vehicle then drove; the dense predicted mean and std [label
     units]; non-traversability on the observed cells."""
@@ -261,8 +325,8 @@ def plot_frame(model: MetaVerseNet, ep: Episode, k: int, label_scale: float, pat
     axes[0].plot(lab[:, 1], lab[:, 0], ",", color="black", alpha=0.3)
     axes[0].set_title("truth: bump blue, vegetation red, obstacle green, puddle gold;\n"
                       "grey: LiDAR height; black: driven (labels)", fontsize=8)
-    panels = [(pred.mu[0].numpy() * label_scale, "predicted mean cost [label units]", "viridis", None),
-              (pred.std[0].numpy() * label_scale, "predicted std sqrt(sigma) [label units]", "magma", None),
+    panels = [(norm.inverse(pred.mu[0].numpy()), "predicted mean cost [label units]", "viridis", None),
+              (pred.std[0].numpy(), "predicted std sqrt(sigma) [normalised]", "magma", None),
               (np.where(obs, pred.nontrav_prob[0].numpy(), np.nan), "non-traversability (observed cells)",
                "inferno", (0, 1))]
     for ax, (img, title, cmap, lim) in zip(axes[1:], panels):
@@ -286,7 +350,8 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
              cfg: EvalConfig = EvalConfig(), threads: int = 0, progress: bool = True, split: str = "test",
              extra: dict[str, str | os.PathLike] | None = None) -> dict:
     """Write every output above to ``out``; returns the summary (also ``out/eval.json``).
-    ``split``: which part of the checkpoints' split to score ("test"; "val" for tiny collections).
+    ``split``: which part of the checkpoints' split to score ("test"; "val" for tiny collections), or
+    "all": every episode of ``data`` (meant for a collection the checkpoints never saw).
     ``extra``: further METAVerse checkpoints by row label (e.g. a second-order run), scored alike."""
     t0 = time.perf_counter()
     if threads:
@@ -296,12 +361,13 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     b_model, b_pay = load_checkpoint(baseline, kind="baseline")
     m_model, m_pay = load_checkpoint(meta, kind="metaverse")
     parts = m_pay["train_config"].get("split", {})
-    if parts.get(split) != b_pay["train_config"].get("split", {}).get(split):
+    if split != "all" and parts.get(split) != b_pay["train_config"].get("split", {}).get(split):
         warnings.warn("baseline and METAVerse checkpoints were trained on different splits", stacklevel=2)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         opened = open_dataset(data)
-    test = [ep for ep in opened.episodes if ep.path.name in set(parts.get(split, []))]
+    test = (list(opened.episodes) if split == "all"
+            else [ep for ep in opened.episodes if ep.path.name in set(parts.get(split, []))])
     if not test:
         raise ValueError(f"{data}: none of the checkpoint's {split} episodes {parts.get(split)} are there")
     mcfg = m_pay["train_config"]["config"]
@@ -313,7 +379,8 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
         models[label] = load_checkpoint(path, kind="metaverse")
     labels = list(extra or {})
     res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, float(mcfg["inner_lr"]),
-                            float(mcfg.get("inner_grad_clip", 0.0)), progress)
+                            float(mcfg.get("inner_grad_clip", 0.0)), progress, norm=m_pay["normaliser"],
+                            keep_steps=(0, n_steps), window=window_of(mcfg))
     rows = write_table2(res, n_steps, out, labels)
     plot_fig4a(res, out, labels)
     ths = sorted({cfg.threshold, 0.7, 0.9})
@@ -334,13 +401,19 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
             n = min(int((r == FOOTPRINT_ROLES.index("obstacle")).sum()), int((r == FOOTPRINT_ROLES.index("vegetation")).sum()))
             if n > best_n:
                 best, best_n = (ep, k), n
-    plot_frame(m_model, best[0], best[1], float(m_pay["label_scale"]), out / "frame.png")
+    plot_frame(m_model, best[0], best[1], m_pay["normaliser"], out / "frame.png")
+    contrast = {name: map_contrast(models[name][0], models[name][1], test, cfg) for name in ("metaverse", "baseline")}
+    c_rows = [["Model", "bump cells: mean predicted cost", "bare ground", "ratio", "cells (bump / ground)"]]
+    for name, c in contrast.items():
+        c_rows.append([name, f"{c['bump']:.3f}", f"{c['ground']:.3f}", f"{c['ratio']:.2f}",
+                       f"{c['cells']['bump']} / {c['cells']['ground']}"])
+    _write_rows(c_rows, out / "contrast")
     # a checkpoint's run folder holds its TensorBoard log (train.py's OUT/final.pt, OUT/tb); a
     # checkpoint elsewhere (e.g. after train_nontrav) names the run it came from
     runs = {"baseline (own val frames)": (baseline, b_pay), "METAVerse (own val windows)": (meta, m_pay),
             **{k: (v, models[k][1]) for k, v in (extra or {}).items()}}
     plot_training({k: _run_dir(Path(p), pay) for k, (p, pay) in runs.items()}, out / "training.png")
-    summary = {"table2": rows, "nontrav": nt, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
+    summary = {"table2": rows, "nontrav": nt, "contrast": contrast, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
                "curves": {n: [_mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
                "wall_s": time.perf_counter() - t0, "config": cfg.__dict__}
     _atomic_text(out / "eval.json", json.dumps(summary, indent=1))
@@ -354,7 +427,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--meta", required=True, help="METAVerse checkpoint (final.pt)")
     ap.add_argument("--out", required=True)
     ap.add_argument("--threads", type=int, default=0)
-    ap.add_argument("--split", default="test", choices=["test", "val", "train"])
+    ap.add_argument("--split", default="test", choices=["test", "val", "train", "all"])
     ap.add_argument("--extra", action="append", default=[], metavar="LABEL=PATH",
                     help="a further METAVerse checkpoint to score, e.g. 'METAVerse (2nd order)=run/final.pt'")
     ap.add_argument("--no-progress", action="store_true")

@@ -1,53 +1,54 @@
-"""Self-supervised traversability cost from IMU z-acceleration (paper eq. 1) and its BEV labels.
+"""Self-supervised traversability cost from IMU z-acceleration (paper eq. 1).
 
 Cost (metaverse.tex Sec. III-A, eq. 1)::
 
     c_t = sum_{n=0}^{j} |w_z(f_n, t)|^2 / r_n,   f_n = 2^n f_0,  f_0 = 0.16 Hz ... f_j = 5.12 Hz
 
-* Wavelet: real Morlet, PyWavelets ``'morl'`` (``psi(x) = exp(-x^2/2) cos(5x)``, support [-8, 8],
-  central frequency ``F_c = pywt.central_frequency('morl') = 0.8125`` cycles per unit).
-* Scale to frequency: ``s_n = F_c / (f_n * dt)`` with ``dt = 1 / rate_hz`` the IMU sampling period
-  in seconds (``pywt.frequency2scale('morl', f_n * dt)``); scales are in samples.
-* Rectification ``r_n``: pywt's CWT normalises by ``sqrt(s)``, so a unit sine at its own scale has
-  ``|w|^2 ~= 0.78 s`` (measured: ~820 at 0.16 Hz and ~25 at 5.12 Hz for 200 Hz sampling).
-  ``rectification="scale"`` (default) divides by ``s_n`` as Liu et al. 2007 (the paper's cited
-  rectification) do: a sine of amplitude A then costs ``~0.78 A^2`` per scale whatever its frequency
-  or the sampling rate, so a 0.6 Hz undulation and a 2.5 Hz bump train of equal amplitude cost about
-  the same. ``rectification="frequency"`` is the paper's literal text (divide by ``f_n`` in Hz); it
-  weights low frequencies by ``s_n / f_n ~ 1 / f_n^2`` (a 0.6 Hz undulation ~14x over a 2.5 Hz bump
-  train of equal amplitude) and grows linearly with the sampling rate.
-* Edges: the signal is extended by symmetric (mirror) padding of ``ceil(8 s_max)`` samples (the
-  wavelet's full support at the largest scale) on both sides, transformed with FFT convolution and
-  cropped back. Mirroring avoids step artefacts, but within the cone of influence (about
-  ``sqrt(2) s_n`` samples, i.e. ~1.4 / f_n s: ~9 s for f_0) of either end the low-frequency power is
-  biased; collectors should drive a lead-in/lead-out, and the online helper's newest samples share
+* Wavelet (``CostConfig.wavelet``): by default PyWavelets' complex Morlet ``'cmor0.5-1.0'``
+  (``psi(x) = (pi B)^-1/2 exp(-x^2 / B) exp(2 pi i C x)``, B = 0.5, C = 1.0 cycle per unit). Being
+  analytic, its ``|w|^2`` is the phase-free wavelet power spectrum of Torrence & Compo (1998), the
+  quantity Liu et al. (2007) rectify: a steady sine costs the same at every instant. The real
+  Morlet ``'morl'`` (``exp(-x^2/2) cos(5x)``) is kept as an option; its ``|w|^2`` swings between
+  zero and twice the band's power at twice the vibration's frequency (phase noise no map can
+  predict). B = 0.5 is the shortest envelope of the family (a std of half a period): the summed
+  response to a sine stays within 0.57-1.0 of its maximum between 0.25 and 4.5 Hz, where
+  ``'cmor1.5-1.0'`` dips to 0.07 between the octaves and ``'morl'`` to 0.12 (measured).
+* Scale to frequency: ``s_n = C / (f_n * dt)`` samples with ``dt = 1 / rate_hz``
+  (``pywt.frequency2scale``).
+* Rectification ``r_n`` (``CostConfig.rectification``): pywt's CWT normalises by ``sqrt(s)``, so a
+  sine of amplitude A at its own scale has ``|w|^2 = g A^2 s`` with a gain ``g`` of the wavelet
+  (measured once per wavelet on a unit sine by :func:`unit_sine_gain`: ~0.25 for the complex Morlets,
+  ~0.39 time-averaged for ``'morl'``). ``"scale"`` (default) divides by ``g s_n``, the scale
+  rectification of Liu et al. (2007) made exact: a unit sine at ``f_n`` costs 1.0 at scale n, at
+  any n and any sampling rate. ``"frequency"`` is the paper's literal text (divide by ``f_n`` in
+  Hz); it weights low frequencies by ``~1 / f_n^2`` and grows with the sampling rate.
+* Edges: the signal is extended by symmetric (mirror) padding of the wavelet's effective support at
+  the largest scale on both sides, transformed with FFT convolution and cropped back. Within the cone
+  of influence (about ``sqrt(2) s_n`` samples, i.e. ~1.4 / f_n s) of either end the low-frequency
+  power is biased; collectors drive a lead-in/lead-out, and the online helper's newest samples share
   this bias.
 * Gravity: the static part of ``a_z`` (g cos(pitch)cos(roll) plus sensor bias) is removed by
-  subtracting a centred moving mean over ``gravity_window_s`` (default 20 s, i.e. ~3 periods of f_0;
-  the residual gain of this high-pass at 0.16 Hz is 1 - sinc(3.2) ~= 1.06). The Morlet's
-  near-zero mean removes what is left.
+  subtracting a Gaussian low-pass of the signal (std ``gravity_window_s / 4``, 5 s by default), whose
+  gain at f_0 is 3e-6 (:func:`remove_gravity`).
 
-Labels (Sec. III-A, "assigned to BEV grids along the positions of the trajectory"): every cost sample
-is attached to the ground under the four wheel contact patches at its time, giving world-frame
-labelled ground points. A LiDAR frame's labels are those points (over a chosen time span) expressed
-in the frame's vehicle coordinates, rasterised to the grid (mean per cell + mask) only after
-augmentation, so augmentation moves labels with the points by construction. The BEV projection uses
-the planar pose (x, y, yaw); roll and pitch are ignored.
+The projection of costs onto the ground (wheel patches, axle attribution, rasterisation) is in
+:mod:`traversability.projection`; its names are re-exported here.
 """
 from __future__ import annotations
 
 import math
 from collections import deque
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pywt
-from scipy.ndimage import uniform_filter1d
+from scipy.ndimage import gaussian_filter1d
 
-from .grid import BevGrid
-
-_WAVELET = "morl"
-_SUPPORT = 8.0  # half-support of 'morl' in units of the scale
+WAVELETS: tuple[str, ...] = ("cmor0.5-1.0", "cmor1.0-1.0", "cmor1.5-1.0", "morl")
+"""Wavelets :class:`CostConfig` accepts (the complex Morlets are phase-free)."""
+_SUPPORT = {"morl": 8.0, "cmor0.5-1.0": 3.0, "cmor1.0-1.0": 4.0, "cmor1.5-1.0": 5.0}
+"""Half-support [units of the scale] beyond which each wavelet's envelope is below 1e-6."""
 
 
 @dataclass(frozen=True)
@@ -56,7 +57,8 @@ class CostConfig:
 
     f0: float = 0.16  # Hz, lowest frequency scale f_0
     n_scales: int = 6  # j + 1 scales, f_n = 2^n f0 (0.16 ... 5.12 Hz)
-    rectification: str = "scale"  # "scale" (Liu et al. 2007) or "frequency" (paper's literal text)
+    rectification: str = "scale"  # "scale" (Liu et al. 2007: unit sine costs 1 per scale) or "frequency"
+    wavelet: str = "cmor0.5-1.0"  # one of WAVELETS; "morl" is the real Morlet of earlier datasets
     gravity_window_s: float = 20.0  # s, moving-mean window for the static part of a_z
     min_rate_hz: float = 100.0  # Hz, lowest accepted IMU rate
 
@@ -69,6 +71,8 @@ class CostConfig:
             raise ValueError(
                 f"CostConfig.rectification must be 'scale' or 'frequency', got {self.rectification!r}"
             )
+        if self.wavelet not in WAVELETS:
+            raise ValueError(f"CostConfig.wavelet must be one of {WAVELETS}, got {self.wavelet!r}")
         if not (self.gravity_window_s > 0):
             raise ValueError(f"CostConfig.gravity_window_s must be > 0, got {self.gravity_window_s}")
         if not (self.min_rate_hz > 0):
@@ -81,7 +85,27 @@ class CostConfig:
 
     def scales(self, rate_hz: float) -> np.ndarray:
         """CWT scales (samples) of f_n at ``rate_hz``: ``s_n = F_c rate_hz / f_n``."""
-        return pywt.frequency2scale(_WAVELET, self.frequencies / rate_hz)
+        return pywt.frequency2scale(self.wavelet, self.frequencies / rate_hz)
+
+    def rectifier(self, rate_hz: float) -> np.ndarray:
+        """``r_n`` of eq. 1, shape ``(n_scales,)``: ``g s_n`` ("scale") or ``f_n`` ("frequency")."""
+        if self.rectification == "scale":
+            return unit_sine_gain(self.wavelet) * self.scales(rate_hz)
+        return self.frequencies
+
+
+@lru_cache(maxsize=None)
+def unit_sine_gain(wavelet: str) -> float:
+    """``g`` with ``|w|^2 = g A^2 s`` for a sine of amplitude A at the wavelet's own scale s (time
+    mean over the signal's middle), measured on a 1 Hz unit sine at 100 Hz (scale 100 / F_c)."""
+    rate, f = 100.0, 1.0
+    t = np.arange(int(40 * rate)) / rate
+    scale = pywt.frequency2scale(wavelet, np.array([f / rate]))
+    pad = int(math.ceil(_SUPPORT[wavelet] * scale[0]))
+    coef, _ = pywt.cwt(np.pad(np.sin(2 * np.pi * f * t), pad, mode="symmetric"), scale, wavelet,
+                       sampling_period=1.0 / rate, method="fft")
+    power = np.abs(coef[0, pad : pad + t.size]) ** 2
+    return float(power[t.size // 4 : 3 * t.size // 4].mean() / scale[0])
 
 
 def _check_signal(a_z: np.ndarray, rate_hz: float, cfg: CostConfig) -> np.ndarray:
@@ -98,9 +122,14 @@ def _check_signal(a_z: np.ndarray, rate_hz: float, cfg: CostConfig) -> np.ndarra
 
 
 def remove_gravity(a_z: np.ndarray, rate_hz: float, window_s: float) -> np.ndarray:
-    """``a_z`` [m/s^2] minus its centred moving mean over ``window_s`` seconds (mirror edges)."""
-    n = max(1, int(round(window_s * rate_hz)))
-    return a_z - uniform_filter1d(a_z, size=min(n, 2 * a_z.size - 1), mode="reflect")
+    """``a_z`` [m/s^2] minus its Gaussian-smoothed self (std ``window_s / 4`` seconds, mirror edges).
+
+    The Gaussian's gain is ``exp(-2 pi^2 sigma^2 f^2)``: 3e-6 at f_0 = 0.16 Hz for the default 20 s
+    window (sigma 5 s), so the band's power is untouched, while the static part (and anything slower
+    than ~0.04 Hz, the half-power point) goes. A moving mean of the same length would leave side lobes
+    that lift or damp the lowest scales by 5-12 %."""
+    sigma = window_s * rate_hz / 4.0
+    return a_z - gaussian_filter1d(a_z, sigma, mode="reflect", truncate=min(4.0, (a_z.size - 1) / max(sigma, 1e-9)))
 
 
 def wavelet_power(a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostConfig()) -> np.ndarray:
@@ -112,9 +141,9 @@ def wavelet_power(a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostConfig(
     a = _check_signal(a_z, rate_hz, cfg)
     a = remove_gravity(a, rate_hz, cfg.gravity_window_s)
     scales = cfg.scales(rate_hz)
-    pad = int(math.ceil(_SUPPORT * scales.max()))
+    pad = int(math.ceil(_SUPPORT[cfg.wavelet] * scales.max()))
     padded = np.pad(a, pad, mode="symmetric")
-    coef, _ = pywt.cwt(padded, scales, _WAVELET, sampling_period=1.0 / rate_hz, method="fft")
+    coef, _ = pywt.cwt(padded, scales, cfg.wavelet, sampling_period=1.0 / rate_hz, method="fft")
     return np.abs(coef[:, pad : pad + a.size]) ** 2
 
 
@@ -123,11 +152,7 @@ def traversability_cost(
 ) -> np.ndarray:
     """Per-sample cost ``c_t`` of eq. 1, shape ``(T,)`` float64 (rectification per ``cfg``)."""
     power = wavelet_power(a_z, rate_hz, cfg)
-    if cfg.rectification == "scale":
-        r = cfg.scales(rate_hz)
-    else:
-        r = cfg.frequencies
-    return (power / r[:, None]).sum(axis=0)
+    return (power / cfg.rectifier(rate_hz)[:, None]).sum(axis=0)
 
 
 def imu_rate(t: np.ndarray, tol: float = 0.01) -> float:
@@ -190,155 +215,8 @@ class OnlineCost:
         return buf[keep, 0], c[keep]
 
 
-# ----------------------------------------------------------------------------- projection
-
-
-@dataclass(frozen=True)
-class VehicleGeometry:
-    """Wheel layout; the vehicle reference point is midway between the axles (docs/INTERFACES.md)."""
-
-    wheelbase: float = 2.9  # m, front-to-rear axle distance
-    track: float = 1.65  # m, left-to-right wheel centre distance
-    patch_length: float = 0.3  # m, contact patch extent along x
-    patch_width: float = 0.25  # m, contact patch extent along y
-    patch_step: float = 0.15  # m, spacing of the points sampling a patch (<= grid cell)
-
-    def __post_init__(self) -> None:
-        for name in ("wheelbase", "track", "patch_step"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"VehicleGeometry.{name} must be > 0, got {getattr(self, name)}")
-        for name in ("patch_length", "patch_width"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"VehicleGeometry.{name} must be >= 0, got {getattr(self, name)}")
-
-    def patch_offsets(self) -> np.ndarray:
-        """Vehicle-frame points ``(P, 2)`` [m] sampling the four contact patches."""
-
-        def axis(extent: float) -> np.ndarray:
-            n = int(math.ceil(extent / self.patch_step)) + 1 if extent > 0 else 1
-            return np.linspace(-extent / 2, extent / 2, n)
-
-        dx, dy = np.meshgrid(axis(self.patch_length), axis(self.patch_width), indexing="ij")
-        local = np.stack([dx.ravel(), dy.ravel()], axis=1)
-        wheels = np.array(
-            [[sx * self.wheelbase / 2, sy * self.track / 2] for sx in (1, -1) for sy in (1, -1)]
-        )
-        return (wheels[:, None, :] + local[None, :, :]).reshape(-1, 2)
-
-
-@dataclass(frozen=True)
-class LabelConfig:
-    """How cost samples become labelled ground points."""
-
-    label_rate_hz: float = 50.0  # Hz, cost samples are block-averaged to this rate before projection
-    past_s: float = 2.0  # s, default per-frame label span before the frame time
-    future_s: float = 12.0  # s, default per-frame label span after the frame time
-
-    def __post_init__(self) -> None:
-        if not self.label_rate_hz > 0:
-            raise ValueError(f"LabelConfig.label_rate_hz must be > 0, got {self.label_rate_hz}")
-        for name in ("past_s", "future_s"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"LabelConfig.{name} must be >= 0, got {getattr(self, name)}")
-
-
-@dataclass(frozen=True)
-class LabelPoints:
-    """World-frame labelled ground points of an episode, sorted by time."""
-
-    xy: np.ndarray  # (L, 2) float64, world m
-    cost: np.ndarray  # (L,) float32, eq. 1
-    t: np.ndarray  # (L,) float64, s, time the wheel was there
-    speed: np.ndarray  # (L,) float32, m/s, vehicle speed at that time
-
-    def span(self, t0: float, t1: float) -> slice:
-        """Index range of points with ``t0 <= t <= t1``."""
-        return slice(int(np.searchsorted(self.t, t0, "left")), int(np.searchsorted(self.t, t1, "right")))
-
-
-def interpolate_planar(traj_t: np.ndarray, traj_pose: np.ndarray, t: np.ndarray) -> np.ndarray:
-    """Planar poses ``(n, 3)`` [x, y, yaw] at times ``t`` from a ``(S, 6)`` pose trajectory."""
-    yaw = np.unwrap(traj_pose[:, 5])
-    return np.stack(
-        [np.interp(t, traj_t, traj_pose[:, 0]), np.interp(t, traj_t, traj_pose[:, 1]), np.interp(t, traj_t, yaw)],
-        axis=1,
-    )
-
-
-def make_label_points(
-    traj_t: np.ndarray,
-    traj_pose: np.ndarray,
-    cost_t: np.ndarray,
-    cost: np.ndarray,
-    vehicle: VehicleGeometry = VehicleGeometry(),
-    cfg: LabelConfig = LabelConfig(),
-) -> LabelPoints:
-    """Attach cost samples to the wheel contact patches along the trajectory (world frame).
-
-    ``traj_t (S,)`` s and ``traj_pose (S, 6)`` world poses; ``cost_t (T,)``, ``cost (T,)`` from
-    :func:`cost_from_imu`. Samples outside the trajectory's time span are dropped.
-    """
-    traj_t, traj_pose = np.asarray(traj_t, np.float64), np.asarray(traj_pose, np.float64)
-    cost_t, cost = np.asarray(cost_t, np.float64), np.asarray(cost, np.float64)
-    for name, arr in (("traj_t", traj_t), ("traj_pose", traj_pose), ("cost_t", cost_t), ("cost", cost)):
-        if not np.all(np.isfinite(arr)):
-            raise ValueError(f"{name} contains non-finite values")
-    if traj_pose.shape != (traj_t.size, 6) or traj_t.size < 2 or np.any(np.diff(traj_t) <= 0):
-        raise ValueError("trajectory needs >= 2 strictly increasing times and (S, 6) poses")
-    keep = (cost_t >= traj_t[0]) & (cost_t <= traj_t[-1])
-    cost_t, cost = cost_t[keep], cost[keep]
-    if cost_t.size == 0:
-        return LabelPoints(np.empty((0, 2)), np.empty(0, np.float32), np.empty(0), np.empty(0, np.float32))
-    b = np.floor((cost_t - cost_t[0]) * cfg.label_rate_hz).astype(np.int64)
-    n = np.bincount(b)
-    nz = n > 0
-    tb = (np.bincount(b, weights=cost_t)[nz] / n[nz])
-    cb = (np.bincount(b, weights=cost)[nz] / n[nz])
-    pose = interpolate_planar(traj_t, traj_pose, tb)
-    vxy = np.gradient(traj_pose[:, :2], traj_t, axis=0)
-    speed = np.interp(tb, traj_t, np.hypot(vxy[:, 0], vxy[:, 1]))
-    off = vehicle.patch_offsets()
-    c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
-    wx = pose[:, None, 0] + c[:, None] * off[None, :, 0] - s[:, None] * off[None, :, 1]
-    wy = pose[:, None, 1] + s[:, None] * off[None, :, 0] + c[:, None] * off[None, :, 1]
-    p = off.shape[0]
-    return LabelPoints(
-        xy=np.stack([wx.ravel(), wy.ravel()], axis=1),
-        cost=np.repeat(cb, p).astype(np.float32),
-        t=np.repeat(tb, p),
-        speed=np.repeat(speed, p).astype(np.float32),
-    )
-
-
-def world_to_vehicle(xy: np.ndarray, pose: np.ndarray) -> np.ndarray:
-    """World points ``(n, 2)`` into the vehicle frame of ``pose`` [x, y, z, roll, pitch, yaw]."""
-    c, s = math.cos(pose[5]), math.sin(pose[5])
-    d = xy - np.asarray(pose[:2])[None, :]
-    return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
-
-
-def frame_label_points(labels: LabelPoints, pose: np.ndarray, t0: float, t1: float) -> np.ndarray:
-    """Labelled ground points driven over in ``[t0, t1]``, in ``pose``'s vehicle frame: ``(M, 3)``
-    float32 ``[x, y, cost]``."""
-    sl = labels.span(t0, t1)
-    out = np.empty((sl.stop - sl.start, 3), np.float32)
-    out[:, :2] = world_to_vehicle(labels.xy[sl], pose)
-    out[:, 2] = labels.cost[sl]
-    return out
-
-
-def rasterise_labels(points: np.ndarray, grid: BevGrid) -> tuple[np.ndarray, np.ndarray]:
-    """Mean label cost per cell: ``(cost (H, W) float32, mask (H, W) bool)``; unlabelled cells 0."""
-    points = np.asarray(points)
-    if points.ndim != 2 or points.shape[1] < 3:
-        raise ValueError(f"label points must have shape (M, 3), got {points.shape}")
-    if not np.all(np.isfinite(points[:, :3])):
-        raise ValueError("label points contain non-finite values")
-    i, j, valid = grid.cell_index(points)
-    flat = (i * grid.W + j)[valid]
-    n = np.bincount(flat, minlength=grid.H * grid.W)
-    s = np.bincount(flat, weights=points[valid, 2], minlength=grid.H * grid.W)
-    mask = n > 0
-    cost = np.zeros(grid.H * grid.W, np.float32)
-    cost[mask] = s[mask] / n[mask]
-    return cost.reshape(grid.shape), mask.reshape(grid.shape)
+# projection onto the ground, re-exported (it lives in traversability.projection)
+from .projection import (  # noqa: E402,F401
+    LabelConfig, LabelPoints, VehicleGeometry, frame_label_points, interpolate_planar, make_label_points,
+    rasterise_labels, world_to_vehicle,
+)

@@ -41,6 +41,7 @@ import numpy as np
 import torch
 
 from .adapt import SCOPES, adapt, adapted_names, frame_loss
+from .normalise import CostNormaliser, as_normaliser
 from .labels import LabelPoints, OnlineCost, VehicleGeometry, frame_label_points, make_label_points, rasterise_labels
 from .model.batch import FrameBatch, make_batch
 from .model.loss import LossConfig
@@ -56,7 +57,7 @@ class OnlineConfig:
 
     mode: str = "thread"  # "thread" (background worker) or "sync" (inline, reproducible)
     scope: str = "head"  # "all" (the paper) or "head" (per-cell MLP only: 106 vs 502 ms for 3 steps, cpu preset)
-    window_s: float = 8.0  # s, M: the self-labelled past used by one update
+    window_s: float | None = None  # s, M: the self-labelled past used by one update (None: the checkpoint's M)
     frames: int = 4  # frames of that window in one update's batch (evenly spaced)
     frame_period_s: float = 0.5  # s, spacing of the frames kept in the queue
     interval_s: float = 2.0  # s of driving between two updates
@@ -78,6 +79,8 @@ class OnlineConfig:
             raise ValueError(f"OnlineConfig.scope must be one of {SCOPES}, got {self.scope!r}")
         for name in ("window_s", "frame_period_s", "interval_s", "buffer_s", "max_update_norm", "max_loss_ratio"):
             v = getattr(self, name)
+            if name == "window_s" and v is None:
+                continue
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"OnlineConfig.{name} must be a finite number > 0, got {v!r}")
         if not (isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.buffer_s):
@@ -88,14 +91,15 @@ class OnlineConfig:
             raise ValueError(f"OnlineConfig.steps and lr must be >= 0, got {self.steps}, {self.lr}")
 
     def resolved(self, train_config: dict | None) -> "OnlineConfig":
-        """Fill ``steps``/``lr``/``grad_clip`` from a checkpoint's ``train_config['config']``."""
+        """Fill ``steps``/``lr``/``grad_clip``/``window_s`` from a checkpoint's ``train_config['config']``."""
         tc = (train_config or {}).get("config", {})
         import dataclasses
 
         return dataclasses.replace(
             self, steps=self.steps if self.steps is not None else int(tc.get("inner_steps", 3)),
             lr=self.lr if self.lr is not None else float(tc.get("inner_lr", 3e-3)),
-            grad_clip=self.grad_clip if self.grad_clip is not None else float(tc.get("inner_grad_clip", 10.0)))
+            grad_clip=self.grad_clip if self.grad_clip is not None else float(tc.get("inner_grad_clip", 10.0)),
+            window_s=self.window_s if self.window_s is not None else float(tc.get("window_s", 8.0)))
 
 
 @dataclass
@@ -135,17 +139,17 @@ class _Job:
 class OnlineAdapter:
     """Self-labelling and the inner loop on the vehicle; see the module docstring.
 
-    ``model``: meta-learned :class:`MetaVerseNet`; ``label_scale``: its checkpoint's label scale;
+    ``model``: meta-learned :class:`MetaVerseNet`; ``normaliser``: its checkpoint's label
+    normalisation (:class:`~traversability.normalise.CostNormaliser`, or a number: a linear scale);
     ``imu_rate``: Hz of the IMU rows passed to :meth:`push_motion`.
     """
 
-    def __init__(self, model: MetaVerseNet, label_scale: float, cfg: OnlineConfig = OnlineConfig(),
+    def __init__(self, model: MetaVerseNet, normaliser: "CostNormaliser | float", cfg: OnlineConfig = OnlineConfig(),
                  imu_rate: float = 100.0, loss_cfg: LossConfig = LossConfig()) -> None:
-        if not label_scale > 0:
-            raise ValueError(f"label_scale must be > 0, got {label_scale}")
-        if cfg.steps is None or cfg.lr is None or cfg.grad_clip is None:
+        normaliser = as_normaliser(normaliser)
+        if cfg.steps is None or cfg.lr is None or cfg.grad_clip is None or cfg.window_s is None:
             cfg = cfg.resolved(None)
-        self.cfg, self.label_scale, self.imu_rate, self.loss_cfg = cfg, float(label_scale), float(imu_rate), loss_cfg
+        self.cfg, self.normaliser, self.imu_rate, self.loss_cfg = cfg, normaliser, float(imu_rate), loss_cfg
         self.model = model.eval()  # inference copy (its parameters are overwritten on a swap)
         self._worker_model = copy.deepcopy(model).eval()  # the inner loop's private copy
         self.meta_params = {n: p.detach().clone() for n, p in model.named_parameters()}
@@ -243,7 +247,7 @@ class OnlineAdapter:
                 clouds.append(cloud), speeds.append(speed), costs.append(cost), masks.append(mask)
         if not clouds or sum(int(m.sum()) for m in masks) < c.min_labelled_cells:
             return None
-        return make_batch(clouds, np.asarray(speeds), np.stack(costs), np.stack(masks), self.model.cfg, self.label_scale)
+        return make_batch(clouds, np.asarray(speeds), np.stack(costs), np.stack(masks), self.model.cfg, self.normaliser)
 
     # ------------------------------------------------------------------------ the loop
     def step(self, now: float | None = None) -> None:

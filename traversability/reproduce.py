@@ -32,7 +32,7 @@ def ship(final: Path, preset: str) -> Path:
     model, payload = load_checkpoint(final, preset=preset)
     progress = payload["extra"].get("progress", {})
     return save_checkpoint(shipped_path(payload["kind"], preset), model, kind=payload["kind"], preset=preset,
-                           label_scale=payload["label_scale"], train_config=payload["train_config"],
+                           normaliser=payload["normaliser"], train_config=payload["train_config"],
                            extra={"progress": progress})
 
 

@@ -8,8 +8,9 @@ or frames; gloo on CPU, NCCL on GPU)::
     torchrun --nproc-per-node 2 -m traversability.train meta --data data/sim --out ... --preset tiny
 
 Episodes are split by episode (80/10/10, ``split_seed``); the split is stored in the checkpoint
-and evaluation uses its ``test`` part. The label scale (the normalised cost unit, see
-:mod:`traversability.model.network`) is the 95th percentile of the training episodes' label costs.
+and evaluation uses its ``test`` part. The label normalisation (:mod:`traversability.normalise`,
+``TrainConfig.label_transform``) is fitted on the training episodes' label costs and stored in the
+checkpoint.
 ``OUT/last.pt`` is written atomically every ``checkpoint_minutes`` and at each epoch end, with the
 optimiser and progress; ``--resume`` continues from it (a checkpoint of another preset or mode
 raises). ``OUT/final.pt`` is the finished model; TensorBoard logs go to ``OUT/tb``.
@@ -40,6 +41,7 @@ from .model.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from .model.config import ModelConfig, model_preset
 from .model.loss import LossConfig, gaussian_nll, nnpu_loss
 from .model.network import MetaVerseNet
+from .normalise import CostNormaliser, fit_normaliser
 
 MODES = ("baseline", "meta")
 
@@ -54,6 +56,7 @@ class TrainConfig:
     steps_per_epoch: int = 0  # outer steps per epoch; 0 = a full pass over the training windows
     tasks_per_step: int = 16  # N (meta) ; frames per step for the baseline = tasks_per_step * n_frames
     n_frames: int = 8  # LiDAR frames per meta-train and per meta-eval window (paper: 8)
+    window_s: float = 8.0  # s, M = K: spans of the meta-train (past) and meta-eval (future) windows (paper: 8)
     outer_lr: float = 3e-4  # beta, Adam
     grad_clip: float = 1.0  # max L2 norm of each (meta-)gradient step; 0 = off (the paper does not say)
     inner_grad_clip: float = 0.0  # max L2 norm of an inner-loop gradient; 0 = off (paper)
@@ -65,7 +68,8 @@ class TrainConfig:
     prior: float = 0.9  # PU class prior (traversable share assumed among observed, never-driven cells)
     seed: int = 0
     split_seed: int = 0
-    label_quantile: float = 0.95  # label_scale = this quantile of training label costs
+    label_transform: str = "log"  # label normalisation fitted on the training labels: "log" or "linear"
+    label_quantile: float = 0.995  # "log": the cost that maps to 1 is this quantile of the training labels
     workers: int = 1  # DataLoader worker processes (pillarisation runs there)
     threads: int = 0  # torch intra-op threads in the trainer; 0 = leave torch's default
     checkpoint_minutes: float = 5.0
@@ -90,7 +94,7 @@ class TrainConfig:
         ``tiny`` = seconds, for tests."""
         base = {
             "paper": dict(epochs=60, steps_per_epoch=0, tasks_per_step=16, n_frames=8, inner_lr=1e-4),
-            "cpu": dict(epochs=100, steps_per_epoch=50, tasks_per_step=4, n_frames=4, inner_lr=3e-3,
+            "cpu": dict(epochs=100, steps_per_epoch=50, tasks_per_step=4, n_frames=4, window_s=3.0, inner_lr=3e-3,
                         outer_lr=5e-4, inner_grad_clip=10.0, first_order=True, max_minutes=60.0, val_windows=32, workers=0),
             "tiny": dict(epochs=1, steps_per_epoch=2, tasks_per_step=2, n_frames=2, inner_lr=1e-2, val_windows=2),
         }[preset]
@@ -110,8 +114,8 @@ class TaskSource(torch.utils.data.Dataset):
     """Item ``i`` of epoch ``e`` -> (support, query) :class:`FrameBatch` (meta) or one frame's
     batch (baseline), augmented with ``default_rng([seed, e, i])``, pillarised in the worker."""
 
-    def __init__(self, ds: WindowDataset | FrameDataset, cfg: ModelConfig, label_scale: float, seed: int):
-        self.ds, self.cfg, self.label_scale, self.seed, self.epoch = ds, cfg, label_scale, seed, 0
+    def __init__(self, ds: WindowDataset | FrameDataset, cfg: ModelConfig, normaliser: CostNormaliser, seed: int):
+        self.ds, self.cfg, self.normaliser, self.seed, self.epoch = ds, cfg, normaliser, seed, 0
 
     def __len__(self) -> int:
         return len(self.ds)
@@ -119,8 +123,8 @@ class TaskSource(torch.utils.data.Dataset):
     def __getitem__(self, i: int):
         out = self.ds.load(int(i), np.random.default_rng([self.seed, self.epoch, int(i)]))
         if isinstance(out, tuple):
-            return tuple(frames_to_batch(o, self.cfg, self.label_scale) for o in out)
-        return frames_to_batch(out, self.cfg, self.label_scale)
+            return tuple(frames_to_batch(o, self.cfg, self.normaliser) for o in out)
+        return frames_to_batch(out, self.cfg, self.normaliser)
 
 
 def _collate(items: list):
@@ -131,11 +135,12 @@ def epoch_order(n: int, seed: int, epoch: int) -> np.ndarray:
     return np.random.default_rng([seed, 7919, epoch]).permutation(n)
 
 
-def label_scale_of(episodes: Sequence[Episode], q: float) -> float:
+def normaliser_of(episodes: Sequence[Episode], kind: str, q: float) -> CostNormaliser:
+    """The label normalisation fitted on the training episodes' label costs."""
     c = np.concatenate([ep.labels.cost for ep in episodes]) if episodes else np.empty(0)
     if c.size == 0:
         raise ValueError("no label costs in the training episodes")
-    return float(max(np.quantile(c, q), 1e-6))
+    return fit_normaliser(c, kind, q)
 
 
 @dataclass
@@ -162,7 +167,7 @@ def load_splits(data: str | os.PathLike, split_seed: int) -> Splits:
 
 def make_source(episodes: Sequence[Episode], tc: TrainConfig, cfg: ModelConfig, augment: AugmentConfig | None):
     if tc.mode == "meta":
-        wc = WindowConfig(n_train=tc.n_frames, n_eval=tc.n_frames)
+        wc = WindowConfig(past_s=tc.window_s, future_s=tc.window_s, n_train=tc.n_frames, n_eval=tc.n_frames)
         return WindowDataset(episodes, wc, cfg.grid, augment)
     return FrameDataset(episodes, cfg.grid, augment)
 
@@ -228,7 +233,7 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
         torch.set_num_threads(tc.threads)
     cfg = model_preset(tc.preset)
     splits = load_splits(data, tc.split_seed)
-    label_scale = label_scale_of(splits.train, tc.label_quantile)
+    normaliser = normaliser_of(splits.train, tc.label_transform, tc.label_quantile)
     with torch.random.fork_rng():  # initial weights from the run's seed, the caller's RNG untouched
         torch.manual_seed(tc.seed)
         model = MetaVerseNet(cfg)
@@ -243,12 +248,12 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
         opt = torch.optim.Adam(model.parameters(), lr=tc.outer_lr)
         opt.load_state_dict(payload["extra"]["optimizer"])
         state = dict(payload["extra"]["progress"])
-        label_scale = float(payload["label_scale"])
+        normaliser = payload["normaliser"]
     elif world > 1:
         for p in model.parameters():
             dist.broadcast(p.data, 0)
-    src = TaskSource(make_source(splits.train, tc, cfg, AugmentConfig()), cfg, label_scale, tc.seed)
-    val_src = TaskSource(make_source(splits.val, tc, cfg, None), cfg, label_scale, tc.seed + 1)
+    src = TaskSource(make_source(splits.train, tc, cfg, AugmentConfig()), cfg, normaliser, tc.seed)
+    val_src = TaskSource(make_source(splits.val, tc, cfg, None), cfg, normaliser, tc.seed + 1)
     if len(src) == 0:
         raise ValueError(f"{data}: no training {'windows' if tc.mode == 'meta' else 'frames'} in the train split")
     per_step = tc.tasks_per_step if tc.mode == "meta" else tc.tasks_per_step * tc.n_frames
@@ -265,7 +270,7 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
     def save(path: Path) -> None:
         if rank != 0:
             return
-        save_checkpoint(path, model, kind=_kind(tc), preset=tc.preset, label_scale=label_scale,
+        save_checkpoint(path, model, kind=_kind(tc), preset=tc.preset, normaliser=normaliser,
                         train_config={"config": dataclasses.asdict(tc), "split": splits.names, "data": str(data)},
                         extra={"optimizer": opt.state_dict(), "progress": dict(state)})
 

@@ -50,7 +50,7 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=lr)
     src = TaskSource(FrameDataset(splits.train, model.cfg.grid, AugmentConfig()), model.cfg,
-                     float(payload["label_scale"]), seed)
+                     payload["normaliser"], seed)
     order = epoch_order(len(src), seed, 0)
     t0, step, losses = time.perf_counter(), 0, []
     bar = tqdm(desc="non-traversability branch", unit="step", disable=not progress)
@@ -75,7 +75,7 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
                      "frames_per_step": frames_per_step, "lr": lr, "prior": prior, "seed": seed,
                      "final_loss": float(np.mean(losses[-20:])) if losses else None}
     return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
-                           label_scale=payload["label_scale"], train_config=tc,
+                           normaliser=payload["normaliser"], train_config=tc,
                            extra={"progress": payload["extra"].get("progress", {})})
 
 
@@ -93,7 +93,7 @@ def copy_branch(init: str | Path, source: str | Path, out: str | Path) -> Path:
     tc["nontrav"] = {**src_payload["train_config"].get("nontrav", {}), "copied_from": str(source),
                      "run": str(Path(init).parent)}
     return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
-                           label_scale=payload["label_scale"], train_config=tc,
+                           normaliser=payload["normaliser"], train_config=tc,
                            extra={"progress": payload["extra"].get("progress", {})})
 
 

@@ -227,7 +227,8 @@ def run_episode(out_dir: str | os.PathLike, cfg: CollectConfig, index: int, work
                     x, y = float(state.position[0]), float(state.position[1])
                     v_body = state.rotation.T @ state.velocity
                     writer.add_frame(world.time, np.concatenate([state.position, state.rpy]), v_body[:2],
-                                     world.scan(sen_rng), TERRAIN_CLASSES.index(world.terrain_class_at(x, y)))
+                                     world.scan(sen_rng), TERRAIN_CLASSES.index(world.terrain_class_at(x, y)),
+                                     region=world.plan.region_at(x, y).index)
                     frames += 1
             if frames == 0:
                 writer.abort()

@@ -10,16 +10,16 @@ Sec. III-B) from self-labels of the IMU the env passes through :meth:`MetaverseP
 ``metaverse_static`` keeps the meta-learned weights; ``baseline`` is the same map from the non-meta
 baseline network (the same architecture trained by plain regression on the same data, Sec. IV-A).
 
-Channels (docs/INTERFACES.md): mean = ``mu`` in normalised cost units (label / label_scale,
-clipped at 0; 1.0 is a high-but-common cost), std = ``sqrt(sigma)`` (eq. 3's sigma is a
+Channels (docs/INTERFACES.md): mean = ``mu`` in normalised cost units (the checkpoint's
+:class:`traversability.normalise.CostNormaliser`: [0, 1], 1 from the top 0.5 % of training costs on), std = ``sqrt(sigma)`` (eq. 3's sigma is a
 variance), and where the non-traversability probability is at least ``nontrav_threshold`` the std
 is ``spec.std_scale``: the controller's Track term treats such cells as lethal, exactly as it
 treats the high-uncertainty cells of the paper. The mean is never an obstacle flag here
 (``saturated_mean_is_obstacle = False``).
 
 ``info()`` gives the online MSE of the map against the labels the vehicle measures afterwards on
-the cells it drove (label units^2: the map's mean at a wheel's cell when its cost settled, times
-``label_scale``, against that cost) and the adaptation counters.
+the cells it drove (label units^2: the map's mean at a wheel's cell when its cost settled, mapped
+back to label units by the normaliser's inverse, against that cost) and the adaptation counters.
 
 Weights: ``weights=None`` takes the shipped ``traversability/weights/metaverse_cpu.pt``; a missing,
 truncated or foreign file raises :class:`traversability.model.checkpoint.CheckpointError` naming it
@@ -76,11 +76,11 @@ class MetaverseProvider:
         path = cfg.weights if cfg.weights is not None else shipped_path(cfg.kind, cfg.preset)
         model, payload = load_checkpoint(path)  # CheckpointError naming the file if unusable
         self.weights_path = str(path)
-        self.label_scale = float(payload["label_scale"])
+        self.normaliser = payload["normaliser"]  # label units <-> the map's normalised [0, 1]
         online = cfg.online if cfg.online is not None else OnlineConfig()
         if isinstance(online, dict):
             online = OnlineConfig(**online)
-        self.adapter = OnlineAdapter(model, self.label_scale, online.resolved(payload.get("train_config")))
+        self.adapter = OnlineAdapter(model, self.normaliser, online.resolved(payload.get("train_config")))
         self.grid = model.cfg.grid
         gx, gy = self.grid.cell_centres()
         self._model_xy = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)  # vehicle frame
@@ -215,7 +215,7 @@ class MetaverseProvider:
         ok = inside & self.known.reshape(-1)[idx]
         if not ok.any():
             return
-        predicted = self.mean.reshape(-1)[idx[ok]] * self.label_scale
+        predicted = self.normaliser.inverse(self.mean.reshape(-1)[idx[ok]])
         err = (predicted - labels.cost[ok]) ** 2
         self._scored.append(np.column_stack([labels.xy[ok], predicted, labels.cost[ok]]).astype(np.float32))
         self._sq_err += float(err.sum())

@@ -85,7 +85,8 @@ class TerrainConfig:
     base_resolution: float = 0.4  # m, sample spacing of the base heightfield
     undulation_amplitude: float = 0.3  # m, amplitude of the smooth base undulation
     undulation_wavelength: float = 50.0  # m, dominant wavelength of the base undulation
-    region_length: float = 45.0  # m of course arc length per terrain region
+    region_length: float = 75.0  # m of course arc length per terrain region (a default course holds 4;
+    # long enough that the 2 x 3 s of a meta-learning task mostly lie in one region)
     classes: tuple[str, ...] = TERRAIN_CLASSES  # terrain classes laid along the course
     scene: str = "mixed"  # "mixed" (classes along the course), "adaptation" (Sec. IV-B3) or "evaluation"
     # (Sec. IV-B2: rough, profiled-road and grassland regions, each with large irregular bumps; classes ignored)
@@ -93,13 +94,20 @@ class TerrainConfig:
     obstacle_count: int = 14  # non-traversable rocks and trees near the course
     obstacle_clearance: float = 0.5  # m, on-course obstacles stand at least this far inside the edge
     ground_friction: float = 0.9  # lateral friction coefficient of the base ground
+    roughness_scale: float = 1.0  # multiplier on each region's ISO 8608 G_d(n_0) (0 = smooth ground)
+    roughness_wavelengths: tuple[float, float] = (0.8, 20.0)  # m, band of the stationary roughness
+    # (wavelengths shorter than two base_resolution samples cannot be built and are left out)
 
     def __post_init__(self) -> None:
         _validate_positive(
             self,
             ("size", "base_resolution", "undulation_wavelength", "region_length", "ground_friction"),
         )
-        _validate_nonnegative(self, ("undulation_amplitude", "feature_density", "obstacle_clearance"))
+        _validate_nonnegative(self, ("undulation_amplitude", "feature_density", "obstacle_clearance",
+                                     "roughness_scale"))
+        lo, hi = self.roughness_wavelengths
+        _check(0 < lo < hi and hi > 2 * self.base_resolution, "TerrainConfig", "roughness_wavelengths",
+               f"must be (lo, hi) with 0 < lo < hi and hi > 2 x base_resolution, got {self.roughness_wavelengths}")
         _check(self.obstacle_count >= 0, "TerrainConfig", "obstacle_count", "must be >= 0")
         _check(
             self.size / self.base_resolution <= 2048,

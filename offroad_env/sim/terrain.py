@@ -21,6 +21,7 @@ from typing import Callable
 import numpy as np
 
 from .config import TERRAIN_CLASSES, TerrainConfig
+from .roughness import profile_std, roughness_heights
 from .track import Course
 
 
@@ -41,6 +42,7 @@ class Region:
     arc_start: float  # m
     arc_end: float  # m
     params: HiddenParams
+    roughness: float = 0.0  # m^3, ISO 8608 G_d(n_0) of the ground between the features (0 = smooth)
 
 
 @dataclass(frozen=True)
@@ -128,7 +130,19 @@ _CLASS_PRIORS: dict[str, tuple[tuple[float, float], tuple[float, float], tuple[f
     "profiled_road": ((1e6, 1e7), (0.2, 0.6), (0.85, 1.0), (0.0, 0.0)),
     "rough": ((2e5, 1e7), (0.2, 1.0), (0.6, 1.0), (0.0, 0.0)),
 }
+_CLASS_ROUGHNESS: dict[str, tuple[float, float]] = {
+    "unpaved": (512e-6, 2048e-6),  # ISO 8608 class D (geometric mean 1024e-6): a dirt track
+    "grassland": (256e-6, 1024e-6),  # C-D: grass on uneven soil
+    "profiled_road": (16e-6, 64e-6),  # A-B: a sealed road between its profiles
+    "rough": (2048e-6, 8192e-6),  # E: broken, rutted ground
+}
+"""Range of each class's ISO 8608 ``G_d(n_0)`` [m^3], drawn log-uniformly per region."""
 _EFFECTIVE_MASS = 500.0  # kg, mass scale used to turn a damping ratio into contact damping
+
+
+def draw_roughness(rng: np.random.Generator, terrain_class: str) -> float:
+    """Draw one region's ISO 8608 ``G_d(n_0)`` [m^3] from its class range (log-uniform)."""
+    return _log_uniform(rng, *_CLASS_ROUGHNESS[terrain_class])
 
 
 def draw_hidden_params(rng: np.random.Generator, terrain_class: str) -> HiddenParams:
@@ -365,6 +379,23 @@ def _rasterise(config: TerrainConfig, course: Course, regions: list[Region],
     return region_raster.reshape(m, m).astype(np.int16), veg
 
 
+def ground_roughness(rng: np.random.Generator, config: TerrainConfig, course: Course,
+                     regions: list[Region], axis: np.ndarray) -> np.ndarray:
+    """Stationary roughness [m] on the base grid: each sample takes the ISO 8608 class of the region
+    of its nearest course point (:mod:`offroad_env.sim.roughness`), blended over 3 m at borders.
+    The adaptation scene's regions have none (its bump fields are the only excitation)."""
+    if not any(r.roughness > 0 for r in regions):
+        return np.zeros((axis.size, axis.size))
+    lo, hi = config.roughness_wavelengths
+    lo = max(lo, 2 * config.base_resolution)  # the heightfield resolves nothing shorter
+    xx, yy = np.meshgrid(axis, axis)
+    _, idx = course.nearest(np.stack([xx.ravel(), yy.ravel()], axis=1))
+    ends = np.array([r.arc_end for r in regions])
+    region = np.minimum(np.searchsorted(ends, course.arc[idx], side="right"), len(regions) - 1)
+    sigma = np.array([profile_std(r.roughness, lo, hi) for r in regions])[region].reshape(xx.shape)
+    return roughness_heights(rng, axis, sigma, lo, hi, blend=3.0)
+
+
 def plan_terrain(config: TerrainConfig, course: Course, rng: np.random.Generator,
                  raster_resolution: float = 0.5) -> TerrainPlan:
     """Draw a whole world: base heights, regions with hidden properties, and feature bodies."""
@@ -381,7 +412,9 @@ def plan_terrain(config: TerrainConfig, course: Course, rng: np.random.Generator
         order = [order[k] for k in rng.permutation(n_regions)] if len(classes) > 1 else order
         for i in range(n_regions):
             cls = order[i]
-            regions.append(Region(i, cls, bounds[i], bounds[i + 1], draw_hidden_params(rng, cls)))
+            params = draw_hidden_params(rng, cls)
+            regions.append(Region(i, cls, bounds[i], bounds[i + 1], params,
+                                  draw_roughness(rng, cls) * config.roughness_scale))
     axis = (np.arange(heights.shape[0]) - (heights.shape[0] - 1) / 2) * config.base_resolution
     features: list[FeatureSpec] = []
     for region in regions:
@@ -393,6 +426,7 @@ def plan_terrain(config: TerrainConfig, course: Course, rng: np.random.Generator
             features += large_bump_features(rng, course, region, config.feature_density)
         if region.terrain_class == "profiled_road":
             carve_potholes(rng, heights, axis, course, region, config.feature_density)
+    heights += ground_roughness(rng, config, course, regions, axis)
     features += _obstacles(rng, course, regions, config)
     plan = TerrainPlan(config, heights, regions, [], np.zeros((1, 1), np.int16), np.zeros((1, 1), bool),
                        raster_resolution)

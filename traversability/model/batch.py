@@ -7,6 +7,7 @@ from typing import Sequence
 import numpy as np
 import torch
 
+from ..normalise import CostNormaliser, as_normaliser
 from .config import ModelConfig
 from .pillars import PillarInput, pillarize
 
@@ -17,7 +18,7 @@ class FrameBatch:
 
     pillars: PillarInput
     speed: torch.Tensor  # (B,) m/s
-    cost: torch.Tensor  # (B, H, W) float32, label / label_scale (normalised cost), 0 where unlabelled
+    cost: torch.Tensor  # (B, H, W) float32, normalised cost (CostNormaliser.forward of the label), 0 where unlabelled
     mask: torch.Tensor  # (B, H, W) bool, labelled (driven) cells
 
     def __len__(self) -> int:
@@ -28,8 +29,9 @@ class FrameBatch:
 
 
 def make_batch(clouds: Sequence[np.ndarray], speed: np.ndarray, cost: np.ndarray, mask: np.ndarray,
-               cfg: ModelConfig, label_scale: float) -> FrameBatch:
-    """Build a :class:`FrameBatch`; ``cost`` is in label units and is divided by ``label_scale``.
+               cfg: ModelConfig, normaliser: "CostNormaliser | float") -> FrameBatch:
+    """Build a :class:`FrameBatch`; ``cost`` is in label units and is normalised by ``normaliser``
+    (a :class:`CostNormaliser`, or a number: the linear ``label_scale`` of earlier checkpoints).
     The label grid must be the model's grid (same shape)."""
     cost, mask = np.asarray(cost, np.float32), np.asarray(mask, bool)
     if cost.shape[1:] != cfg.grid.shape or mask.shape != cost.shape:
@@ -37,15 +39,15 @@ def make_batch(clouds: Sequence[np.ndarray], speed: np.ndarray, cost: np.ndarray
                          f"{cfg.grid.shape}")
     if not np.all(np.isfinite(cost)):
         raise ValueError("label cost contains non-finite values")
-    if not label_scale > 0:
-        raise ValueError(f"label_scale must be > 0, got {label_scale}")
+    norm = as_normaliser(normaliser)
+    target = np.where(mask, norm.forward(cost), 0.0).astype(np.float32)
     return FrameBatch(pillarize(clouds, cfg), torch.as_tensor(np.asarray(speed, np.float32)).reshape(-1),
-                      torch.from_numpy(cost / np.float32(label_scale)), torch.from_numpy(mask))
+                      torch.from_numpy(target), torch.from_numpy(mask))
 
 
-def frames_to_batch(fs, cfg: ModelConfig, label_scale: float) -> FrameBatch:
+def frames_to_batch(fs, cfg: ModelConfig, normaliser: "CostNormaliser | float") -> FrameBatch:
     """A :class:`traversability.dataset.FrameSet` (clouds, speeds, rasterised labels) as a batch."""
-    return make_batch(fs.points, fs.speed, fs.cost, fs.mask, cfg, label_scale)
+    return make_batch(fs.points, fs.speed, fs.cost, fs.mask, cfg, normaliser)
 
 
 def concat_batches(batches: Sequence[FrameBatch], cfg: ModelConfig) -> FrameBatch:

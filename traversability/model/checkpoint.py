@@ -1,6 +1,8 @@
 """Checkpoints of the METAVerse network: one file carries weights, the model config, its preset
-name, the label scale (normalised cost unit), the training config and, while training, the
-optimiser and progress to resume from.
+name, the label normalisation (:class:`traversability.normalise.CostNormaliser`, under
+``label_transform``; files from before it carry only ``label_scale``, read as a linear one), the
+training config and, while training, the optimiser and progress to resume from. ``load_checkpoint``
+puts the normaliser object in ``payload["normaliser"]``.
 
 Writes are atomic (temporary file, fsync, ``os.replace``). Loading uses
 ``torch.load(weights_only=True)``; a truncated, foreign or mismatched file raises
@@ -15,6 +17,7 @@ from typing import Any
 
 import torch
 
+from ..normalise import CostNormaliser, as_normaliser
 from .config import ModelConfig, model_preset
 from .network import MetaVerseNet
 
@@ -43,18 +46,22 @@ class CheckpointError(ValueError):
     """A checkpoint that cannot be used; the message starts with the file's path."""
 
 
-def save_checkpoint(path: str | os.PathLike, model: MetaVerseNet, *, kind: str, preset: str, label_scale: float,
+def save_checkpoint(path: str | os.PathLike, model: MetaVerseNet, *, kind: str, preset: str,
+                    normaliser: "CostNormaliser | float | None" = None, label_scale: float | None = None,
                     train_config: dict | None = None, extra: dict[str, Any] | None = None) -> Path:
-    """Atomically write ``model`` and its metadata to ``path``. ``extra`` (e.g. optimiser state,
-    step, epoch) must be loadable with ``weights_only=True`` (tensors, numbers, str, lists, dicts)."""
+    """Atomically write ``model`` and its metadata to ``path``. ``normaliser``: the label
+    normalisation the model was trained in (``label_scale=s`` is short for a linear one).
+    ``extra`` (e.g. optimiser state, step, epoch) must be loadable with ``weights_only=True``."""
     if kind not in KINDS:
         raise ValueError(f"checkpoint kind must be one of {KINDS}, got {kind!r}")
-    if not label_scale > 0:
-        raise ValueError(f"label_scale must be > 0, got {label_scale}")
+    if (normaliser is None) == (label_scale is None):
+        raise ValueError("save_checkpoint: give exactly one of normaliser and label_scale")
+    norm = as_normaliser(normaliser if normaliser is not None else label_scale)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     payload = {"format": FORMAT, "version": VERSION, "kind": kind, "preset": preset,
-               "model_config": model.cfg.to_dict(), "label_scale": float(label_scale),
+               "model_config": model.cfg.to_dict(), "label_scale": float(norm.c_ref),
+               "label_transform": norm.to_dict(),
                "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
                "train_config": train_config or {}, "extra": extra or {}}
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
@@ -97,6 +104,11 @@ def load_checkpoint(path: str | os.PathLike, *, preset: str | None = None, kind:
         raise CheckpointError(f"{path}: bad model config ({e})") from e
     if payload["preset"] in ("paper", "cpu", "tiny") and cfg != model_preset(payload["preset"]):
         raise CheckpointError(f"{path}: model config differs from preset {payload['preset']!r}")
+    try:
+        payload["normaliser"] = (CostNormaliser.from_dict(payload["label_transform"]) if "label_transform" in payload
+                                 else as_normaliser(float(payload["label_scale"])))
+    except (TypeError, ValueError) as e:
+        raise CheckpointError(f"{path}: bad label normalisation ({e})") from e
     model = MetaVerseNet(cfg)
     try:
         model.load_state_dict(payload["state_dict"], strict=True)

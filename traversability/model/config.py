@@ -4,7 +4,9 @@ One code path, three sizes chosen by name:
 
 * ``"paper"`` -- exactly the paper's sizes: 0.2 m pillars on x in [0, 51.2), y in [-25.6, 25.6),
   z in [-5, 10] m (256 x 256 cells), N = 20 points a pillar, C = 128 pillar channels, a five-level
-  U-Net with D = 64 dense features, P = 10 Fourier features with b_i ~ N(0, 5^2).
+  U-Net with D = 64 dense features, P = 10 Fourier features (eq. 2) of the normalised speed
+  ``clip(v / 20 m/s, 0, 1)`` with b_i ~ N(0, 2^2) (the paper draws b_i ~ N(0, 5^2) on raw m/s, whose
+  cos(2 pi b v) repeats every ~0.2 m/s: a hash of the speed, not a smooth code; see ``speed_scale``).
 * ``"cpu"`` -- sized for a 2-core machine: 0.4 m cells (128 x 128), C = 32, U-Net widths 16-32,
   D = 32, head 32 (see docs/METAVERSE.md for the figures that motivated each departure).
 * ``"tiny"`` -- for tests: 1.6 m cells (32 x 32), three U-Net levels, a few channels.
@@ -44,7 +46,8 @@ class ModelConfig:
     norm_groups: int = 8  # GroupNorm groups (clipped to the channel count)
     # velocity conditioning (eq. 2)
     fourier_features: int = 10  # P
-    fourier_std: float = 5.0  # b_i ~ N(0, fourier_std^2), in 1 / (m/s)
+    fourier_std: float = 2.0  # b_i ~ N(0, fourier_std^2), per unit of the normalised speed (per m/s if speed_scale = 0)
+    speed_scale: float = 20.0  # m/s; eq. 2 encodes clip(v / speed_scale, 0, 1) (as HDIF's public code); 0 = raw m/s
     fourier_seed: int = 0  # seed of the b_i draw (stored in the checkpoint with the b_i themselves)
     # head output
     sigma_floor: float = 5e-2  # lower bound of sigma (eq. 3's variance-like sigma, normalised cost^2)
@@ -67,6 +70,8 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.norm must be one of {NORMS}, got {self.norm!r}")
         if not self.sigma_floor > 0 or not self.fourier_std > 0:
             raise ValueError("ModelConfig.sigma_floor and fourier_std must be > 0")
+        if not (math.isfinite(self.speed_scale) and self.speed_scale >= 0):
+            raise ValueError(f"ModelConfig.speed_scale must be >= 0 (0 = raw m/s), got {self.speed_scale!r}")
         g = self.grid  # validates the extent / resolution
         levels = len(self.unet_widths) - 1
         if g.H % 2**levels or g.W % 2**levels:
