@@ -63,12 +63,13 @@ class EvalConfig:
 def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Sequence[Episode], n_frames: int,
                       cfg: EvalConfig, lr: float, grad_clip: float = 0.0, progress: bool = True,
                       norm: CostNormaliser | None = None, keep_steps: Sequence[int] = (),
-                      window: tuple[float, float] = (8.0, 8.0)) -> dict:
+                      window: tuple[float, float] = (8.0, 8.0), scope: str = "all") -> dict:
     """Per model, step and category: summed squared error [``norm`` units^2] and labelled-cell
     count. Every model is adapted alike in its own units: plain SGD steps at ``lr`` (inner gradient
     clipped at ``grad_clip``). ``norm``: the units of the scores (default: the first model's).
     ``keep_steps``: steps whose (prediction, label) pairs are kept per category for rank statistics.
-    ``window``: (M, K) [s], the meta-train and meta-eval spans (the checkpoint's, :func:`window_of`)."""
+    ``window``: (M, K) [s], the meta-train and meta-eval spans (the checkpoint's, :func:`window_of`);
+    ``scope``: the adapted parameters ("all" or "head", METAVerse's meta-training scope)."""
     wc = WindowConfig(past_s=window[0], future_s=window[1], n_train=n_frames, n_eval=n_frames, stride_s=cfg.stride_s)
     any_model = next(iter(models.values()))[0]
     ds = WindowDataset(episodes, wc, any_model.cfg.grid, augment=None)
@@ -89,7 +90,7 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
             params = {n: p.detach() for n, p in parameters_of(model).items()}
             for step in range(cfg.max_steps + 1):
                 if step:
-                    params = adapt(model, params, sup, 1, lr, "all", grad_clip=grad_clip)
+                    params = adapt(model, params, sup, 1, lr, scope, grad_clip=grad_clip)
                 pred = norm.forward(own.inverse(_predict(model, params, qry)))
                 se = (pred - target) ** 2
                 for f, cat in enumerate(frame_cat):
@@ -380,7 +381,7 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     labels = list(extra or {})
     res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, float(mcfg["inner_lr"]),
                             float(mcfg.get("inner_grad_clip", 0.0)), progress, norm=m_pay["normaliser"],
-                            keep_steps=(0, n_steps), window=window_of(mcfg))
+                            keep_steps=(0, n_steps), window=window_of(mcfg), scope=str(mcfg.get("scope", "all")))
     rows = write_table2(res, n_steps, out, labels)
     plot_fig4a(res, out, labels)
     ths = sorted({cfg.threshold, 0.7, 0.9})
