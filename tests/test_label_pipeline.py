@@ -112,3 +112,28 @@ def test_diagnose_reports_predictability_contrast_and_consistency(tiny_collectio
     text = (tmp_path / "rep" / "table.md").read_text()
     assert "speed x class x feature" in text and "inside / beside" in text
     assert json.loads((tmp_path / "rep" / "report.json").read_text())["episodes"] == 4
+
+
+@pytest.mark.parametrize("kind", ["metaverse", "baseline"])
+def test_shipped_weights_beat_a_constant_on_a_held_out_collection(kind, tiny_collection):
+    """The shipped cpu weights on a collection no training saw (the tiny world, seed 11): the
+    squared error of their predictions on the labelled cells (normalised units) is below the labels'
+    own variance, i.e. below the best constant that knows those labels' mean."""
+    from traversability.dataset import FrameDataset
+    from traversability.model import load_shipped
+    from traversability.model.batch import frames_to_batch
+
+    model, payload = load_shipped(kind, "cpu")
+    norm = payload["normaliser"]
+    assert norm.kind == "log" and payload["label_transform"] == norm.to_dict()
+    ds = FrameDataset(open_dataset(tiny_collection).episodes, model.cfg.grid, augment=None)
+    pred, target = [], []
+    for i in range(0, len(ds), max(1, len(ds) // 24)):
+        fs = ds.load(i, np.random.default_rng(0))
+        b = frames_to_batch(fs, model.cfg, norm)
+        mu = model.predict(fs.points, fs.speed).mu
+        pred.append(mu[b.mask].clamp(0, 1).numpy())
+        target.append(b.cost[b.mask].numpy())
+    pred, target = np.concatenate(pred), np.concatenate(target)
+    assert target.size > 500
+    assert np.mean((pred - target) ** 2) < np.var(target)

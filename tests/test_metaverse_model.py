@@ -216,6 +216,25 @@ def test_second_order_meta_gradient_matches_an_explicit_autograd_unroll():
     assert any(not torch.allclose(g[n], g1[n]) for n in g)  # first order is a different estimate
 
 
+def test_anchor_adds_the_unadapted_meta_eval_gradient():
+    """MetaConfig.anchor = a adds a x the gradient of the unadapted meta-eval loss (cost branch) to
+    the meta-gradient, in both orders (the task loss Algorithm 1 optimises, plus the anchor)."""
+    torch.manual_seed(0)
+    m = MetaVerseNet(TINY)
+    rng = np.random.default_rng(4)
+    sup, qry = const_batch(rng, 2, 0.6), const_batch(rng, 2, 0.6)
+    lc = LossConfig()
+    params = {n: p.detach().clone().requires_grad_(True) for n, p in parameters_of(m).items()}
+    g0 = dict(zip(params, torch.autograd.grad(frame_loss(m, params, qry, lc, False), list(params.values()),
+                                              allow_unused=True, materialize_grads=True)))
+    for first_order in (True, False):
+        base = MetaConfig(inner_steps=2, inner_lr=0.05, first_order=first_order, scope="head")
+        g, _ = meta_gradient(m, [(sup, qry)], base, lc)
+        ga, _ = meta_gradient(m, [(sup, qry)], MetaConfig(**{**base.__dict__, "anchor": 0.5}), lc)
+        for n in g:
+            torch.testing.assert_close(ga[n], g[n] + 0.5 * g0[n], rtol=1e-4, atol=1e-6)
+
+
 def test_maml_on_a_task_family_with_hidden_offsets():
     """Tasks differ by a hidden constant offset of the cost: the adapted query loss is below the
     unadapted one, and meta steps lower the adapted query loss on fresh tasks."""
@@ -373,7 +392,7 @@ def test_inner_gradient_clip_bounds_each_step():
 def test_shipped_weights_load_and_predict(kind):
     """The package ships trained cpu weights (docs/MODEL_CARD.md); they load and give finite maps."""
     model, payload = load_shipped(kind, "cpu")
-    assert payload["kind"] == kind and payload["preset"] == "cpu" and payload["label_scale"] > 0
+    assert payload["kind"] == kind and payload["preset"] == "cpu" and payload["normaliser"].kind == "log"
     assert "optimizer" not in payload["extra"]
     rng = np.random.default_rng(7)
     pred = model.predict([ground_cloud(rng, 5000, model.cfg)], [6.0])

@@ -120,6 +120,7 @@ def test_evaluate_writes_tables_and_figures(tiny_data, tmp_path):
     assert float(rows[3][-1]) == pytest.approx(curves["metaverse"][n_a], abs=1e-3)
 
 
+@pytest.mark.timeout(450)
 def test_reproduce_runs_every_stage_from_nothing(tmp_path):
     """The one command (tiny sizes): collect, both trainings side by side, evaluation, stage times."""
     out, data = tmp_path / "out", tmp_path / "data"
@@ -127,12 +128,15 @@ def test_reproduce_runs_every_stage_from_nothing(tmp_path):
            "--preset", "tiny", "--episodes", "2", "--seconds", "20", "--collect-preset", "tiny",
            "--collect-args=--no-progress --lead-in 1 --lead-out 1", "--train-args=--no-progress",
            "--eval-split", "val", "--eval-args=--max-windows 2 --nontrav-frames 2 --no-progress",
-           "--nontrav-minutes", "0.05"]
-    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=280)
+           "--nontrav-minutes", "0.05", "--heldout", str(tmp_path / "heldout"), "--heldout-episodes", "2",
+           "--heldout-seconds", "10"]
+    run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
     assert run.returncode == 0, (run.stdout[-2000:], run.stderr[-3000:])
     stages = json.loads((out / "reproduce.json").read_text())["stages"]
-    assert set(stages) == {"collect_s", "train_s", "nontrav_s", "evaluate_s", "total_s"} and stages["total_s"] > 0
+    assert set(stages) == {"collect_s", "diagnose_s", "train_s", "nontrav_s", "evaluate_s", "heldout_s",
+                           "total_s"} and stages["total_s"] > 0
     assert (out / "eval" / "table2.md").exists() and (out / "meta" / "final.pt").exists()
+    assert (out / "eval_heldout" / "table2.md").exists() and (out / "diagnose" / "table.md").exists()
     assert len(list(data.glob("ep*.h5"))) == 2
 
 

@@ -10,6 +10,11 @@ to the initial parameters, applied by Adam at ``beta`` (:class:`torch.optim.Adam
   ``torch.func.grad`` nested in ``torch.func.grad``.
 * **First order** (``first_order=True``): the gradient of the meta-eval loss at the adapted
   parameters stands in for the meta-gradient (Finn et al. 2017, Sec. 5.2).
+* **Anchor** (``MetaConfig.anchor`` > 0, ours; 0 is Algorithm 1): ``anchor`` x the meta-eval loss
+  of the *unadapted* parameters is added to each task loss. Eq. 4 alone never asks the initial
+  weights to be good on their own; on our data it drifted to weights whose unadapted loss grew
+  tenfold while three inner steps still rescued the adapted one (docs/METAVERSE.md), which ruins the
+  map before the first adaptation and Table II's unadapted row.
 
 Tasks are processed one after another (``vmap`` over tasks is ruled out: the pillar scatter-max has
 no batching rule), so memory grows with one task, not N. Under ``torch.distributed`` every rank
@@ -38,6 +43,7 @@ class MetaConfig:
     first_order: bool = False  # first-order MAML instead of second order
     scope: str = "all"  # adapted parameters in the inner loop: "all" (paper) or "head"
     grad_clip: float = 0.0  # max L2 norm of an inner step's gradient; 0 = off (the paper's plain SGD)
+    anchor: float = 0.0  # weight of the unadapted meta-eval loss added to each task loss; 0 = off (paper)
 
     def __post_init__(self) -> None:
         if self.inner_steps < 0:
@@ -89,9 +95,14 @@ def meta_gradient(model: MetaVerseNet, tasks: Sequence[tuple[FrameBatch, FrameBa
                 loss = frame_loss(model, p, query, loss_cfg, nontrav=True)
                 return loss, loss.detach()
             g, q = grad(f, has_aux=True)(fast)
+            if cfg.anchor > 0:
+                g0 = grad(lambda p: frame_loss(model, p, query, loss_cfg, nontrav=False))(params)
+                g = {n: g[n] + cfg.anchor * g0[n] for n in g}
         else:
             def f(p: Params) -> tuple[torch.Tensor, torch.Tensor]:
                 loss = task_loss(model, p, support, query, cfg, loss_cfg, create_graph=True)
+                if cfg.anchor > 0:
+                    loss = loss + cfg.anchor * frame_loss(model, p, query, loss_cfg, nontrav=False)
                 return loss, loss.detach()
             g, q = grad(f, has_aux=True)(params)
         if not first:

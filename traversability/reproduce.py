@@ -1,15 +1,18 @@
 """Everything from nothing: collect the dataset, train the baseline and METAVerse, evaluate.
 
-    python -m traversability.reproduce --out outputs/metaverse            # the cpu preset, ~2 h on 2 cores
+    python -m traversability.reproduce --out outputs/metaverse            # the cpu preset, ~2.5 h on 2 cores
     python -m traversability.reproduce --out outputs/metaverse --ship     # and copy the weights into the package
 
-Stages: collection, the two trainings, the non-traversability branch (trained once alone on the
-baseline's checkpoint, copied into METAVerse's: it depends on no other weight), evaluation.
+Stages: collection, the predictability report (``traversability.diagnose``), the two trainings,
+the non-traversability branch (trained once alone on the baseline's checkpoint, copied into
+METAVerse's: it depends on no other weight), evaluation on the test split, and evaluation on a
+held-out collection of another seed (``--heldout-episodes`` x 60 s, seed 4242, ``--split all``).
 The collection and the trainings resume: the collector skips complete episodes, the trainings
 continue from their ``last.pt``, so an interrupted run picks up where it stopped when started
-again with the same arguments. The two trainings run side by side, one process and one torch thread each (on a 2-core
-machine that halves the wall time against running them one after the other). Stage wall times
-are written to ``OUT/reproduce.json``.
+again with the same arguments. The baseline trains first (two threads, 55 min on the ``cpu``
+preset); METAVerse is then meta-trained from the baseline's weights (``--init``, 20 min), as the
+shipped weights were (docs/METAVERSE.md, "Training presets"). Stage wall times are written to
+``OUT/reproduce.json``.
 """
 from __future__ import annotations
 
@@ -37,7 +40,7 @@ def ship(final: Path, preset: str) -> Path:
 
 
 def _run(cmd: list[str], log: Path | None = None) -> subprocess.Popen:
-    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    env = {**os.environ, "OMP_NUM_THREADS": "2"}
     out = open(log, "a") if log else None
     return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT if out else None)
 
@@ -57,6 +60,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--nontrav-steps", type=int, default=500, help="steps of the branch's training (shipped: 500)")
     ap.add_argument("--eval-split", default="test", choices=["test", "val"], help="'val' for tiny collections")
     ap.add_argument("--eval-args", default="", help="extra arguments for the evaluation, e.g. '--max-windows 5'")
+    ap.add_argument("--heldout", default="data/heldout", help="folder of the held-out collection")
+    ap.add_argument("--heldout-episodes", type=int, default=16, help="0 skips the held-out collection")
+    ap.add_argument("--heldout-seconds", type=float, default=60.0)
     a = ap.parse_args(argv)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -70,15 +76,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if rc != 0:
         print(f"collection failed (exit {rc})", file=sys.stderr)
         return rc
+    t_d = time.perf_counter()
+    rc = subprocess.call([py, "-m", "traversability.diagnose", a.data, "--out", str(out / "diagnose")],
+                         stdout=subprocess.DEVNULL)
+    stages["diagnose_s"] = time.perf_counter() - t_d
+    if rc != 0:
+        return rc
     t1 = time.perf_counter()
     extra = a.train_args.split()
-    procs = {}
+    codes = {}
     for mode in ("baseline", "meta"):
+        init = ["--init", str(out / "baseline" / "final.pt")] if mode == "meta" else []
         cmd = [py, "-m", "traversability.train", mode, "--data", a.data, "--out", str(out / mode), "--preset",
-               a.preset, "--threads", "1", "--resume", *extra]
+               a.preset, "--threads", "2", "--resume", *init, *extra]
         print(" ".join(cmd))
-        procs[mode] = _run(cmd, out / f"train_{mode}.log")
-    codes = {m: p.wait() for m, p in procs.items()}
+        codes[mode] = _run(cmd, out / f"train_{mode}.log").wait()
+        if codes[mode]:
+            break
     stages["train_s"] = time.perf_counter() - t1
     if any(codes.values()):
         print(f"training failed: {codes} (logs in {out})", file=sys.stderr)
@@ -103,6 +117,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     stages["evaluate_s"] = time.perf_counter() - t2
     if rc != 0:
         return rc
+    if a.heldout_episodes > 0:
+        t3 = time.perf_counter()
+        rc = subprocess.call([py, "-m", "offroad_env.collect", "--out", a.heldout, "--episodes",
+                              str(a.heldout_episodes), "--seconds", str(a.heldout_seconds), "--workers", "2",
+                              "--seed", "4242", "--preset", a.collect_preset, *a.collect_args.split()])
+        rc = rc or subprocess.call([py, "-m", "traversability.evaluate", "--data", a.heldout, "--baseline",
+                                    str(base_nt), "--meta", str(meta_nt), "--out", str(out / "eval_heldout"),
+                                    "--threads", "2", "--split", "all", *a.eval_args.split()])
+        stages["heldout_s"] = time.perf_counter() - t3
+        if rc != 0:
+            return rc
     stages["total_s"] = time.perf_counter() - t0
     if a.ship:
         for path in (base_nt, meta_nt):

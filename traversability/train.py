@@ -64,6 +64,8 @@ class TrainConfig:
     inner_steps: int = 3  # N_A
     first_order: bool = False
     scope: str = "all"  # inner-loop parameters: "all" (paper) or "head"
+    anchor: float = 0.0  # meta: weight of the unadapted meta-eval loss in each task loss (0 = Algorithm 1)
+    init: str = ""  # checkpoint whose weights start the training (e.g. the baseline's); "" = fresh weights
     nontrav_weight: float = 1.0  # PU term weight
     prior: float = 0.9  # PU class prior (traversable share assumed among observed, never-driven cells)
     seed: int = 0
@@ -85,7 +87,7 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.label_quantile <= 1:
             raise ValueError(f"TrainConfig.label_quantile must be in (0, 1], got {self.label_quantile}")
-        MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip)
+        MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip, self.anchor)
         LossConfig(self.nontrav_weight, self.prior)
 
     @classmethod
@@ -95,15 +97,18 @@ class TrainConfig:
         base = {
             "paper": dict(epochs=60, steps_per_epoch=0, tasks_per_step=16, n_frames=8, inner_lr=1e-4),
             "cpu": dict(epochs=100, steps_per_epoch=50, tasks_per_step=4, n_frames=4, window_s=3.0, inner_lr=1e-2,
-                        outer_lr=5e-4, inner_grad_clip=10.0, first_order=False, scope="head", max_minutes=55.0,
+                        outer_lr=5e-4, inner_grad_clip=10.0, first_order=False, scope="head", anchor=1.0, max_minutes=20.0,
                         val_windows=32, workers=0),
             "tiny": dict(epochs=1, steps_per_epoch=2, tasks_per_step=2, n_frames=2, inner_lr=1e-2, val_windows=2),
         }[preset]
+        if preset == "cpu" and mode == "baseline":
+            base["max_minutes"] = 55.0  # the baseline from fresh weights; METAVerse then starts from it
         return cls(mode=mode, preset=preset, **{**base, **overrides})
 
     @property
     def meta(self) -> MetaConfig:
-        return MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip)
+        return MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip,
+                          self.anchor)
 
     @property
     def loss(self) -> LossConfig:
@@ -250,9 +255,14 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
         opt.load_state_dict(payload["extra"]["optimizer"])
         state = dict(payload["extra"]["progress"])
         normaliser = payload["normaliser"]
-    elif world > 1:
-        for p in model.parameters():
-            dist.broadcast(p.data, 0)
+    else:
+        if tc.init:
+            init_model, _ = load_checkpoint(tc.init, preset=tc.preset)
+            model.load_state_dict(init_model.state_dict())
+            opt = torch.optim.Adam(model.parameters(), lr=tc.outer_lr)
+        if world > 1:
+            for p in model.parameters():
+                dist.broadcast(p.data, 0)
     src = TaskSource(make_source(splits.train, tc, cfg, AugmentConfig()), cfg, normaliser, tc.seed)
     val_src = TaskSource(make_source(splits.val, tc, cfg, None), cfg, normaliser, tc.seed + 1)
     if len(src) == 0:
