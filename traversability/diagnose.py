@@ -118,8 +118,10 @@ def _group_predict(fit_k: np.ndarray, fit_y: np.ndarray, k: np.ndarray, fallback
 
 
 def _r2(pred: np.ndarray, y: np.ndarray) -> float:
+    if y.size < 2:
+        return float("nan")
     var = float(np.var(y))
-    return 1.0 - float(np.mean((pred - y) ** 2)) / var if var > 0 and y.size > 1 else float("nan")
+    return 1.0 - float(np.mean((pred - y) ** 2)) / var if var > 0 else float("nan")
 
 
 def _cat(cells: Sequence[Cells]) -> Cells:

@@ -58,6 +58,7 @@ class EvalConfig:
     max_windows: int = 60  # windows evaluated (evenly spread over the test split)
     nontrav_frames: int = 80  # frames scored for non-traversability
     threshold: float = 0.5  # non-traversability probability at or above which a cell is marked
+    adapt_lr: float = 0.0  # SGD step of the adaptation; 0 = the METAVerse checkpoint's alpha
 
 
 def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Sequence[Episode], n_frames: int,
@@ -106,6 +107,12 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
     ranks = {key: {c: spearman(np.concatenate(v)) if v else float("nan") for c, v in per.items()}
              for key, per in pairs.items()}
     return {"acc": acc, "labels": label_sum, "categories": cats, "windows": len(idx), "spearman": ranks}
+
+
+def adaptation_lr(train_config: dict) -> float:
+    """The SGD step a METAVerse checkpoint is adapted with after training: its ``adapt_lr`` (chosen
+    on the validation split, docs/MODEL_CARD.md) where recorded, else the meta-training alpha."""
+    return float(train_config.get("adapt_lr", train_config.get("config", {}).get("inner_lr", 3e-3)))
 
 
 def window_of(train_config: dict) -> tuple[float, float]:
@@ -379,7 +386,8 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     for label, path in (extra or {}).items():
         models[label] = load_checkpoint(path, kind="metaverse")
     labels = list(extra or {})
-    res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, float(mcfg["inner_lr"]),
+    lr = cfg.adapt_lr if cfg.adapt_lr > 0 else adaptation_lr(m_pay["train_config"])
+    res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, lr,
                             float(mcfg.get("inner_grad_clip", 0.0)), progress, norm=m_pay["normaliser"],
                             keep_steps=(0, n_steps), window=window_of(mcfg), scope=str(mcfg.get("scope", "all")))
     rows = write_table2(res, n_steps, out, labels)

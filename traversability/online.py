@@ -91,13 +91,14 @@ class OnlineConfig:
             raise ValueError(f"OnlineConfig.steps and lr must be >= 0, got {self.steps}, {self.lr}")
 
     def resolved(self, train_config: dict | None) -> "OnlineConfig":
-        """Fill ``steps``/``lr``/``grad_clip``/``window_s`` from a checkpoint's ``train_config['config']``."""
+        """Fill ``steps``/``lr``/``grad_clip``/``window_s`` from a checkpoint's ``train_config['config']``
+        (``lr``: the checkpoint's ``adapt_lr`` where recorded, else its meta-training alpha)."""
         tc = (train_config or {}).get("config", {})
         import dataclasses
 
         return dataclasses.replace(
             self, steps=self.steps if self.steps is not None else int(tc.get("inner_steps", 3)),
-            lr=self.lr if self.lr is not None else float(tc.get("inner_lr", 3e-3)),
+            lr=self.lr if self.lr is not None else float((train_config or {}).get("adapt_lr", tc.get("inner_lr", 3e-3))),
             grad_clip=self.grad_clip if self.grad_clip is not None else float(tc.get("inner_grad_clip", 10.0)),
             window_s=self.window_s if self.window_s is not None else float(tc.get("window_s", 8.0)))
 
