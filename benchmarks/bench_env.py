@@ -2,7 +2,7 @@
 
     python benchmarks/bench_env.py [--steps 100]
 
-Goals (issue 3): OffRoad-fast-v0 >= 200 steps/s; OffRoad-v0 (elevation provider) >= 15 steps/s;
+Goals: OffRoad-fast-v0 >= 200 steps/s; OffRoad-v0 (elevation provider) >= 15 steps/s;
 a reset that reuses the built world <= 0.5 s. Baseline in the same process: the bare
 ``World.advance`` of one control period (physics only), so the ratio shows what the env adds.
 """

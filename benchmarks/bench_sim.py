@@ -2,7 +2,7 @@
 
     python benchmarks/bench_sim.py [--repeats 7]
 
-Goals (issue 2): world build <= 5 s; default scan <= 40 ms; 0.1 s of simulated time <= 5 ms of
+Goals: world build <= 5 s; default scan <= 40 ms; 0.1 s of simulated time <= 5 ms of
 physics. Figures go into docs/PERFORMANCE.md.
 """
 

@@ -69,6 +69,18 @@ def _finite(name: str, a: np.ndarray, shape: tuple) -> np.ndarray:
     return a
 
 
+def episode_labels(imu: np.ndarray, traj_t: np.ndarray, traj_pose: np.ndarray, frame_t: np.ndarray,
+                   cost_cfg: CostConfig, label_cfg: LabelConfig, geometry: VehicleGeometry
+                   ) -> tuple[np.ndarray, np.ndarray, LabelPoints, np.ndarray]:
+    """An episode's eq. 1 cost ``(cost_t, cost)`` from its IMU, its labelled ground points and each
+    frame's default label span ``(F, 2)`` (index range into the points), as stored in a file."""
+    cost_t, cost = cost_from_imu(imu, cost_cfg)
+    lab = make_label_points(traj_t, traj_pose, cost_t, cost, geometry, label_cfg)
+    spans = np.stack([np.searchsorted(lab.t, frame_t - label_cfg.past_s, "left"),
+                      np.searchsorted(lab.t, frame_t + label_cfg.future_s, "right")], axis=1)
+    return cost_t, cost, lab, spans
+
+
 class EpisodeWriter:
     """Streaming writer. ``add_frame`` per LiDAR sweep, ``add_imu`` / ``add_pose`` as samples come,
     then ``close()`` computes the cost and labels from the whole episode and publishes atomically.
@@ -189,10 +201,8 @@ class EpisodeWriter:
             traj_t, traj_pose = np.concatenate(self._traj_t), np.concatenate(self._traj_pose)
         else:
             traj_t, traj_pose = fr["t"], fr["pose"]
-        cost_t, cost = cost_from_imu(imu, self.meta.cost)
-        lab = make_label_points(traj_t, traj_pose, cost_t, cost, self.meta.geometry, self.meta.labels)
-        lr = np.stack([np.searchsorted(lab.t, fr["t"] - self.meta.labels.past_s, "left"),
-                       np.searchsorted(lab.t, fr["t"] + self.meta.labels.future_s, "right")], axis=1)
+        cost_t, cost, lab, lr = episode_labels(imu, traj_t, traj_pose, fr["t"], self.meta.cost, self.meta.labels,
+                                               self.meta.geometry)
         f = self._f
         f["lidar/offsets"] = np.asarray(self._offsets, np.int64)
         f["frames/t"], f["frames/pose"] = fr["t"].astype(np.float64), fr["pose"]

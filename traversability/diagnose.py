@@ -30,7 +30,7 @@ import argparse
 import json
 import os
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Sequence
 
@@ -56,7 +56,7 @@ class Cells:
     height: np.ndarray  # m, height of the body at the cell (0 on bare ground)
     bump_distance: np.ndarray  # m, distance to the nearest bump footprint's edge (0 inside)
     block: np.ndarray  # index of the 2 s block of the first label time
-    episode: int
+    episode: np.ndarray  # index of the episode (one value repeated)
 
 
 def _body_at(xy: np.ndarray, footprints: np.ndarray, roles: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -98,7 +98,7 @@ def episode_cells(ep: Episode, index: int, cell: float = 0.5) -> Cells:
     role, height, dist = _body_at(centres, ep.footprints, ep.footprint_role)
     return Cells(mean(lab.cost.astype(np.float64)), mean(lab.speed.astype(np.float64)),
                  ep.terrain_class[frame].astype(np.int64), role, height, dist,
-                 np.floor((first_t - ep.t[0]) / 2.0).astype(np.int64), index)
+                 np.floor((first_t - ep.t[0]) / 2.0).astype(np.int64), np.full(len(uniq), index))
 
 
 def _keys(c: Cells, name: str) -> np.ndarray:
@@ -125,17 +125,13 @@ def _r2(pred: np.ndarray, y: np.ndarray) -> float:
 
 
 def _cat(cells: Sequence[Cells]) -> Cells:
-    return Cells(*[np.concatenate([getattr(c, f) for c in cells]) for f in
-                   ("cost", "speed", "category", "role", "height", "bump_distance", "block")],
-                 episode=-1) if cells else None
+    return Cells(*[np.concatenate([getattr(c, f.name) for c in cells]) for f in fields(Cells)])
 
 
 def predictability(fit: Sequence[Cells], score: Sequence[Cells], categories: Sequence[str]) -> dict:
     """R^2 per predictor and category, in label units and normalised units."""
     norm = fit_normaliser(np.concatenate([c.cost for c in fit]))
     f_all, s_all = _cat(fit), _cat(score)
-    for cs, allc in ((fit, f_all), (score, s_all)):
-        allc.episode = np.concatenate([np.full(c.cost.size, c.episode) for c in cs])
     out: dict = {"normaliser": norm.to_dict(), "cells": {"fit": int(f_all.cost.size), "score": int(s_all.cost.size)}}
     for units, tf in (("label", lambda v: v), ("normalised", norm.forward)):
         fy, sy = tf(f_all.cost), tf(s_all.cost)

@@ -130,28 +130,52 @@ def spearman(pairs: np.ndarray) -> float:
     return float(spearmanr(pairs[:, 0], pairs[:, 1]).statistic)
 
 
-def map_contrast(model: MetaVerseNet, payload: dict, episodes: Sequence[Episode], cfg: EvalConfig) -> dict:
-    """Mean predicted cost [label units] on observed bump cells and on observed bare ground of up to
-    ``cfg.nontrav_frames`` frames spread over ``episodes``, and their ratio."""
+def _spread_frames(episodes: Sequence[Episode], n: int) -> list[tuple[int, int]]:
+    """Up to ``n`` (episode, frame) pairs evenly spread over the frames of episodes with footprints."""
     frames = [(e, k) for e, ep in enumerate(episodes) if len(ep.footprints) for k in range(ep.n_frames)]
-    pick = np.unique(np.linspace(0, len(frames) - 1, min(cfg.nontrav_frames, len(frames))).astype(int)) if frames else []
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).astype(int)) if frames else []
+    return [frames[int(i)] for i in pick]
+
+
+def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig, thresholds: Sequence[float],
+                 norm: CostNormaliser | None = None) -> tuple[dict, dict | None]:
+    """One prediction per frame of :func:`_spread_frames` for both frame scores:
+
+    * the non-traversability sweep: per threshold, the share of observed cells of each role marked
+      non-traversable (probability at or above the threshold);
+    * with ``norm`` (the model's normaliser), the map contrast: mean predicted cost [label units] on
+      observed bump cells and on observed bare ground, and their ratio (None without ``norm``).
+    """
+    picked = _spread_frames(episodes, cfg.nontrav_frames)
+    marked = {th: {r: 0 for r in ROLES} for th in thresholds}
+    total = {r: 0 for r in ROLES}
     sums = {"bump": [0.0, 0], "ground": [0.0, 0]}
-    for i in pick:
-        e, k = frames[int(i)]
+    for e, k in picked:
         ep = episodes[e]
         pred = model.predict([ep.points(k)], [float(ep.speed[k])])
-        mu = payload["normaliser"].inverse(pred.mu[0].numpy())
-        obs = pred.occupied[0].numpy()
+        prob, obs = pred.nontrav_prob[0].numpy(), pred.occupied[0].numpy()
         roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], model.cfg.grid)
-        for r, code in (("bump", FOOTPRINT_ROLES.index("bump")), ("ground", GROUND)):
-            sel = obs & (roles == code)
-            sums[r][0] += float(mu[sel].sum())
-            sums[r][1] += int(sel.sum())
-    out = {r: (s / n if n else float("nan")) for r, (s, n) in sums.items()}
-    out["ratio"] = out["bump"] / out["ground"] if out["ground"] else float("nan")
-    out["cells"] = {r: n for r, (_, n) in sums.items()}
-    out["frames"] = len(pick)
-    return out
+        for r in ROLES:
+            sel = obs & (roles == (GROUND if r == "ground" else FOOTPRINT_ROLES.index(r)))
+            total[r] += int(sel.sum())
+            for th in thresholds:
+                marked[th][r] += int((sel & (prob >= th)).sum())
+        if norm is not None:
+            mu = norm.inverse(pred.mu[0].numpy())
+            for r, code in (("bump", FOOTPRINT_ROLES.index("bump")), ("ground", GROUND)):
+                sel = obs & (roles == code)
+                sums[r][0] += float(mu[sel].sum())
+                sums[r][1] += int(sel.sum())
+    sweep = {th: {r: {"cells": total[r], "marked": marked[th][r],
+                      "rate": marked[th][r] / total[r] if total[r] else float("nan")} for r in ROLES}
+             | {"_frames": {"cells": len(picked), "marked": 0, "rate": float("nan")}} for th in thresholds}
+    if norm is None:
+        return sweep, None
+    contrast = {r: (s / n if n else float("nan")) for r, (s, n) in sums.items()}
+    contrast["ratio"] = contrast["bump"] / contrast["ground"] if contrast["ground"] else float("nan")
+    contrast["cells"] = {r: n for r, (_, n) in sums.items()}
+    contrast["frames"] = len(picked)
+    return sweep, contrast
 
 
 def _predict(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:
@@ -167,24 +191,7 @@ def nontrav_sweep(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalCon
                   thresholds: Sequence[float]) -> dict[float, dict[str, dict[str, float]]]:
     """Per threshold, the share of observed cells of each role marked non-traversable (probability
     at or above the threshold); one prediction and one ground-truth grid per frame."""
-    frames = [(e, k) for e, ep in enumerate(episodes) if len(ep.footprints) for k in range(ep.n_frames)]
-    pick = np.unique(np.linspace(0, len(frames) - 1, min(cfg.nontrav_frames, len(frames))).astype(int)) if frames else []
-    marked = {th: {r: 0 for r in ROLES} for th in thresholds}
-    total = {r: 0 for r in ROLES}
-    for i in pick:
-        e, k = frames[int(i)]
-        ep = episodes[e]
-        pred = model.predict([ep.points(k)], [float(ep.speed[k])])
-        prob, obs = pred.nontrav_prob[0].numpy(), pred.occupied[0].numpy()
-        roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], model.cfg.grid)
-        for r in ROLES:
-            sel = obs & (roles == (GROUND if r == "ground" else FOOTPRINT_ROLES.index(r)))
-            total[r] += int(sel.sum())
-            for th in thresholds:
-                marked[th][r] += int((sel & (prob >= th)).sum())
-    return {th: {r: {"cells": total[r], "marked": marked[th][r],
-                     "rate": marked[th][r] / total[r] if total[r] else float("nan")} for r in ROLES}
-            | {"_frames": {"cells": len(pick), "marked": 0, "rate": float("nan")}} for th in thresholds}
+    return score_frames(model, episodes, cfg, thresholds)[0]
 
 
 def nontrav_rates(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig) -> dict[str, dict[str, float]]:
@@ -393,7 +400,9 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     rows = write_table2(res, n_steps, out, labels)
     plot_fig4a(res, out, labels)
     ths = sorted({cfg.threshold, 0.7, 0.9})
-    nt = {name: nontrav_sweep(models[name][0], test, cfg, ths) for name in ("metaverse", "baseline", *labels)}
+    scored = {name: score_frames(models[name][0], test, cfg, ths, models[name][1]["normaliser"])
+              for name in ("metaverse", "baseline", *labels)}
+    nt = {name: sweep for name, (sweep, _) in scored.items()}
     nt_rows = [["Model", "threshold"] + [f"{r} marked (cells)" for r in ROLES] + ["frames"]]
     for name, sweep in nt.items():
         for th, rates in sweep.items():
@@ -411,7 +420,7 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
             if n > best_n:
                 best, best_n = (ep, k), n
     plot_frame(m_model, best[0], best[1], m_pay["normaliser"], out / "frame.png")
-    contrast = {name: map_contrast(models[name][0], models[name][1], test, cfg) for name in ("metaverse", "baseline")}
+    contrast = {name: scored[name][1] for name in ("metaverse", "baseline")}
     c_rows = [["Model", "bump cells: mean predicted cost", "bare ground", "ratio", "cells (bump / ground)"]]
     for name, c in contrast.items():
         c_rows.append([name, f"{c['bump']:.3f}", f"{c['ground']:.3f}", f"{c['ratio']:.2f}",

@@ -24,8 +24,9 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from .labels import CostConfig, cost_from_imu
-from .projection import LabelConfig, VehicleGeometry, make_label_points
+from .dataset import episode_labels
+from .labels import CostConfig
+from .projection import LabelConfig, VehicleGeometry
 
 
 def _configs_of(f: h5py.File) -> tuple[dict, dict]:
@@ -50,10 +51,7 @@ def relabel_episode(path: str | os.PathLike, cost: CostConfig, labels: LabelConf
             imu, frame_t = f["imu"][:], f["frames/t"][:]
             traj_t = f["trajectory/t"][:] if "trajectory/t" in f else frame_t
             traj_pose = f["trajectory/pose"][:] if "trajectory/pose" in f else f["frames/pose"][:]
-            cost_t, c = cost_from_imu(imu, cost)
-            lab = make_label_points(traj_t, traj_pose, cost_t, c, geometry, labels)
-            lr = np.stack([np.searchsorted(lab.t, frame_t - labels.past_s, "left"),
-                           np.searchsorted(lab.t, frame_t + labels.future_s, "right")], axis=1)
+            cost_t, c, lab, lr = episode_labels(imu, traj_t, traj_pose, frame_t, cost, labels, geometry)
             for name, value in (("cost/t", cost_t), ("cost/value", c.astype(np.float32)),
                                 ("labels/xy", lab.xy), ("labels/cost", lab.cost), ("labels/t", lab.t),
                                 ("labels/speed", lab.speed), ("frames/label_range", lr.astype(np.int64))):

@@ -259,7 +259,6 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
         if tc.init:
             init_model, _ = load_checkpoint(tc.init, preset=tc.preset)
             model.load_state_dict(init_model.state_dict())
-            opt = torch.optim.Adam(model.parameters(), lr=tc.outer_lr)
         if world > 1:
             for p in model.parameters():
                 dist.broadcast(p.data, 0)
