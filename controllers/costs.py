@@ -9,7 +9,11 @@
   std = std_scale), on an obstacle (mean cost >= ``obstacle_threshold``; lethal cells are
   grown by ``obstacle_inflation``), or off the map; else 0 (or, with ``track_edge_ramp`` > 0,
   a ramp 0 -> 1 over the last ``track_edge_ramp`` m before such a place).
-* Stable = mean-cost channel / cost_scale at the position (bilinear, in [0, 1]).
+* Stable = mean-cost channel / cost_scale at the position (bilinear, in [0, 1]). With
+  ``map_speeds`` (S speeds, m/s) and per-speed layers (the observation's ``cost_map_speeds``),
+  Stable is read at the rollout state's own speed: trilinear in (x, y, speed), the speed clamped
+  to ``[map_speeds[0], map_speeds[-1]]`` and interpolated linearly between neighbouring speeds, so
+  that slowing over a costly patch costs what the map predicts at the slower speed.
 * Speed = min(((v - v_target) / v_target)^2, 1).
 
 Both terms come from one bilinear ``grid_sample`` of two fields (``align_corners=False``),
@@ -53,6 +57,7 @@ class CostConfig:
     obstacle_inflation: float = 1.2  # m, lethal cells grown by this radius (vehicle half-width + margin)
     track_edge_ramp: float = 0.0  # m inside the course edge over which Track ramps 0 -> 1 (0: binary, the paper)
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
+    map_speeds: tuple[float, ...] = ()  # m/s, speeds of the per-speed mean layers (empty: one mean map)
 
     def __post_init__(self) -> None:
         for name in ("obstacle_inflation", "track_edge_ramp"):
@@ -70,6 +75,10 @@ class CostConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"CostConfig.{name} must be a finite number > 0, got {v!r}")
+        sp = tuple(float(v) for v in self.map_speeds)
+        if len(sp) == 1 or not all(math.isfinite(v) for v in sp) or list(sp) != sorted(set(sp)):
+            raise ValueError(f"CostConfig.map_speeds must be empty or >= 2 increasing finite speeds, got {self.map_speeds!r}")
+        object.__setattr__(self, "map_speeds", sp)
 
 
 def path_distance(points: torch.Tensor, path: torch.Tensor) -> torch.Tensor:
@@ -109,11 +118,14 @@ def dilate(mask: torch.Tensor, radius_cells: int) -> torch.Tensor:
 class RunningCost:
     """Cost bound to one observation; call on states (..., 4) -> per-state cost q (...).
 
-    ``cost_map`` (C >= 2, H, W) float in [0, 1] (uint8 / 255), vehicle frame; ``path`` (P, 2) m.
+    ``cost_map`` (C >= 2, H, W) float in [0, 1] (uint8 / 255), vehicle frame; ``path`` (P, 2) m;
+    ``speed_maps`` (S, H, W) in [0, 1], the mean at each of ``config.map_speeds`` (required when
+    those are set).
     """
 
     def __init__(self, config: CostConfig, cost_map: torch.Tensor, path: torch.Tensor,
-                 half_width: float, target_speed: float, scratch: ScratchBuffers | None = None) -> None:
+                 half_width: float, target_speed: float, scratch: ScratchBuffers | None = None,
+                 speed_maps: torch.Tensor | None = None) -> None:
         c = config
         # buffers for the (T, K) intermediates of a rollout's cost, shared between calls when
         # the caller passes its own (controllers/scratch.py)
@@ -137,6 +149,18 @@ class RunningCost:
             known = cost_map[2] > 0.5
             lethal = lethal & known
             mean = torch.where(known, mean, torch.full_like(mean, c.unknown_cost))
+        self.speed_volume = None
+        if c.map_speeds:
+            S = len(c.map_speeds)
+            if speed_maps is None or tuple(speed_maps.shape) != (S, H, W):
+                got = None if speed_maps is None else tuple(speed_maps.shape)
+                raise ValueError(f"speed_maps must be ({S}, {H}, {W}) for CostConfig.map_speeds {c.map_speeds}, got {got}")
+            layers = speed_maps.to(dev, dt)
+            if cost_map.shape[0] >= 3 and not c.unknown_is_track:
+                layers = torch.where(known, layers, torch.full_like(layers, c.unknown_cost))
+            # (1, 1, S, W, H): grid_sample's z runs over the speeds, x over the map's rows
+            self.speed_volume = layers.transpose(1, 2).contiguous()[None, None]
+            self._speeds = torch.tensor(c.map_speeds, device=dev, dtype=dt)
         # The rollout is a point: grow lethal cells by the vehicle's half-width (+ margin).
         lethal = dilate(lethal, int(math.ceil(c.obstacle_inflation / c.map_resolution)))
         # distance-to-path raster over the same extent, cell convention as the cost map
@@ -173,6 +197,8 @@ class RunningCost:
             g = (xy * self._gscale).reshape(1, -1, 1, 2)
         m = F.grid_sample(self.maps, g, mode="bilinear", padding_mode=self._pad, align_corners=False)
         m = m.reshape(2, -1)  # a view: grid_sample's output is contiguous
+        if self.speed_volume is not None:
+            m[0] = self._stable_at_speed(g, states[..., 3])
         if c.track_edge_ramp > 0:
             track = torch.sub(1.0, m[1], alpha=1.0 / c.track_edge_ramp, out=m[1]).clamp_(0.0, 1.0)
         else:
@@ -184,6 +210,26 @@ class RunningCost:
         if propagate_nonfinite:
             q.add_((states[..., 0] + states[..., 1]).mul_(0.0))
         return q
+
+    def speed_coordinate(self, v: torch.Tensor) -> torch.Tensor:
+        """grid_sample's normalised z (``align_corners=False``) of speeds ``v`` [m/s]: the
+        fractional index into ``map_speeds`` (piecewise linear, clamped to the end speeds) mapped to
+        the layer centres, so trilinear sampling interpolates linearly between neighbouring speeds."""
+        sp = self._speeds
+        S = sp.numel()
+        vc = v.clamp(float(sp[0]), float(sp[-1]))
+        i = torch.bucketize(vc, sp).clamp_(1, S - 1)
+        lo, hi = sp[i - 1], sp[i]
+        frac = (i - 1).to(v.dtype) + (vc - lo) / (hi - lo)
+        return (2.0 * frac + 1.0) / S - 1.0
+
+    def _stable_at_speed(self, g: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+        """Mean cost at each state's position and speed: ``g`` (1, A, B, 2) the scaled positions,
+        ``v`` speeds of the same (A, B) states -> (A * B,)."""
+        z = self.speed_coordinate(v.reshape(g.shape[1:3]))
+        grid = torch.cat([g, z[None, ..., None]], dim=-1).unsqueeze(1)  # (1, 1, A, B, 3)
+        out = F.grid_sample(self.speed_volume, grid, mode="bilinear", padding_mode=self._pad, align_corners=False)
+        return out.reshape(-1)
 
     def total(self, states: torch.Tensor) -> torch.Tensor:
         """Summed running cost over time: states (T, K, 4) -> (K,).  Non-finite positions are

@@ -159,7 +159,14 @@ class SMPPIController:
         cm, st, path = self.parse(observation)
         s = st.tolist()
         speed, yaw_rate, prev_a, half_width, v_target = s[0], s[1], s[6:8], s[8], s[9]
-        cost = RunningCost(self.config.cost, cm, path, half_width, v_target, scratch=self._cost_scratch)
+        speed_maps = None
+        if self.config.cost.map_speeds:
+            if "cost_map_speeds" not in observation:
+                raise ValueError("observation lacks 'cost_map_speeds' (CostConfig.map_speeds is set: "
+                                 "build the env with the same EnvConfig.map_speeds)")
+            speed_maps = _as_tensor("cost_map_speeds", observation["cost_map_speeds"], self.device)
+        cost = RunningCost(self.config.cost, cm, path, half_width, v_target, scratch=self._cost_scratch,
+                           speed_maps=speed_maps)
         self.last_cost = cost
         # history for models with memory: entry -1 is now (its action slot is a placeholder)
         self._actions.append((prev_a[0], prev_a[1]))

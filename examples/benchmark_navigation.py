@@ -129,6 +129,7 @@ def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
                        args.preset, "--max-steps", str(args.max_steps), "--no-video", "--out", str(run_dir),
                        "--dynamics", args.dynamics, "--threads", "1", "--controller-seed", str(cs)]
                 cli += ["--overlap"] if args.overlap else []
+                cli += ["--map-speeds", ",".join(map(str, args.map_speeds))] if args.map_speeds else []
                 if options:
                     cli += ["--provider-options", json.dumps(options)]
                 task.update(kind="smppi", cli=cli, options=options)
@@ -147,7 +148,8 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
         same &= s.get("controller") == f"sb3:{Path(task['model']).name}"
     if task["kind"] == "smppi":
         same &= (s.get("samples") == args.samples and s.get("provider_options", {}) == task["options"]
-                 and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == args.overlap)
+                 and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == args.overlap
+                 and s.get("map_speeds", []) == list(args.map_speeds))
     if not same or not (Path(task["dir"]) / "trail.npz").exists():
         return None
     s["row"] = task["row"]
@@ -251,6 +253,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--controller-seeds", nargs="+", type=int, default=None,
                         help="SMPPI sampler seeds tried on every world (default: one trial, the world's seed)")
     parser.add_argument("--overlap", action="store_true", help="smppi_offroad.py --overlap (plan while the simulator steps)")
+    parser.add_argument("--map-speeds", type=lambda s: tuple(float(v) for v in s.split(",") if v), default=(),
+                        help="smppi_offroad.py --map-speeds (per-speed maps read at each sample's speed)")
     parser.add_argument("--preset", default="evaluation", help="env preset of the worlds (default: the evaluation scene)")
     parser.add_argument("--samples", type=int, default=2000, help="SMPPI sampled trajectories K")
     parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")

@@ -57,20 +57,22 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
     cost = CostConfig(map_resolution=cfg.cost_map.resolution, cost_scale=cfg.cost_map.cost_scale,
                       std_scale=cfg.cost_map.std_scale, off_map_is_track=False, unknown_cost=0.0, track_edge_ramp=0.5,
                       obstacle_threshold=cfg.cost_map.cost_scale * (1.0 if mean_is_lethal else 2.0),
-                      default_target_speed=cfg.target_speed)
+                      default_target_speed=cfg.target_speed, map_speeds=cfg.map_speeds)
     smppi = SMPPIConfig(num_samples=samples) if samples != SMPPIConfig().num_samples else SMPPIConfig()
     gen = torch.Generator().manual_seed(seed)
     return SMPPIController(ControllerConfig(smppi=smppi, cost=cost), model, generator=gen)
 
 
 def make_env(env_id: str = "OffRoad-v0", provider: str | None = None, max_steps: int = 1200,
-             preset: str | None = None, video: bool = False, provider_options: dict | None = None) -> gym.Env:
+             preset: str | None = None, video: bool = False, provider_options: dict | None = None,
+             map_speeds: tuple[float, ...] = ()) -> gym.Env:
     """The env this example drives: the id's preset (or ``preset``) with the 64 m cost map
     (128 x 128 at 0.5 m), ``max_steps`` and, if given, ``provider`` (default: the preset's) with
-    ``provider_options`` (its keyword arguments)."""
+    ``provider_options`` (its keyword arguments) and the per-speed maps at ``map_speeds`` [m/s]."""
     # fields are overridden on the config itself: gym.make would take max_episode_steps for its
     # own TimeLimit wrapper and never pass it to the env
-    overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": max_steps}
+    overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": max_steps,
+                       "map_speeds": tuple(map_speeds)}
     if provider:
         overrides["provider"] = provider
     if provider_options:
@@ -160,12 +162,15 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--overlap", action="store_true",
                         help="plan the next action on the current observation while the simulator steps "
                              "(one control period of latency, as on a vehicle whose planner runs beside its sensing)")
+    parser.add_argument("--map-speeds", type=lambda s: tuple(float(v) for v in s.split(",") if v), default=(),
+                        help="comma-separated speeds [m/s]: the map is also predicted at these and SMPPI's Stable "
+                             "term reads each sample at its own speed, e.g. 1,3,5,7,9 (default: one map)")
     parser.add_argument("--stall-seconds", type=float, default=30.0,
                         help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     env = make_env(args.env, args.provider, args.max_steps, args.preset, video=not args.no_video,
-                   provider_options=args.provider_options)
+                   provider_options=args.provider_options, map_speeds=args.map_speeds)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     controller_seed = args.seed if args.controller_seed is None else args.controller_seed
@@ -237,6 +242,7 @@ def main(argv: list[str] | None = None) -> dict:
         "provider_options": args.provider_options or {}, "preset": args.preset, "world_seed": env.unwrapped.world.seed,
         "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
         "simulated_s": len(trail) / env.unwrapped.config.control_rate, "overlap": bool(args.overlap),
+        "map_speeds": list(args.map_speeds),
     }
     map_info = info.get("cost_map_info")
     if map_info:

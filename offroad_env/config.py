@@ -84,6 +84,10 @@ class EnvConfig:
     world_mode: str = "reuse"  # "reuse" the built world, a "new" world each reset, or a "pool"
     pool_size: int = 4  # worlds in the pool for world_mode="pool"
     use_lidar: bool = True  # cast the LiDAR each step (off for providers that do not need it)
+    # m/s, increasing; non-empty: the observation adds "cost_map_speeds" (S, H, W), the mean cost of
+    # driving each cell at each speed (per-speed providers predict it; the others' maps do not
+    # depend on speed and repeat their mean), for a controller that reads each sample at its speed
+    map_speeds: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         def bad(name: str, msg: str) -> None:
@@ -120,6 +124,11 @@ class EnvConfig:
             bad("control_rate", f"must divide sim.physics_rate ({self.sim.physics_rate} Hz)")
         if self.cost_map.size < 64:
             bad("cost_map", "size must be >= 64 cells")
+        speeds = tuple(self.map_speeds)
+        if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in speeds) \
+                or list(speeds) != sorted(set(speeds)) or len(speeds) == 1:
+            bad("map_speeds", f"must be empty or >= 2 increasing finite speeds >= 0 m/s, got {self.map_speeds!r}")
+        object.__setattr__(self, "map_speeds", tuple(float(v) for v in speeds))
 
     def with_overrides(self, **overrides: Any) -> "EnvConfig":
         """Replace fields by name (``sim`` fields too, as ``sim=...``); unknown names raise."""

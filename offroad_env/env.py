@@ -5,7 +5,8 @@ Action ``Box(-1, 1, (2,), float32)``: ``[steer, longitudinal]``; steering angle
 speed controller (docs/INTERFACES.md). Out-of-range actions are clipped; non-finite raise.
 
 Observation ``Dict``: ``cost_map`` (C=3, H, W) [mean, std, known] in the vehicle frame,
-``state`` (10,) and ``path`` (P, 2), laid out in docs/INTERFACES.md.
+``state`` (10,) and ``path`` (P, 2), laid out in docs/INTERFACES.md; with ``map_speeds`` set,
+``cost_map_speeds`` (S, H, W): the mean cost of driving each cell at each of those speeds.
 
 Reward per step: ``w_p · progress [m] - w_c · cost - w_l · (offset / half_width)² - penalties +
 lap bonus`` (weights in :class:`~offroad_env.config.RewardConfig`), where ``cost`` is
@@ -29,7 +30,8 @@ from gymnasium import spaces
 from traversability.labels import OnlineCost
 
 from .config import EnvConfig, env_preset
-from .costmaps import encode, make_provider
+from .costmaps import encode, make_provider, provider_per_speed
+from .costmaps.base import encode_speed_means
 from .costmaps.privileged import PrivilegedProvider
 from .metrics import MotionStats
 from .sim.config import CourseConfig, TerrainConfig, VehicleConfig, with_overrides
@@ -54,15 +56,21 @@ class OffRoadEnv(gym.Env):
         self.render_mode = render_mode
         cfg, spec = self.config, self.config.cost_map
         self.metadata = {**self.metadata, "render_fps": int(cfg.control_rate)}
-        self.provider = make_provider(cfg.provider, spec, **cfg.provider_options)
+        options = dict(cfg.provider_options)
+        if cfg.map_speeds and provider_per_speed(cfg.provider):
+            options.setdefault("speeds", cfg.map_speeds)
+        self.provider = make_provider(cfg.provider, spec, **options)
         map_dtype = np.uint8 if cfg.observation_dtype == "uint8" else np.float32
         high = 255 if map_dtype == np.uint8 else 1.0
         reach = cfg.path_points * cfg.path_spacing + 50.0
-        self.observation_space = spaces.Dict({
+        obs_spaces = {
             "cost_map": spaces.Box(0, high, (3, spec.size, spec.size), map_dtype),
             "state": spaces.Box(-1e3, 1e3, (len(STATE_FIELDS),), np.float32),
             "path": spaces.Box(-reach, reach, (cfg.path_points, 2), np.float32),
-        })
+        }
+        if cfg.map_speeds:
+            obs_spaces["cost_map_speeds"] = spaces.Box(0, high, (len(cfg.map_speeds), spec.size, spec.size), map_dtype)
+        self.observation_space = spaces.Dict(obs_spaces)
         self.action_space = spaces.Box(-1.0, 1.0, (2,), np.float32)
         self._sim_cfg = cfg.sim
         self._worlds: list[World] = []
@@ -257,11 +265,14 @@ class OffRoadEnv(gym.Env):
         c, sn = np.cos(est[2]), np.sin(est[2])
         path = np.stack([c * pts[:, 0] + sn * pts[:, 1], -sn * pts[:, 0] + c * pts[:, 1]], axis=1)
         space = self.observation_space
-        return {
+        obs = {
             "cost_map": encode(cmap, cfg.cost_map, mdtype),
             "state": np.clip(state, space["state"].low, space["state"].high).astype(np.float32),
             "path": np.clip(path, space["path"].low, space["path"].high).astype(np.float32),
         }
+        if cfg.map_speeds:
+            obs["cost_map_speeds"] = encode_speed_means(cmap, cfg.cost_map, len(cfg.map_speeds), mdtype)
+        return obs
 
     # ------------------------------------------------------------------ render / close
     def render(self) -> np.ndarray | None:

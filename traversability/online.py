@@ -369,10 +369,11 @@ class OnlineAdapter:
         """The weights version the last :meth:`predict` used."""
         return self._loaded_version
 
-    def predict(self, cloud: np.ndarray, speed: float) -> Prediction:
-        """The network's maps for one sweep with the newest published weights (never a mix)."""
+    def predict(self, cloud: np.ndarray, speed: float, speeds: tuple[float, ...] = ()) -> Prediction:
+        """The network's maps for one sweep with the newest published weights (never a mix);
+        ``speeds`` [m/s]: the cost at each of them too (``Prediction.mu_at``)."""
         self._sync_inference_weights()
-        return self.model.predict([cloud], [speed])
+        return self.model.predict([cloud], [speed], speeds)
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
         """Block until no update is pending or running (tests, benchmarks); True if idle."""

@@ -13,7 +13,9 @@ and evaluation uses its ``test`` part. The label normalisation (:mod:`traversabi
 checkpoint.
 ``OUT/last.pt`` is written atomically every ``checkpoint_minutes`` and at each epoch end, with the
 optimiser and progress; ``--resume`` continues from it (a checkpoint of another preset or mode
-raises). ``OUT/final.pt`` is the finished model; TensorBoard logs go to ``OUT/tb``.
+raises). ``OUT/final.pt`` is the finished model and ``OUT/best.pt`` the model after the epoch of lowest
+validation MSE (no adaptation; its epoch in ``extra["progress"]["best_epoch"]``); TensorBoard logs
+go to ``OUT/tb``.
 """
 from __future__ import annotations
 
@@ -329,6 +331,9 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
                 writer.flush()
             if rank == 0 and v:
                 tqdm.write(f"epoch {state['epoch']}: " + ", ".join(f"{k} {x:.4f}" for k, x in v.items()))
+                if v["val_mse"] < state.get("best_val_mse", float("inf")):
+                    state["best_val_mse"], state["best_epoch"] = float(v["val_mse"]), int(state["epoch"])
+                    save(out / "best.pt")
         save(last)
         t_ckpt = time.perf_counter()
     bar.close()

@@ -15,6 +15,7 @@ from .base import (
     decode,
     encode,
     make_provider,
+    provider_per_speed,
     register_provider,
     saturated_mean_is_obstacle,
     world_to_cell,
@@ -27,7 +28,7 @@ from . import metaverse  # noqa: F401  registers "metaverse" and "metaverse_stat
 
 __all__ = [
     "CostMap", "CostMapProvider", "CostMapSpec", "available_providers", "cell_centres", "decode",
-    "encode", "make_provider", "register_provider", "saturated_mean_is_obstacle", "world_to_cell", "ElevationCostConfig",
+    "encode", "make_provider", "provider_per_speed", "register_provider", "saturated_mean_is_obstacle", "world_to_cell", "ElevationCostConfig",
     "ElevationProvider", "ElevationGrid", "ElevationGridConfig", "GridCostProvider",
     "SlopeCostConfig", "SlopeProvider",
 ]

@@ -24,12 +24,14 @@ __all__ = [
     "CostMapProvider",
     "cell_centres",
     "encode",
+    "encode_speed_means",
     "decode",
     "world_to_cell",
     "register_provider",
     "make_provider",
     "available_providers",
     "saturated_mean_is_obstacle",
+    "provider_per_speed",
 ]
 
 
@@ -68,11 +70,15 @@ class CostMap:
     mean:  (H, W) float32, traversability cost (dimensionless, 0 = free); 0 where unknown.
     std:   (H, W) float32, std of the cost (same unit); ``spec.std_scale`` where unknown.
     known: (H, W) bool, True where the cell has been observed.
+    speed_means: (S, H, W) float32 or None, the mean cost the map predicts for driving each cell
+        at each of the speeds it was asked for (providers registered ``per_speed``; see
+        ``EnvConfig.map_speeds``); 0 where unknown.
     """
 
     mean: np.ndarray
     std: np.ndarray
     known: np.ndarray
+    speed_means: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         self.mean = np.asarray(self.mean, dtype=np.float32)
@@ -89,6 +95,12 @@ class CostMap:
             raise ValueError("mean has non-finite values")
         if not np.all(np.isfinite(self.std)) or np.any(self.std < 0):
             raise ValueError("std must be finite and >= 0")
+        if self.speed_means is not None:
+            self.speed_means = np.asarray(self.speed_means, dtype=np.float32)
+            if self.speed_means.ndim != 3 or self.speed_means.shape[1:] != self.mean.shape:
+                raise ValueError(f"speed_means shape {self.speed_means.shape} is not (S,) + {self.mean.shape}")
+            if not np.all(np.isfinite(self.speed_means)):
+                raise ValueError("speed_means has non-finite values")
 
 
 def cell_centres(spec: CostMapSpec) -> np.ndarray:
@@ -141,6 +153,17 @@ def encode(cost_map: CostMap, spec: CostMapSpec, dtype: Any = np.uint8) -> np.nd
     if dt == np.dtype(np.float32):
         return out.astype(np.float32) / np.float32(255.0)
     return out
+
+
+def encode_speed_means(cost_map: CostMap, spec: CostMapSpec, n_speeds: int, dtype: Any = np.uint8) -> np.ndarray:
+    """The ``(S, H, W)`` per-speed mean layers, encoded as :func:`encode`'s mean channel. A map
+    without ``speed_means`` (its cost does not depend on speed) repeats its mean S times."""
+    layers = cost_map.speed_means if cost_map.speed_means is not None else np.repeat(cost_map.mean[None], n_speeds, 0)
+    if layers.shape[0] != n_speeds:
+        raise ValueError(f"cost map has {layers.shape[0]} speed layers, the observation {n_speeds}")
+    m = np.where(cost_map.known[None], np.clip(layers / spec.cost_scale, 0.0, 1.0), 0.0)
+    out = np.rint(255.0 * m).astype(np.uint8)
+    return out.astype(np.float32) / np.float32(255.0) if np.dtype(dtype) == np.dtype(np.float32) else out
 
 
 def decode(obs: np.ndarray, spec: CostMapSpec) -> CostMap:
@@ -197,12 +220,16 @@ def saturated_mean_is_obstacle(provider: Any) -> bool:
 
 ProviderFactory = Callable[..., CostMapProvider]
 _REGISTRY: dict[str, ProviderFactory] = {}
+_PER_SPEED: set[str] = set()
 
 
-def register_provider(name: str, factory: ProviderFactory, *, overwrite: bool = False) -> None:
+def register_provider(name: str, factory: ProviderFactory, *, overwrite: bool = False, per_speed: bool = False) -> None:
     """Register ``factory(spec, **kwargs) -> CostMapProvider`` under ``name``.
 
-    Re-registering an existing name raises ``ValueError`` unless ``overwrite=True``.
+    ``per_speed``: the factory takes ``speeds`` (tuple of m/s) and its maps carry
+    ``CostMap.speed_means`` at those speeds (a map whose cost depends on the speed it is driven
+    at); other providers' maps do not depend on speed. Re-registering an existing name raises
+    ``ValueError`` unless ``overwrite=True``.
     """
     if not isinstance(name, str) or not name:
         raise ValueError(f"name must be a non-empty str, got {name!r}")
@@ -211,6 +238,14 @@ def register_provider(name: str, factory: ProviderFactory, *, overwrite: bool = 
     if name in _REGISTRY and not overwrite and _REGISTRY[name] is not factory:
         raise ValueError(f"cost-map provider {name!r} is already registered")
     _REGISTRY[name] = factory
+    (_PER_SPEED.add if per_speed else _PER_SPEED.discard)(name)
+
+
+def provider_per_speed(name: str) -> bool:
+    """Whether the provider registered as ``name`` predicts its cost per driving speed."""
+    if name not in _REGISTRY:
+        raise ValueError(f"unknown cost-map provider {name!r}; known: {', '.join(available_providers())}")
+    return name in _PER_SPEED
 
 
 def available_providers() -> tuple[str, ...]:

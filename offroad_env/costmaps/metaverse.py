@@ -51,6 +51,7 @@ class MetaverseMapConfig:
     known_dilation: int = 1  # model cells around LiDAR-occupied cells that count as observed
     raster_margin: float = 8.0  # m of world raster beyond the farther of the model's and the map's reach
     mse_interval_s: float = 1.0  # s between two online-MSE updates
+    speeds: tuple[float, ...] = ()  # m/s, speeds at which the map also predicts the cost (CostMap.speed_means)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.nontrav_threshold <= 1.0:
@@ -59,6 +60,10 @@ class MetaverseMapConfig:
             raise ValueError(f"MetaverseMapConfig.blend must be in (0, 1], got {self.blend!r}")
         if self.known_dilation < 0 or not self.raster_margin >= 0 or not self.mse_interval_s > 0:
             raise ValueError("MetaverseMapConfig: known_dilation, raster_margin must be >= 0, mse_interval_s > 0")
+        sp = tuple(float(v) for v in self.speeds)
+        if not all(math.isfinite(v) and v >= 0 for v in sp) or list(sp) != sorted(set(sp)):
+            raise ValueError(f"MetaverseMapConfig.speeds must be finite, >= 0 m/s and increasing, got {self.speeds!r}")
+        object.__setattr__(self, "speeds", sp)
 
 
 class MetaverseProvider:
@@ -99,6 +104,7 @@ class MetaverseProvider:
         self.mean = np.zeros((g, g), np.float32)
         self.var = np.zeros((g, g), np.float32)
         self.nontrav = np.zeros((g, g), np.float32)
+        self.mean_at = np.zeros((len(self.config.speeds), g, g), np.float32)  # per-speed means
         self.known = np.zeros((g, g), bool)
         self.origin: tuple[int, int] | None = None
         self.adapter.reset()
@@ -128,6 +134,8 @@ class MetaverseProvider:
             self.mean = shifted(self.mean, di, dj, 0.0)
             self.var = shifted(self.var, di, dj, 0.0)
             self.nontrav = shifted(self.nontrav, di, dj, 0.0)
+            if len(self.mean_at):
+                self.mean_at = np.stack([shifted(m, di, dj, 0.0) for m in self.mean_at])
             self.known = shifted(self.known, di, dj, False)
         self.origin = new
 
@@ -142,7 +150,7 @@ class MetaverseProvider:
         c, s = math.cos(yaw), math.sin(yaw)
         return np.stack([x + c * xy[:, 0] - s * xy[:, 1], y + s * xy[:, 0] + c * xy[:, 1]], axis=1)
 
-    def _fuse(self, mu: np.ndarray, sigma: np.ndarray, nt: np.ndarray, observed: np.ndarray,
+    def _fuse(self, mu: np.ndarray, sigma: np.ndarray, nt: np.ndarray, mu_at: np.ndarray, observed: np.ndarray,
               x: float, y: float, yaw: float) -> None:
         sel = observed.reshape(-1)
         idx, inside = self._index(self._to_world(self._model_xy[sel], x, y, yaw))
@@ -152,7 +160,8 @@ class MetaverseProvider:
         n = np.bincount(idx, minlength=self._g ** 2)
         hit = n > 0
         b = self.config.blend
-        for layer, values in ((self.mean, mu), (self.var, sigma), (self.nontrav, nt)):
+        layers = [(self.mean, mu), (self.var, sigma), (self.nontrav, nt)] + list(zip(self.mean_at, mu_at))
+        for layer, values in layers:
             s = np.bincount(idx, weights=values.reshape(-1)[sel][inside], minlength=self._g ** 2)
             new = (s[hit] / n[hit]).astype(np.float32)
             flat = layer.reshape(-1)
@@ -181,14 +190,15 @@ class MetaverseProvider:
             if self.config.adapt:
                 ad.push_frame(self._clock, cloud, p, float(speed))
                 ad.step(self._clock)
-        pred = ad.predict(cloud.astype(np.float32, copy=False), float(speed))
+        pred = ad.predict(cloud.astype(np.float32, copy=False), float(speed), self.config.speeds)
         mu = pred.mu[0].numpy().clip(min=0.0)
+        mu_at = pred.mu_at[0].numpy().clip(min=0.0) if pred.mu_at is not None else np.zeros((0,) + mu.shape, np.float32)
         sigma = pred.sigma[0].numpy()
         nt = pred.nontrav_prob[0].numpy()
         observed = pred.occupied[0].numpy()
         if self.config.known_dilation:
             observed = binary_dilation(observed, iterations=self.config.known_dilation)
-        self._fuse(mu, sigma, nt, observed, x, y, yaw)
+        self._fuse(mu, sigma, nt, mu_at, observed, x, y, yaw)
         return self._sample(x, y, yaw)
 
     def _sample(self, x: float, y: float, yaw: float) -> CostMap:
@@ -199,7 +209,11 @@ class MetaverseProvider:
         std = np.sqrt(np.maximum(self.var.reshape(-1)[idx], 0.0))
         lethal = self.nontrav.reshape(-1)[idx] >= self.config.nontrav_threshold
         std = np.where(known & ~lethal, np.minimum(std, self.spec.std_scale), self.spec.std_scale)
-        return CostMap(mean.reshape(n, n), std.reshape(n, n), known.reshape(n, n))
+        speed_means = None
+        if self.config.speeds:
+            speed_means = np.where(known, self.mean_at.reshape(len(self.config.speeds), -1)[:, idx], 0.0)
+            speed_means = speed_means.reshape(-1, n, n)
+        return CostMap(mean.reshape(n, n), std.reshape(n, n), known.reshape(n, n), speed_means)
 
     # -------------------------------------------------------------------- online MSE
     def _score_online(self) -> None:
@@ -243,7 +257,8 @@ class MetaverseProvider:
         self.adapter.close()
 
 
-register_provider("metaverse", lambda spec, **kw: MetaverseProvider(spec, **kw), overwrite=True)
-register_provider("metaverse_static", lambda spec, **kw: MetaverseProvider(spec, adapt=False, **kw), overwrite=True)
+register_provider("metaverse", lambda spec, **kw: MetaverseProvider(spec, **kw), overwrite=True, per_speed=True)
+register_provider("metaverse_static", lambda spec, **kw: MetaverseProvider(spec, adapt=False, **kw), overwrite=True,
+                  per_speed=True)
 register_provider("baseline", lambda spec, **kw: MetaverseProvider(spec, adapt=False, kind="baseline", **kw),
-                  overwrite=True)
+                  overwrite=True, per_speed=True)

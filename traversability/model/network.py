@@ -61,6 +61,7 @@ class Prediction:
     sigma: torch.Tensor  # (B, H, W) eq. 3 sigma (variance, normalised cost^2)
     nontrav: torch.Tensor  # (B, H, W) logit of non-traversability
     occupied: torch.Tensor  # (B, H, W) bool, cells observed by the LiDAR this frame
+    mu_at: torch.Tensor | None = None  # (B, S, H, W) normalised cost at each of ``predict``'s ``speeds``
 
     @property
     def std(self) -> torch.Tensor:
@@ -118,8 +119,12 @@ class MetaVerseNet(nn.Module):
         return self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
 
     @torch.no_grad()
-    def predict(self, clouds, speed) -> Prediction:
-        """Clouds ``B x (N, 3)`` [m, vehicle frame] and speeds ``(B,)`` [m/s] -> :class:`Prediction`."""
+    def predict(self, clouds, speed, speeds=()) -> Prediction:
+        """Clouds ``B x (N, 3)`` [m, vehicle frame] and speeds ``(B,)`` [m/s] -> :class:`Prediction`.
+
+        ``speeds`` (S,) [m/s], optional: the cost is also predicted at each of these speeds
+        (``Prediction.mu_at``): the pillar net and the U-Net run once, the head once per speed
+        (eq. 2's features of that speed), for a controller that reads each sample at its own speed."""
         was = self.training
         self.eval()
         try:
@@ -127,9 +132,16 @@ class MetaVerseNet(nn.Module):
             sp = torch.as_tensor(speed, dtype=torch.float32).reshape(-1)
             if sp.numel() != p.batch_size:
                 raise ValueError(f"speed: {sp.numel()} speeds for {p.batch_size} clouds")
-            if not torch.all(torch.isfinite(sp)):
-                raise ValueError("speed must be finite")
-            mu, sigma, nt = self(p, sp)
+            levels = torch.as_tensor(speeds, dtype=torch.float32).reshape(-1)
+            if not (torch.all(torch.isfinite(sp)) and torch.all(torch.isfinite(levels))):
+                raise ValueError("speed and speeds must be finite")
+            dense = self.dense_features(p)
+            mu, sigma, nt = self(p, sp, dense=dense)
+            mu_at = None
+            if levels.numel():
+                S, (B, _, H, W) = levels.numel(), dense.shape
+                m, _, _ = self(p, levels.repeat(B), dense=dense.repeat_interleave(S, 0), with_nontrav=False)
+                mu_at = m.view(B, S, H, W)
         finally:
             self.train(was)
-        return Prediction(mu, sigma, nt, p.occupied)
+        return Prediction(mu, sigma, nt, p.occupied, mu_at)
