@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -25,6 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
 import benchmark_navigation  # noqa: E402
+from traversability.atomic import atomic_write_json
 
 CANDIDATES: dict[str, list[dict]] = {
     "elevation": [{}, {"max_step": 0.5}, {"max_step": 0.5, "max_spread_std": 0.3},
@@ -79,9 +79,7 @@ def main(argv: list[str] | None = None) -> dict:
             print(f"  {json.dumps(r['candidate']) or '{}':50s} {r['laps']}/{r['trials']}  {r['progress_mean_m']:6.1f} m  "
                   f"{r['vertical_acc_mean']:.3f} m/s^2  {r['ended_by']}")
     result = {"seeds": args.seeds, "samples": args.samples, "preset": args.preset, "ranking": ranking}
-    tmp = out / "tuning.json.tmp"
-    tmp.write_text(json.dumps(result, indent=2))
-    os.replace(tmp, out / "tuning.json")
+    atomic_write_json(out / "tuning.json", result)
     return result
 
 

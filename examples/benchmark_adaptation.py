@@ -21,8 +21,6 @@ coloured by the rotational impact sqrt(roll rate^2 + pitch rate^2)).
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 from pathlib import Path
 
@@ -30,6 +28,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 import benchmark_navigation  # noqa: E402
+from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
 SETTINGS = {"metaverse_static": "without adaptation", "metaverse": "with online adaptation"}
 BUMP_TYPES = ("bump #1 (hard)", "bump #2 (soft)", "bump #3 (springy)")  # region index % 3, ADAPTATION_BUMP_PARAMS
@@ -66,19 +65,16 @@ def bump_table(out: Path, rows: dict) -> dict:
         meas = (a["measured_mean"] * a["labels"] + b["measured_mean"] * b["labels"]) / (a["labels"] + b["labels"])
         lines.append(f"| {name} | {meas:.2f} | {a['predicted_mean']:.2f} | {a['mse']:.1f} | {b['predicted_mean']:.2f} | "
                      f"{b['mse']:.1f} | {a['labels']} / {b['labels']} |")
-    tmp = out / "bump_types.md.tmp"
-    tmp.write_text("\n".join(lines) + "\n")
-    os.replace(tmp, out / "bump_types.md")
+    atomic_write_text(out / "bump_types.md", "\n".join(lines) + "\n")
     return table
 
 
 def _save(fig, path: Path) -> None:
     import matplotlib.pyplot as plt
 
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=100, bbox_inches="tight")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=100, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def plot_figures(out: Path, seed: int, preset: str, control_rate: float = 10.0) -> None:
@@ -143,9 +139,7 @@ def main(argv: list[str] | None = None) -> dict:
     plot_figures(out, seeds[0], preset)
     summary = {"meta": {**result["meta"], "benchmark": "adaptation"}, "bump_types": table,
                "rows": {row: {k: v for k, v in r.items() if k != "runs"} for row, r in result["rows"].items()}}
-    tmp = out / "adaptation.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, default=float))
-    os.replace(tmp, out / "adaptation.json")
+    atomic_write_json(out / "adaptation.json", summary)
     print((out / "bump_types.md").read_text())
     return summary
 

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -40,6 +39,7 @@ sys.path.insert(0, str(Path(__file__).parent))
 import smppi_offroad  # noqa: E402
 
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval  # noqa: E402
+from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
 # Constants of the rule-based maps, chosen by benchmarks/tune_rule_maps.py on tuning worlds
 # 500 and 501 on 2026-12-16 (docs/RESULTS.md, "Fair baselines"); each rule map had the same four candidates.
@@ -186,9 +186,7 @@ def write_tables(rows: dict[str, dict], out: Path) -> None:
         csv.append(f"{row},{r['laps']},{r['trials']},{r['success_rate']:.4f},{r['ci95'][0]:.4f},{r['ci95'][1]:.4f},"
                    + ",".join(f"{v:.6g}" for v in vals))
     for name, lines in (("table.md", md), ("table.csv", csv)):
-        tmp = out / f"{name}.tmp"
-        tmp.write_text("\n".join(lines) + "\n")
-        os.replace(tmp, out / name)
+        atomic_write_text(out / name, "\n".join(lines) + "\n")
 
 
 def world_background(preset: str, seed: int) -> tuple[np.ndarray, float]:
@@ -238,10 +236,9 @@ def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) 
     if sc is not None:
         fig.colorbar(sc, ax=axes.ravel().tolist(), label="|vertical acceleration| [m/s²]", shrink=0.6)
     fig.suptitle(f"Trajectories on evaluation world {seed} ({preset})")
-    tmp = out / "trajectories.tmp.png"
-    fig.savefig(tmp, dpi=100, bbox_inches="tight")
+    with atomic_path(out / "trajectories.png") as tmp:
+        fig.savefig(tmp, dpi=100, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, out / "trajectories.png")
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -301,9 +298,7 @@ def main(argv: list[str] | None = None) -> dict:
             "max_steps": args.max_steps, "controller_seeds": args.controller_seeds, "overlap": args.overlap,
             "wall_s_this_call": time.perf_counter() - t0, "quick": args.quick,
             "sb3": sb3, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
-    tmp = out / "results.json.tmp"
-    tmp.write_text(json.dumps({"meta": meta, "rows": rows}, indent=2, default=float))
-    os.replace(tmp, out / "results.json")
+    atomic_write_json(out / "results.json", {"meta": meta, "rows": rows})
     write_tables(rows, out)
     plot_trajectories(rows, out, args.preset, args.seeds[0])
     print((out / "table.md").read_text())

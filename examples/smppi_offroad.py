@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -33,6 +32,7 @@ from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from offroad_env.costmaps import CostMapSpec, saturated_mean_is_obstacle
 from offroad_env.metrics import format_header, format_row
+from traversability.atomic import atomic_path, atomic_write_json
 
 ENSEMBLE_WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
 
@@ -126,10 +126,9 @@ def save_plot(env: gym.Env, trail: np.ndarray, accel: np.ndarray, path: Path,
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_title("SMPPI lap on OffRoad-v0")
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def save_trail(path: Path, trail: np.ndarray, accel: np.ndarray, updates: np.ndarray, **extra: np.ndarray) -> None:
@@ -138,9 +137,8 @@ def save_trail(path: Path, trail: np.ndarray, accel: np.ndarray, updates: np.nda
     ``extra`` arrays (the example's: ``rates``, each step's max |roll|, |pitch| rate [rad/s];
     ``scored``, the learned map's scored labels [x, y, predicted, measured] and ``scored_region``,
     the terrain region of each), for the benchmarks' figures."""
-    tmp = path.with_name(path.stem + ".tmp.npz")
-    np.savez(tmp, xy=trail.astype(np.float32), vertical_acc=accel.astype(np.float32), updates=updates, **extra)
-    os.replace(tmp, path)
+    with atomic_path(path) as tmp:
+        np.savez(tmp, xy=trail.astype(np.float32), vertical_acc=accel.astype(np.float32), updates=updates, **extra)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -261,9 +259,7 @@ def main(argv: list[str] | None = None) -> dict:
         import imageio.v2 as imageio
 
         imageio.mimsave(out / "lap.mp4", frames, fps=5)
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2, default=float))
-    os.replace(tmp, out / "summary.json")
+    atomic_write_json(out / "summary.json", summary)
     print(f"success={summary['success']} progress={summary['progress_m']:.0f}/{summary['course_length_m']:.0f} m "
           f"wall={wall:.0f} s act={summary['act_ms_median']:.0f} ms -> {out}/", file=sys.stderr)
     env.close()

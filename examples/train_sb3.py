@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import re
 from pathlib import Path
 
@@ -31,6 +30,7 @@ import numpy as np
 
 import offroad_env  # noqa: F401  registers the ids
 from offroad_env.metrics import format_header, format_row
+from traversability.atomic import atomic_path, atomic_write_json
 
 EVAL_SEED = 1000  # reset seeds of the evaluation worlds (training worlds come from --seed's stream)
 
@@ -177,10 +177,9 @@ def sb3_trial(model_path: str | Path, seed: int, out: str | Path, preset: str = 
                "ended_by": ended_by(info), "motion": info["motion_episode"], "provider": provider,
                "controller": f"sb3:{Path(model_path).name}", "seed": seed, "controller_seed": seed, "preset": preset,
                "world_seed": env.unwrapped.world.seed, "simulated_s": len(trail) / config.control_rate}
-    tmp = out / "trail.tmp.npz"
-    np.savez(tmp, xy=np.asarray(trail, np.float32), vertical_acc=np.asarray(accel, np.float32),
-             updates=np.zeros(0, int))
-    os.replace(tmp, out / "trail.npz")
+    with atomic_path(out / "trail.npz") as tmp:
+        np.savez(tmp, xy=np.asarray(trail, np.float32), vertical_acc=np.asarray(accel, np.float32),
+                 updates=np.zeros(0, int))
     _atomic_json(out / "summary.json", summary)
     env.close()
     return summary
@@ -244,16 +243,13 @@ def _plot_curve(curve: dict, path: Path, title: str) -> None:
     ax.set_title(title)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
-    tmp = path.with_suffix(".tmp.png")
-    fig.savefig(tmp, dpi=110, bbox_inches="tight")
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def _atomic_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(data, indent=2, default=float))
-    os.replace(tmp, path)
+    atomic_write_json(path, data)
 
 
 def _has(module: str) -> bool:

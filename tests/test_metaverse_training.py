@@ -14,7 +14,7 @@ import torch
 from offroad_env.collect import collect
 from traversability.dataset import FOOTPRINT_ROLES, open_dataset
 from traversability.evaluate import EvalConfig, evaluate
-from traversability.ground_truth import GROUND, role_grid
+from traversability.ground_truth import GROUND, RIM, role_grid
 from traversability.grid import BevGrid
 from traversability.model import CheckpointError, load_checkpoint
 from traversability.train import TrainConfig, train
@@ -52,6 +52,26 @@ def test_role_grid_marks_footprints_in_the_vehicle_frame():
     veg = np.argwhere(r == FOOTPRINT_ROLES.index("vegetation"))
     assert len(veg) == 1 and xc[veg[0, 0]] == pytest.approx(2.25) and yc[veg[0, 1]] == pytest.approx(-0.25)
     assert (r == GROUND).sum() == r.size - len(ob) - 1
+
+
+def test_rim_rule_excludes_the_low_edge_of_a_rock_but_not_a_trunk():
+    g = BevGrid(0.0, 8.0, -4.0, 4.0, 0.2)
+    ob = FOOTPRINT_ROLES.index("obstacle")
+    # a dome of radius 1 m and height 1 m 4 m ahead (vehicle at the origin facing +x), a trunk of
+    # radius 0.3 m 4 m ahead and 2.5 m to the left
+    fp = np.array([[4.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0], [4.0, 2.5, 0.0, 0.3, 0.3, 6.0, 1.0]])
+    r = role_grid(fp, np.array([ob, ob]), np.zeros(6), g)
+    xc, yc = g.cell_centres()
+    X, Y = np.meshgrid(xc, yc, indexing="ij")
+    rho = np.hypot(X - 4.0, Y)
+    # the dome stands >= 0.3 m where rho^2 <= 0.7: obstacle inside, rim outside, ground beyond
+    assert np.all(r[(rho < 0.8)] == ob)
+    assert np.all(r[(rho > 0.86) & (rho < 0.98)] == RIM)
+    assert np.all(r[rho > 1.02][np.hypot(X - 4.0, Y - 2.5)[rho > 1.02] > 0.45] == GROUND)
+    trunk = np.hypot(X - 4.0, Y - 2.5) <= 0.3
+    assert trunk.any() and np.all(r[trunk] == ob)  # no rim: vertical sides
+    flat = role_grid(fp, np.array([ob, ob]), np.zeros(6), g, min_obstacle_height=0.0)
+    assert not np.any(flat == RIM)
 
 
 @pytest.mark.parametrize("mode", ["baseline", "meta"])

@@ -40,6 +40,7 @@ from scipy.spatial import cKDTree
 from .dataset import EVAL_CATEGORIES, FOOTPRINT_ROLES, Episode, open_dataset
 from .ground_truth import PRIORITY
 from .normalise import fit_normaliser
+from .atomic import atomic_write_text
 
 PREDICTORS = ("constant", "speed", "class", "speed x class", "speed x class x feature", "episode-known oracle")
 _BUMP = FOOTPRINT_ROLES.index("bump")
@@ -270,9 +271,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         out = Path(a.out)
         out.mkdir(parents=True, exist_ok=True)
         for name, text in (("table.md", md), ("report.json", json.dumps(r, indent=1))):
-            tmp = out / (name + ".tmp")
-            tmp.write_text(text)
-            os.replace(tmp, out / name)
+            atomic_write_text(out / name, text)
     return 0
 
 

@@ -19,7 +19,8 @@ episode of ``--data`` (a collection of another seed, which no checkpoint saw):
   METAVerse and for the baseline adapted the same way (METAVerse's alpha and inner clip).
 * **Non-traversability** (``nontrav.md`` / ``.csv``): on observed cells of test frames, the share of
   cells of each ground-truth role (obstacle, vegetation, bump, puddle, bare ground) marked
-  non-traversable at probability >= ``threshold`` (and at 0.7 and 0.9, to show the trade-off).
+  non-traversable at probability >= ``threshold`` (the map's, ``NONTRAV_THRESHOLD``; and at 0.7 and
+  0.9, to show the trade-off), obstacles under the rim rule of :mod:`.ground_truth`.
 * ``frame.png``: one frame's ground truth, predicted mean, sigma and non-traversability;
   ``training.png``: each run's validation curves against wall time (from its TensorBoard log).
 """
@@ -45,8 +46,10 @@ from .dataset import EVAL_CATEGORIES, FOOTPRINT_ROLES, Episode, WindowConfig, Wi
 from .ground_truth import GROUND, role_grid
 from .model.batch import FrameBatch, frames_to_batch
 from .model.checkpoint import load_checkpoint
+from .model.config import NONTRAV_THRESHOLD
 from .model.network import MetaVerseNet
 from .normalise import CostNormaliser
+from .atomic import atomic_path, atomic_write_text
 
 ROLES = ("obstacle", "vegetation", "bump", "puddle", "ground")
 
@@ -57,7 +60,7 @@ class EvalConfig:
     stride_s: float = 8.0  # s between reference times of the evaluated windows
     max_windows: int = 60  # windows evaluated (evenly spread over the test split)
     nontrav_frames: int = 80  # frames scored for non-traversability
-    threshold: float = 0.5  # non-traversability probability at or above which a cell is marked
+    threshold: float = NONTRAV_THRESHOLD  # non-traversability probability at or above which a cell is marked
     adapt_lr: float = 0.0  # SGD step of the adaptation; 0 = the METAVerse checkpoint's alpha
 
 
@@ -235,16 +238,12 @@ def _write_rows(rows: list[list[str]], stem: Path) -> None:
     md = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
     md += ["| " + " | ".join(r) + " |" for r in rows[1:]]
     _atomic_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
-    tmp = stem.with_suffix(".csv.tmp")
-    with open(tmp, "w", newline="") as fh:
+    with atomic_path(stem.with_suffix(".csv")) as tmp, open(tmp, "w", newline="") as fh:
         csv.writer(fh).writerows(rows)
-    os.replace(tmp, stem.with_suffix(".csv"))
 
 
 def _atomic_text(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    atomic_write_text(path, text)
 
 
 def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
@@ -261,7 +260,8 @@ def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
     ax.grid(alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(out / "fig4a.png", dpi=120)
+    with atomic_path(out / "fig4a.png") as tmp:
+        fig.savefig(tmp, dpi=120)
     plt.close(fig)
 
 
@@ -309,7 +309,8 @@ def plot_training(runs: dict[str, Path], path: Path) -> bool:
             ax.legend(fontsize=8)
     fig.tight_layout()
     if drawn:
-        fig.savefig(path, dpi=110)
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, dpi=110)
     plt.close(fig)
     return drawn
 
@@ -357,7 +358,8 @@ def plot_frame(model: MetaVerseNet, ep: Episode, k: int, norm: CostNormaliser, p
     fig.suptitle(f"{ep.path.name} frame {k}, {ep.class_names[ep.terrain_class[k]]}, speed {ep.speed[k]:.1f} m/s",
                  fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
     plt.close(fig)
 
 

@@ -18,7 +18,6 @@ import argparse
 import json
 import math
 import os
-import tempfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -29,6 +28,7 @@ import torch
 from tqdm import tqdm
 
 from controllers.dynamics.base import wrap_angle
+from traversability.atomic import atomic_path
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
 from controllers.dynamics.ensemble import EnsembleConfig, EnsembleHistory, ProbabilisticEnsemble
 
@@ -241,17 +241,8 @@ def train_ensemble(sequences, config: TrainConfig = TrainConfig(),
 
 
 def _atomic_write(path: Path, write) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            write(fh)
-        os.chmod(tmp, 0o644)  # mkstemp makes 0600; shipped weights must be world-readable
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
+        write(fh)
 
 
 def save_ensemble(model: ProbabilisticEnsemble, path: str | os.PathLike,

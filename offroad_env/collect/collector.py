@@ -42,6 +42,7 @@ from offroad_env.sim.world import World
 from traversability.dataset import FORMAT_NAME, EpisodeMeta, EpisodeWriter
 from .driver import CollectionDriver, DriverConfig, normalised_action
 from traversability.labels import VehicleGeometry
+from traversability.atomic import atomic_write_json
 
 MANIFEST = "collection.json"
 LOG = "collect_log.jsonl"
@@ -290,9 +291,7 @@ def _prepare(out: Path, cfg: CollectConfig) -> None:
             raise ValueError(f"{out}: resuming with settings that differ from {MANIFEST} in {diff}; "
                              f"use the same settings or another --out")
     else:
-        tmp = man.with_name(man.name + ".tmp")
-        tmp.write_text(json.dumps(cfg.pinned(), indent=1))
-        os.replace(tmp, man)
+        atomic_write_json(man, cfg.pinned(), indent=1)
     for p in out.glob("ep*.h5.tmp"):
         if p.is_file():
             p.unlink()

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from traversability.model.config import NONTRAV_THRESHOLD
+
 from .base import CostMap, CostMapSpec, cell_centres, register_provider
 from .elevation_grid import centred_origin, raster_cell, shifted, validate_cloud
 
@@ -46,7 +48,7 @@ class MetaverseMapConfig:
     kind: str = "metaverse"  # shipped weights taken when weights=None: "metaverse" or "baseline" (non-meta)
     adapt: bool = True  # online adaptation (``metaverse``) or the meta-learned weights (``metaverse_static``)
     online: Any = None  # traversability.online.OnlineConfig (None: its defaults)
-    nontrav_threshold: float = 0.4  # non-traversability probability at or above which a cell is lethal (docs/METAVERSE.md)
+    nontrav_threshold: float = NONTRAV_THRESHOLD  # probability at or above which a cell is lethal (the evaluation's too)
     blend: float = 0.5  # weight of the newest prediction of a cell against the fused value
     known_dilation: int = 1  # model cells around LiDAR-occupied cells that count as observed
     raster_margin: float = 8.0  # m of world raster beyond the farther of the model's and the map's reach

@@ -11,13 +11,13 @@ Writes are atomic (temporary file, fsync, ``os.replace``). Loading uses
 from __future__ import annotations
 
 import os
-import tempfile
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from ..normalise import CostNormaliser, as_normaliser
+from ..atomic import atomic_path
 from .config import ModelConfig, model_preset
 from .network import MetaVerseNet
 
@@ -64,16 +64,8 @@ def save_checkpoint(path: str | os.PathLike, model: MetaVerseNet, *, kind: str, 
                "label_transform": norm.to_dict(),
                "state_dict": {k: v.detach().cpu() for k, v in model.state_dict().items()},
                "train_config": train_config or {}, "extra": extra or {}}
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            torch.save(payload, fh)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
     return path
 
 

@@ -23,6 +23,9 @@ from dataclasses import dataclass
 from ..grid import BevGrid
 
 NORMS = ("group", "layer", "none")
+# Non-traversability probability at or above which a cell is an obstacle: the one threshold the
+# learned map uses (offroad_env's METAVerse providers) and its evaluation scores (docs/METAVERSE.md).
+NONTRAV_THRESHOLD = 0.4
 
 
 @dataclass(frozen=True)
