@@ -10,8 +10,8 @@ held-out collection of another seed (``--heldout-episodes`` x 60 s, seed 4242, `
 The collection and the trainings resume: the collector skips complete episodes, the trainings
 continue from their ``last.pt``, so an interrupted run picks up where it stopped when started
 again with the same arguments. The baseline trains first (two threads, 55 min on the ``cpu``
-preset); METAVerse is then meta-trained from the baseline's weights (``--init``, 20 min), as the
-shipped weights were (docs/METAVERSE.md, "Training presets"). Stage wall times are written to
+preset); METAVerse is then meta-trained from the baseline's weights (``--init``, 40 min; its
+``best.pt``, the epoch of lowest validation MSE, is kept), as the shipped weights were (docs/METAVERSE.md, "Training presets"). Stage wall times are written to
 ``OUT/reproduce.json``.
 """
 from __future__ import annotations
@@ -24,6 +24,8 @@ import sys
 import time
 from pathlib import Path
 from typing import Sequence
+
+from .atomic import atomic_write_json
 
 WEIGHTS = Path(__file__).resolve().parent / "weights"
 
@@ -104,7 +106,9 @@ def main(argv: Sequence[str] | None = None) -> int:
                           "--data", a.data, "--out", str(base_nt), "--minutes", str(a.nontrav_minutes),
                           "--max-steps", str(a.nontrav_steps),
                           "--threads", "2", *[x for x in extra if x == "--no-progress"]])
-    rc = rc or subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(out / "meta" / "final.pt"),
+    # METAVerse ships the weights of its lowest validation MSE (best.pt; final.pt of older runs)
+    meta_ckpt = out / "meta" / "best.pt" if (out / "meta" / "best.pt").exists() else out / "meta" / "final.pt"
+    rc = rc or subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(meta_ckpt),
                                 "--data", a.data, "--out", str(meta_nt), "--copy-branch-from", str(base_nt)])
     stages["nontrav_s"] = time.perf_counter() - t_nt
     if rc != 0:
@@ -132,7 +136,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.ship:
         for path in (base_nt, meta_nt):
             ship(path, a.preset)
-    (out / "reproduce.json").write_text(json.dumps({"stages": stages, "args": vars(a)}, indent=1))
+    atomic_write_json(out / "reproduce.json", {"stages": stages, "args": vars(a)}, indent=1)
     print(json.dumps(stages, indent=1))
     return 0
 

@@ -98,8 +98,8 @@ class TrainConfig:
         ``tiny`` = seconds, for tests."""
         base = {
             "paper": dict(epochs=60, steps_per_epoch=0, tasks_per_step=16, n_frames=8, inner_lr=1e-4),
-            "cpu": dict(epochs=100, steps_per_epoch=50, tasks_per_step=4, n_frames=4, window_s=3.0, inner_lr=1e-2,
-                        outer_lr=5e-4, inner_grad_clip=10.0, first_order=False, scope="head", anchor=1.0, max_minutes=20.0,
+            "cpu": dict(epochs=100, steps_per_epoch=25, tasks_per_step=4, n_frames=4, window_s=3.0, inner_lr=1e-2,
+                        outer_lr=5e-4, inner_grad_clip=10.0, first_order=False, scope="head", anchor=1.0, max_minutes=40.0,
                         val_windows=32, workers=0),
             "tiny": dict(epochs=1, steps_per_epoch=2, tasks_per_step=2, n_frames=2, inner_lr=1e-2, val_windows=2),
         }[preset]
