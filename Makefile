@@ -21,8 +21,8 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 
 install: $(VENV)/.installed
 
-# OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (on the earlier
-# worlds and weights it lapped 17 of 20 attempts; privileged 19, elevation 6: docs/PERFORMANCE.md).
+# OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (5 of 10 laps on
+# the current worlds; 17 of 20 on the earlier worlds and weights: docs/PERFORMANCE.md).
 demo: install
 	$(BIN)/python examples/smppi_offroad.py
 
