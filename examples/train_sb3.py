@@ -180,7 +180,7 @@ def sb3_trial(model_path: str | Path, seed: int, out: str | Path, preset: str = 
     with atomic_path(out / "trail.npz") as tmp:
         np.savez(tmp, xy=np.asarray(trail, np.float32), vertical_acc=np.asarray(accel, np.float32),
                  updates=np.zeros(0, int))
-    _atomic_json(out / "summary.json", summary)
+    atomic_write_json(out / "summary.json", summary)
     env.close()
     return summary
 
@@ -214,9 +214,9 @@ def learning_curve(run_dir: Path, algo: str, env_id: str, episodes: int, seed: i
             r = evaluate(path, env_id, episodes, seed, config, verbose=False)
             curve["checkpoints"][key] = {k: r[k] for k in ("progress_mean_m", "success_rate", "episodes")}
             print(f"{path.name}: mean progress {r['progress_mean_m']:.1f} m", flush=True)
-            _atomic_json(cache, curve)
+            atomic_write_json(cache, curve)
     curve["training"] = training_episodes(run_dir)
-    _atomic_json(cache, curve)
+    atomic_write_json(cache, curve)
     _plot_curve(curve, run_dir / "learning_curve.png", f"{algo.upper()} on {env_id}")
     return curve
 
@@ -246,10 +246,6 @@ def _plot_curve(curve: dict, path: Path, title: str) -> None:
     with atomic_path(path) as tmp:
         fig.savefig(tmp, dpi=110, bbox_inches="tight")
     plt.close(fig)
-
-
-def _atomic_json(path: Path, data: dict) -> None:
-    atomic_write_json(path, data)
 
 
 def _has(module: str) -> bool:
@@ -288,7 +284,7 @@ def main(argv: list[str] | None = None) -> dict:
     final = train(args)
     print(f"saved {final}")
     result = evaluate(final, args.env, args.episodes, args.eval_seed, config)
-    _atomic_json(Path(args.run_dir) / "eval.json", result)
+    atomic_write_json(Path(args.run_dir) / "eval.json", result)
     learning_curve(Path(args.run_dir), args.algo, args.env, args.episodes, args.eval_seed, config)
     return result
 

@@ -237,13 +237,9 @@ def write_table2(res: dict, n_steps: int, out: Path, extra: Sequence[str] = ()) 
 def _write_rows(rows: list[list[str]], stem: Path) -> None:
     md = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
     md += ["| " + " | ".join(r) + " |" for r in rows[1:]]
-    _atomic_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
+    atomic_write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
     with atomic_path(stem.with_suffix(".csv")) as tmp, open(tmp, "w", newline="") as fh:
         csv.writer(fh).writerows(rows)
-
-
-def _atomic_text(path: Path, text: str) -> None:
-    atomic_write_text(path, text)
 
 
 def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
@@ -436,7 +432,7 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     summary = {"table2": rows, "nontrav": nt, "contrast": contrast, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
                "curves": {n: [_mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
                "wall_s": time.perf_counter() - t0, "config": cfg.__dict__}
-    _atomic_text(out / "eval.json", json.dumps(summary, indent=1))
+    atomic_write_text(out / "eval.json", json.dumps(summary, indent=1))
     return summary
 
 

@@ -28,7 +28,7 @@ import torch
 from tqdm import tqdm
 
 from controllers.dynamics.base import wrap_angle
-from traversability.atomic import atomic_path
+from traversability.atomic import atomic_path, atomic_write_text
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
 from controllers.dynamics.ensemble import EnsembleConfig, EnsembleHistory, ProbabilisticEnsemble
 
@@ -240,11 +240,6 @@ def train_ensemble(sequences, config: TrainConfig = TrainConfig(),
     return model, report
 
 
-def _atomic_write(path: Path, write) -> None:
-    with atomic_path(path) as tmp, open(tmp, "wb") as fh:
-        write(fh)
-
-
 def save_ensemble(model: ProbabilisticEnsemble, path: str | os.PathLike,
                   extra: Optional[dict] = None) -> tuple[Path, Path]:
     """Write ``<path>.pt`` (state_dict incl. normalisers) and ``<path>.json`` (config, plus
@@ -252,11 +247,12 @@ def save_ensemble(model: ProbabilisticEnsemble, path: str | os.PathLike,
     base = Path(path).with_suffix("")
     pt, js = base.with_suffix(".pt"), base.with_suffix(".json")
     sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}
-    _atomic_write(pt, lambda fh: torch.save(sd, fh))
+    with atomic_path(pt) as tmp:
+        torch.save(sd, tmp)
     meta = {"format": "offroad-metaverse/ensemble/v1", "config": model.config_dict()}
     if extra is not None:
         meta["training"] = extra
-    _atomic_write(js, lambda fh: fh.write(json.dumps(meta, indent=2).encode()))
+    atomic_write_text(js, json.dumps(meta, indent=2))
     return pt, js
 
 

@@ -144,10 +144,9 @@ def encode(cost_map: CostMap, spec: CostMapSpec, dtype: Any = np.uint8) -> np.nd
     if cost_map.mean.shape != shape:
         raise ValueError(f"cost map shape {cost_map.mean.shape} != spec shape {shape}")
     known = cost_map.known
-    m = np.where(known, np.clip(cost_map.mean / spec.cost_scale, 0.0, 1.0), 0.0)
     s = np.where(known, np.clip(cost_map.std / spec.std_scale, 0.0, 1.0), 1.0)
     out = np.empty((3,) + shape, dtype=np.uint8)
-    out[0] = np.rint(255.0 * m)
+    out[0] = _encode_means(cost_map.mean, known, spec)
     out[1] = np.rint(255.0 * s)
     out[2] = np.where(known, 255, 0)
     if dt == np.dtype(np.float32):
@@ -161,9 +160,14 @@ def encode_speed_means(cost_map: CostMap, spec: CostMapSpec, n_speeds: int, dtyp
     layers = cost_map.speed_means if cost_map.speed_means is not None else np.repeat(cost_map.mean[None], n_speeds, 0)
     if layers.shape[0] != n_speeds:
         raise ValueError(f"cost map has {layers.shape[0]} speed layers, the observation {n_speeds}")
-    m = np.where(cost_map.known[None], np.clip(layers / spec.cost_scale, 0.0, 1.0), 0.0)
-    out = np.rint(255.0 * m).astype(np.uint8)
+    out = _encode_means(layers, cost_map.known, spec)
     return out.astype(np.float32) / np.float32(255.0) if np.dtype(dtype) == np.dtype(np.float32) else out
+
+
+def _encode_means(mean: np.ndarray, known: np.ndarray, spec: CostMapSpec) -> np.ndarray:
+    """uint8 ``round(255 * clip(mean / cost_scale, 0, 1))`` on known cells, 0 elsewhere; ``mean``
+    (..., H, W) with ``known`` (H, W) broadcast over the leading axes."""
+    return np.rint(255.0 * np.where(known, np.clip(mean / spec.cost_scale, 0.0, 1.0), 0.0)).astype(np.uint8)
 
 
 def decode(obs: np.ndarray, spec: CostMapSpec) -> CostMap:
