@@ -158,3 +158,39 @@ def test_ensemble_fast_rollout_matches_steps(activation, batch):
     # the fast path is the mean-propagated ts_inf one: other settings step
     ts1 = ProbabilisticEnsemble(EnsembleConfig(hidden=16, propagation="ts1"))
     assert ts1.rollout(s0, A, past=past, generator=torch.Generator().manual_seed(0)).shape == (12, batch, 4)
+
+
+SHIPPED = "controllers/dynamics/weights/ensemble.pt"
+
+
+def test_loading_flushes_subnormal_weights_without_changing_rollouts():
+    """The shipped file holds subnormal weights (slow on x86); loading zeroes them and the
+    rollout of the flushed model is bit-identical to that of the raw state dict."""
+    raw_sd = torch.load(SHIPPED, weights_only=True)
+    tiny = torch.finfo(torch.float32).tiny
+    assert sum(int(((v != 0) & (v.abs() < tiny)).sum()) for v in raw_sd.values()) > 0
+    model = load_ensemble(SHIPPED)
+    assert all(not ((v != 0) & (v.abs() < tiny)).any() for v in model.state_dict().values())
+    raw = ProbabilisticEnsemble(model.config)
+    raw.load_state_dict(raw_sd)
+    g = torch.Generator().manual_seed(0)
+    A = torch.rand(20, 500, 2, generator=g) * 2 - 1
+    s0 = torch.tensor([0.0, 0.0, 0.0, 6.0])
+    with torch.no_grad():
+        assert torch.equal(model.rollout(s0, A), raw.rollout(s0, A))
+    assert model.flush_subnormals_() == 0
+
+
+def test_batched_members_equal_a_loop_over_members():
+    """One ``baddbmm`` per layer for all members equals running each member's MLP alone."""
+    g = torch.Generator().manual_seed(2)
+    model = ProbabilisticEnsemble(EnsembleConfig(hidden=32), generator=g)
+    x = torch.randn(model.config.n_members, 300, model.config.in_dim, generator=g)
+    with torch.no_grad():
+        batched = model.mean(x)
+        for e in range(model.config.n_members):
+            h = x[e]
+            for w, b in zip(model.weights[:-1], model.biases[:-1]):
+                h = torch.relu(h @ w[e] + b[e])
+            alone = h @ model.weights[-1][e, :, :4] + model.biases[-1][e, :, :4]
+            assert torch.allclose(batched[e], alone, atol=1e-6), float((batched[e] - alone).abs().max())

@@ -139,6 +139,22 @@ class ProbabilisticEnsemble(nn.Module):
                 t = t.clamp_min(1e-6)
             getattr(self, name).copy_(t)
 
+    @torch.no_grad()
+    def flush_subnormals_(self) -> int:
+        """Set every parameter and buffer entry of magnitude below ``finfo(float32).tiny``
+        (a subnormal, ~1e-38) to zero; returns how many were.  Training with weight decay
+        leaves some weights subnormal, and x86 CPUs run a matmul that meets one many times
+        slower (the shipped ensemble's rollout: 121 -> 33 ms, docs/PERFORMANCE.md); the
+        products such weights contribute are below float32's resolution, so the rollouts
+        are unchanged."""
+        n = 0
+        for t in list(self.parameters()) + list(self.buffers()):
+            tiny = torch.finfo(t.dtype).tiny
+            sub = (t != 0) & (t.abs() < tiny)
+            n += int(sub.sum())
+            t.masked_fill_(sub, 0.0)
+        return n
+
     def normalise_inputs(self, x: torch.Tensor) -> torch.Tensor:
         return (x - self.in_mean) / self.in_std
 

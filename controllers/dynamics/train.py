@@ -243,9 +243,11 @@ def train_ensemble(sequences, config: TrainConfig = TrainConfig(),
 def save_ensemble(model: ProbabilisticEnsemble, path: str | os.PathLike,
                   extra: Optional[dict] = None) -> tuple[Path, Path]:
     """Write ``<path>.pt`` (state_dict incl. normalisers) and ``<path>.json`` (config, plus
-    ``extra`` under ``"training"`` when given: JSON-able provenance), atomically."""
+    ``extra`` under ``"training"`` when given: JSON-able provenance), atomically; subnormal
+    weights are set to zero first (``ProbabilisticEnsemble.flush_subnormals_``)."""
     base = Path(path).with_suffix("")
     pt, js = base.with_suffix(".pt"), base.with_suffix(".json")
+    model.flush_subnormals_()
     sd = {k: v.detach().cpu() for k, v in model.state_dict().items()}
     with atomic_path(pt) as tmp:
         torch.save(sd, tmp)
@@ -257,7 +259,8 @@ def save_ensemble(model: ProbabilisticEnsemble, path: str | os.PathLike,
 
 
 def load_ensemble(path: str | os.PathLike, map_location: str | torch.device = "cpu") -> ProbabilisticEnsemble:
-    """Inverse of ``save_ensemble`` (``torch.load(weights_only=True)``)."""
+    """Inverse of ``save_ensemble`` (``torch.load(weights_only=True)``); subnormal weights
+    are set to zero (``ProbabilisticEnsemble.flush_subnormals_``)."""
     base = Path(path).with_suffix("")
     meta = json.loads(base.with_suffix(".json").read_text())
     if meta.get("format") != "offroad-metaverse/ensemble/v1":
@@ -268,6 +271,7 @@ def load_ensemble(path: str | os.PathLike, map_location: str | torch.device = "c
     for k, v in model.state_dict().items():
         if not torch.isfinite(v).all():
             raise ValueError(f"{base}.pt: parameter {k} is not finite")
+    model.flush_subnormals_()  # weights saved before the flush was part of saving
     return model.eval()
 
 
