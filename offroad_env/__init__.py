@@ -6,6 +6,9 @@ Importing the package registers the environment ids (idempotently):
   (the online-adapted ``metaverse`` provider on the shipped weights).
 - ``OffRoad-fast-v0``: for RL; the cost map comes from a privileged raster cast once per world
   (no per-step ray casting), 100 Hz physics, cheap reward cost.
+- ``OffRoad-learned-fast-v0``: for RL on the learned map: OffRoad-v0's online-adapted
+  METAVerse map from a LiDAR swept every 4th step (2.5 Hz), otherwise the settings of
+  ``OffRoad-fast-v0``.
 - ``OffRoad-adaptation-v0``: the adaptation scene (three bump types of one look, different
   hidden severity; paper Sec. IV-B3).
 - ``OffRoad-evaluation-v0``: the navigation benchmark (Table III analogue): rough, profiled-road
@@ -22,6 +25,7 @@ from .config import EnvConfig, RewardConfig, env_preset, reward_preset
 ENV_IDS = {
     "OffRoad-v0": "default",
     "OffRoad-fast-v0": "fast",
+    "OffRoad-learned-fast-v0": "learned-fast",
     "OffRoad-adaptation-v0": "adaptation",
     "OffRoad-evaluation-v0": "evaluation",
 }

@@ -114,11 +114,13 @@ class EnvConfig:
         if not (isinstance(self.off_course_margin, (int, float)) and math.isfinite(self.off_course_margin)
                 and self.off_course_margin >= 0):
             bad("off_course_margin", f"must be a finite number >= 0, got {self.off_course_margin!r}")
-        for name in ("lidar", "gnss"):
-            rate = getattr(self.sim, name).rate
-            if abs(rate - self.control_rate) > 1e-9:
-                bad("control_rate", f"sim.{name}.rate ({rate} Hz) must equal the control rate: the env "
-                    "reads the LiDAR and GNSS once per step")
+        if abs(self.sim.gnss.rate - self.control_rate) > 1e-9:
+            bad("control_rate", f"sim.gnss.rate ({self.sim.gnss.rate} Hz) must equal the control rate: the env "
+                "reads the GNSS once per step")
+        period = self.control_rate / self.sim.lidar.rate
+        if self.sim.lidar.rate > self.control_rate + 1e-9 or abs(period - round(period)) > 1e-9:
+            bad("control_rate", f"sim.lidar.rate ({self.sim.lidar.rate} Hz) must be the control rate divided by "
+                "a whole number: the env casts one sweep every that many steps")
         ratio = self.sim.physics_rate / self.control_rate
         if abs(ratio - round(ratio)) > 1e-9:
             bad("control_rate", f"must divide sim.physics_rate ({self.sim.physics_rate} Hz)")
@@ -129,6 +131,11 @@ class EnvConfig:
                 or list(speeds) != sorted(set(speeds)) or len(speeds) == 1:
             bad("map_speeds", f"must be empty or >= 2 increasing finite speeds >= 0 m/s, got {self.map_speeds!r}")
         object.__setattr__(self, "map_speeds", tuple(float(v) for v in speeds))
+
+    @property
+    def sweep_period(self) -> int:
+        """Env steps from one LiDAR sweep to the next (``control_rate / sim.lidar.rate``)."""
+        return int(round(self.control_rate / self.sim.lidar.rate))
 
     def with_overrides(self, **overrides: Any) -> "EnvConfig":
         """Replace fields by name (``sim`` fields too, as ``sim=...``); unknown names raise."""
@@ -146,10 +153,15 @@ of the data's family (offroad_env.collect.collector.VehicleFamily), as the paper
 other than its data vehicles (Sec. IV-B2); tyres (friction 1.0) within the family's range."""
 
 
+LEARNED_FAST_SWEEP_PERIOD = 4  # env steps per LiDAR sweep in the "learned-fast" preset (2.5 Hz at 10 Hz control)
+
+
 def env_preset(name: str) -> EnvConfig:
     """Named presets: ``default`` (OffRoad-v0), ``fast`` (RL: privileged raster map, no LiDAR,
     100 Hz physics, cheap reward cost, the ``"drive"`` reward, 10 s stall limit, a pool of 4
-    worlds drawn per reset), ``adaptation`` (the adaptation scene), ``tiny`` and
+    worlds drawn per reset), ``learned-fast`` (RL on the learned map: ``fast``'s settings with
+    OffRoad-v0's online-adapted METAVerse map from a LiDAR swept every
+    :data:`LEARNED_FAST_SWEEP_PERIOD` steps), ``adaptation`` (the adaptation scene), ``tiny`` and
     ``tiny-fast`` (the default and fast settings on a 72 m world, for tests and smoke runs), and
     ``tiny-easy`` (the tiny world with gentle unpaved ground and no obstacles), ``evaluation`` (the
     navigation benchmark, Table III: the evaluation scene on a ~200 m course with 9 obstacles,
@@ -162,6 +174,10 @@ def env_preset(name: str) -> EnvConfig:
         sim = replace(base.sim, physics_rate=100.0, solver_iterations=8)
         return replace(base, sim=sim, provider="fast", use_lidar=False, reward_cost="rms",
                        reward=reward_preset("drive"), stall_seconds=10.0, world_mode="pool", pool_size=4)
+    if name == "learned-fast":
+        fast = env_preset("fast")
+        sim = replace(fast.sim, lidar=replace(base.sim.lidar, rate=base.control_rate / LEARNED_FAST_SWEEP_PERIOD))
+        return replace(fast, sim=sim, provider=base.provider, use_lidar=True)
     if name == "adaptation":
         sim = replace(base.sim, terrain=replace(base.sim.terrain, scene="adaptation"))
         return replace(base, sim=sim)
@@ -192,5 +208,5 @@ def env_preset(name: str) -> EnvConfig:
             sim = replace(sim, terrain=replace(sim.terrain, classes=("unpaved",), feature_density=0.3,
                                                obstacle_count=0))
         return replace(like, sim=sim, max_episode_steps=300, world_mode="reuse")  # one world: quick tests
-    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, adaptation, evaluation, tiny, "
+    raise ValueError(f"env_preset: unknown preset {name!r}; known: default, fast, learned-fast, adaptation, evaluation, tiny, "
                      "tiny-fast, tiny-easy, tiny-evaluation, tiny-adaptation")

@@ -250,7 +250,10 @@ class OffRoadEnv(gym.Env):
         cfg, world = self.config, self.world
         est = self.ekf.state  # [x, y, yaw, v, r]
         s = world.vehicle_state() if s is None else s
-        cloud = world.scan(self._sensor_rng) if cfg.use_lidar else np.zeros((0, 3), np.float32)
+        # one sweep every ``sweep_period`` steps (the first at reset); between sweeps the
+        # provider gets no points and carries its map with the pose
+        sweep = cfg.use_lidar and self._steps % cfg.sweep_period == 0
+        cloud = world.scan(self._sensor_rng) if sweep else np.zeros((0, 3), np.float32)
         # Planar pose from the EKF; height, roll and pitch as an AHRS / GNSS altitude would give
         # them (ground truth here), so providers can level the cloud.
         pose = np.array([est[0], est[1], s.position[2], s.rpy[0], s.rpy[1], est[2]])

@@ -23,7 +23,7 @@ TINY = env_preset("tiny")
 def tiny_for(env_id: str):
     """The registered preset of ``env_id`` on the tiny world (so checks stay quick)."""
     cfg = env_preset(ENV_IDS[env_id])
-    return replace(cfg, sim=replace(TINY.sim, physics_rate=cfg.sim.physics_rate,
+    return replace(cfg, sim=replace(TINY.sim, physics_rate=cfg.sim.physics_rate, lidar=cfg.sim.lidar,
                                     solver_iterations=cfg.sim.solver_iterations,
                                     terrain=replace(TINY.sim.terrain, scene=cfg.sim.terrain.scene)),
                    max_episode_steps=50, world_mode="reuse")

@@ -242,3 +242,36 @@ def test_a_dead_worker_thread_is_restarted_and_counted(monkeypatch):
     assert ad.wait_idle(30)
     assert ad.stats.worker_restarts >= 1 and ad.worker_alive and ad.stats.updates_applied >= 1
     ad.close()
+
+
+def test_a_slower_lidar_sweeps_every_nth_step_and_the_map_carries_between(tiny_weights):
+    """``sim.lidar.rate = control_rate / 4``: the world casts on steps 0, 4, 8, ...; between
+    sweeps the network does not run and the map is the raster of the last sweep, resampled
+    at the new pose (at a standstill: unchanged)."""
+    cfg = env_preset("tiny")
+    slow = cfg.with_overrides(sim=replace(cfg.sim, lidar=replace(cfg.sim.lidar, rate=2.5)),
+                              provider="metaverse_static", provider_options={"weights": str(tiny_weights)})
+    assert slow.sweep_period == 4 and cfg.sweep_period == 1
+    env = OffRoadEnv(config=slow)
+    env.reset(seed=0)
+    scans, predicts = [], []
+    real_scan, real_predict = env.world.scan, env.provider.adapter.predict
+    env.world.scan = lambda rng: scans.append(env._steps) or real_scan(rng)
+    env.provider.adapter.predict = lambda *a: predicts.append(env._steps) or real_predict(*a)
+    pv = env.provider
+    rasters = []
+    for _ in range(9):
+        obs = env.step(np.array([0.0, -1.0], np.float32))[0]  # brake: the raster stays put
+        rasters.append((pv.origin, pv.mean.copy(), pv.nontrav.copy(), pv.known.copy()))
+    assert scans == [4, 8] and predicts == [4, 8]
+    for k in (1, 2):  # steps 2-3 carry the raster of step 1 (the reset's sweep)
+        assert rasters[k][0] == rasters[0][0]
+        for a, b in zip(rasters[k][1:], rasters[0][1:]):
+            np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(rasters[3][1], rasters[2][1])  # step 4's sweep is fused
+    assert obs["cost_map"][2].mean() > 0.05  # the map is observed
+    env.close()
+    with pytest.raises(ValueError, match="sim.lidar.rate"):
+        cfg.with_overrides(sim=replace(cfg.sim, lidar=replace(cfg.sim.lidar, rate=3.0)))
+    with pytest.raises(ValueError, match="sim.lidar.rate"):
+        cfg.with_overrides(sim=replace(cfg.sim, lidar=replace(cfg.sim.lidar, rate=20.0)))

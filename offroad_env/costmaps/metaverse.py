@@ -190,8 +190,11 @@ class MetaverseProvider:
             ad.push_motion(np.empty((0, 7)), np.concatenate([[self._clock], p])[None])
             self._score_online()  # before this sweep overwrites the cells just driven
             if self.config.adapt:
-                ad.push_frame(self._clock, cloud, p, float(speed))
+                if len(cloud):
+                    ad.push_frame(self._clock, cloud, p, float(speed))
                 ad.step(self._clock)
+        if not len(cloud):  # no sweep this step: nothing observed, the raster carries the map
+            return self._sample(x, y, yaw)
         pred = ad.predict(cloud.astype(np.float32, copy=False), float(speed), self.config.speeds)
         mu = pred.mu[0].numpy().clip(min=0.0)
         mu_at = pred.mu_at[0].numpy().clip(min=0.0) if pred.mu_at is not None else np.zeros((0,) + mu.shape, np.float32)

@@ -190,7 +190,7 @@ class LidarConfig:
     horizontal_fov: float = 180.0  # deg, centred on the vehicle's x axis
     max_range: float = 60.0  # m
     mount_xyz: tuple[float, float, float] = (0.6, 0.0, 1.2)  # m, sensor origin in vehicle frame
-    rate: float = 10.0  # Hz, scan rate: one sweep per control step (the env checks it equals control_rate)
+    rate: float = 10.0  # Hz, scan rate: the env's control rate divided by a whole number (one sweep every n steps)
     range_noise: float = 0.02  # m, standard deviation of the Gaussian range noise
     dropout: float = 0.02  # probability that a return is dropped
 
