@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import gymnasium as gym
@@ -26,8 +28,10 @@ import numpy as np
 import torch
 
 import offroad_env  # noqa: F401  registers the ids
+from controllers import planner_process
 from controllers.costs import CostConfig
-from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
+from controllers.dynamics.bicycle import BicycleConfig
+from controllers.planner_process import PlannerProcess, PlannerSpec, observation_layout
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from offroad_env.costmaps import CostMapSpec, saturated_mean_is_obstacle
@@ -37,7 +41,9 @@ from traversability.atomic import atomic_path, atomic_write_json
 ENSEMBLE_WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
 
 
-def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SMPPIController:
+def controller_spec(env: gym.Env, dynamics: str, samples: int, seed: int, threads: int = 1) -> PlannerSpec:
+    """The SMPPI controller this example drives ``env`` with, as a picklable spec (the planner
+    process builds it from this; :func:`build_controller` builds it here)."""
     cfg = env.unwrapped.config
     veh = env.unwrapped.sim_config.vehicle  # the vehicle in force (reset options included)
     bicycle = BicycleConfig(wheelbase=veh.wheelbase, delta_max=veh.max_steer, v_max=veh.max_speed,
@@ -45,12 +51,6 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
     if dynamics == "ensemble" and not ENSEMBLE_WEIGHTS.exists():
         print(f"no ensemble weights at {ENSEMBLE_WEIGHTS}: using the kinematic bicycle", file=sys.stderr)
         dynamics = "bicycle"
-    if dynamics == "ensemble":
-        from controllers.dynamics.train import load_ensemble
-
-        model = load_ensemble(ENSEMBLE_WEIGHTS)
-    else:
-        model = KinematicBicycle(bicycle)
     # A saturated mean is lethal (obstacle_threshold = cost_scale) only where the provider says
     # it marks obstacles (the rule-based maps); the privileged maps mark them by std = std_scale.
     mean_is_lethal = saturated_mean_is_obstacle(env.unwrapped.provider)
@@ -59,16 +59,23 @@ def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SM
                       obstacle_threshold=cfg.cost_map.cost_scale * (1.0 if mean_is_lethal else 2.0),
                       default_target_speed=cfg.target_speed, map_speeds=cfg.map_speeds)
     smppi = SMPPIConfig(num_samples=samples) if samples != SMPPIConfig().num_samples else SMPPIConfig()
-    gen = torch.Generator().manual_seed(seed)
-    return SMPPIController(ControllerConfig(smppi=smppi, cost=cost), model, generator=gen)
+    return PlannerSpec(ControllerConfig(smppi=smppi, cost=cost),
+                       dynamics=str(ENSEMBLE_WEIGHTS) if dynamics == "ensemble" else "bicycle",
+                       bicycle=bicycle, seed=seed, threads=threads)
+
+
+def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SMPPIController:
+    """The controller of :func:`controller_spec`, in this process."""
+    return planner_process.build_controller(controller_spec(env, dynamics, samples, seed))
 
 
 def make_env(env_id: str = "OffRoad-v0", provider: str | None = None, max_steps: int = 1200,
              preset: str | None = None, video: bool = False, provider_options: dict | None = None,
-             map_speeds: tuple[float, ...] = ()) -> gym.Env:
+             map_speeds: tuple[float, ...] = (), lidar_rate: float | None = None) -> gym.Env:
     """The env this example drives: the id's preset (or ``preset``) with the 64 m cost map
     (128 x 128 at 0.5 m), ``max_steps`` and, if given, ``provider`` (default: the preset's) with
-    ``provider_options`` (its keyword arguments) and the per-speed maps at ``map_speeds`` [m/s]."""
+    ``provider_options`` (its keyword arguments), the per-speed maps at ``map_speeds`` [m/s] and
+    the LiDAR's sweep rate ``lidar_rate`` [Hz]."""
     # fields are overridden on the config itself: gym.make would take max_episode_steps for its
     # own TimeLimit wrapper and never pass it to the env
     overrides: dict = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": max_steps,
@@ -77,12 +84,18 @@ def make_env(env_id: str = "OffRoad-v0", provider: str | None = None, max_steps:
         overrides["provider"] = provider
     if provider_options:
         overrides["provider_options"] = dict(provider_options)
-    config = offroad_env.env_preset(preset or offroad_env.ENV_IDS.get(env_id, "default")).with_overrides(**overrides)
+    config = offroad_env.env_preset(preset or offroad_env.ENV_IDS.get(env_id, "default"))
+    if lidar_rate is not None:  # Hz, the control rate divided by a whole number
+        overrides["sim"] = replace(config.sim, lidar=replace(config.sim.lidar, rate=lidar_rate))
+    config = config.with_overrides(**overrides)
     return gym.make(env_id, config=config, render_mode="rgb_array" if video else None)
 
 
-def chosen_plan(controller: SMPPIController) -> np.ndarray | None:
-    """(T, 2) vehicle-frame positions [m] of the highest-weight rollout of the last ``act()``."""
+def chosen_plan(controller: SMPPIController | None) -> np.ndarray | None:
+    """(T, 2) vehicle-frame positions [m] of the highest-weight rollout of the last ``act()``
+    (None for a controller in another process)."""
+    if controller is None:
+        return None
     opt = controller.optimizer
     w, states = getattr(opt, "last_weights", None), getattr(opt, "last_states", None)
     if w is None or states is None:
@@ -90,7 +103,7 @@ def chosen_plan(controller: SMPPIController) -> np.ndarray | None:
     return states[:, int(torch.argmax(w)), :2].detach().cpu().numpy()
 
 
-def video_frame(env: gym.Env, controller: SMPPIController) -> np.ndarray:
+def video_frame(env: gym.Env, controller: SMPPIController | None) -> np.ndarray:
     """The top-down view beside what the controller sees (mean | std and lethal cells, its plan)."""
     from offroad_env.render import cost_map_panels
 
@@ -160,21 +173,49 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--overlap", action="store_true",
                         help="plan the next action on the current observation while the simulator steps "
                              "(one control period of latency, as on a vehicle whose planner runs beside its sensing)")
+    parser.add_argument("--planner", choices=("inline", "process"), default="inline",
+                        help="process: SMPPI in its own process (with --overlap implied) and a deadline of one "
+                             "control period; a late plan applies the previous plan's next action")
     parser.add_argument("--map-speeds", type=lambda s: tuple(float(v) for v in s.split(",") if v), default=(),
                         help="comma-separated speeds [m/s]: the map is also predicted at these and SMPPI's Stable "
                              "term reads each sample at its own speed, e.g. 1,3,5,7,9 (default: one map)")
+    parser.add_argument("--lidar-rate", type=float, default=None,
+                        help="LiDAR sweeps per second (the 10 Hz control rate divided by a whole number; default: "
+                             "the preset's 10 Hz); the map carries itself between sweeps")
     parser.add_argument("--stall-seconds", type=float, default=30.0,
                         help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+    provider_name = args.provider or offroad_env.env_preset(
+        args.preset or offroad_env.ENV_IDS.get(args.env, "default")).provider
+    if args.planner == "process" and len(cpus) >= 2 and provider_name == "metaverse":
+        # the adaptation worker beside the planner: the env's main thread keeps its core to itself
+        opts = dict(args.provider_options or {})
+        opts["online"] = {"worker_cpus": cpus[1:], **dict(opts.get("online") or {})}
+        args.provider_options = opts
     env = make_env(args.env, args.provider, args.max_steps, args.preset, video=not args.no_video,
-                   provider_options=args.provider_options, map_speeds=args.map_speeds)
+                   provider_options=args.provider_options, map_speeds=args.map_speeds, lidar_rate=args.lidar_rate)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     controller_seed = args.seed if args.controller_seed is None else args.controller_seed
-    controller = build_controller(env, args.dynamics, args.samples, controller_seed)
+    spec = controller_spec(env, args.dynamics, args.samples, controller_seed, threads=args.threads)
+    remote = None
+    if args.planner == "process":  # the planner on the other core(s), the env on this one
+        if len(cpus) >= 2:
+            spec = replace(spec, cpus=tuple(cpus[1:]))
+            os.sched_setaffinity(0, cpus[:1])
+        remote = PlannerProcess(spec, observation_layout(env.observation_space),
+                                deadline_s=1.0 / env.unwrapped.config.control_rate)
+        args.overlap = True
+        controller = None
+    else:
+        controller = planner_process.build_controller(spec)
     obs, info = env.reset(seed=args.seed)
-    controller.reset()
+    if remote is not None:
+        remote.reset()
+    else:
+        controller.reset()
     frames, trail, accel, act_ms, progress_log, updates, rates = [], [], [], [], [], [], []
     version = 0
     stalled = False
@@ -185,25 +226,37 @@ def main(argv: list[str] | None = None) -> dict:
         act_ms.append((time.perf_counter() - t0) * 1e3)
         return a
 
+    def recent_act_ms() -> list[float]:
+        return [1e3 * c for c in remote.stats.compute_s[-50:]] if remote is not None else act_ms[-50:]
+
     pool = None
-    if args.overlap:
+    if args.overlap and remote is None:
         from concurrent.futures import ThreadPoolExecutor
 
         pool = ThreadPoolExecutor(1, thread_name_prefix="planner")
     t_start = time.perf_counter()
-    action = timed_act(obs)
+    if remote is not None:  # the first plan may take its time (warm-up); afterwards one period
+        remote.request(obs)
+        action = remote.collect(wait_s=30.0)
+    else:
+        action = timed_act(obs)
     while True:
         # a_{k+1} is planned on o_k while the simulator applies a_k (with --overlap)
         planned = None
-        if pool is not None:  # the plan starts from the action the vehicle is about to apply
+        if args.overlap:  # the plan starts from the action the vehicle is about to apply
             ahead = dict(obs, state=obs["state"].copy())
             ahead["state"][6:8] = action
-            planned = pool.submit(timed_act, ahead)
+            if remote is not None:
+                remote.request(ahead)
+            else:
+                planned = pool.submit(timed_act, ahead)
         obs, reward, terminated, truncated, info = env.step(action)
         progress_log.append(info["progress"])
         stalled = len(progress_log) > window and progress_log[-1] - progress_log[-1 - window] < 1.0
         done = terminated or truncated or stalled
-        if planned is not None:
+        if remote is not None:
+            action = remote.collect()
+        elif planned is not None:
             action = planned.result()
         elif not done:  # no plan after the attempt's last step
             action = timed_act(obs)
@@ -221,26 +274,38 @@ def main(argv: list[str] | None = None) -> dict:
             frames.append(video_frame(env, controller))
         if len(trail) % 50 == 0:
             print(f"step {len(trail):4d}  progress {info['progress']:6.1f} / {info['course_length']:.0f} m  "
-                  f"speed {obs['state'][0]:4.1f} m/s  act {np.median(act_ms[-50:]):.0f} ms", file=sys.stderr)
+                  f"speed {obs['state'][0]:4.1f} m/s  act {np.median(recent_act_ms()):.0f} ms", file=sys.stderr)
         if done:
             break
     wall = time.perf_counter() - t_start
     if pool is not None:
         pool.shutdown()
+    planner_stats = None
+    if remote is not None:
+        st = remote.stats
+        act_ms = [1e3 * c for c in st.compute_s]
+        planner_stats = {"requests": st.requests, "on_time": st.on_time, "late": st.late,
+                         "late_share": st.late_share, "restarts": st.restarts, "errors": st.errors[:5],
+                         "act_ms_p99": float(np.percentile(act_ms, 99)) if act_ms else None}
+        remote.close()
+        if len(cpus) >= 2:
+            os.sched_setaffinity(0, cpus)
     stats = info["motion_episode"]
     print(format_header())
     print(format_row(stats, float(info.get("success", False)), name=f"SMPPI/{args.dynamics}"))
     summary = {
         "success": bool(info.get("success", False)), "progress_m": info["progress"],
         "course_length_m": info["course_length"], "steps": len(trail), "wall_s": wall,
-        "act_ms_median": float(np.median(act_ms)), "fallbacks": controller.fallback_count,
+        "act_ms_median": float(np.median(act_ms)),
+        "fallbacks": controller.fallback_count if controller is not None else None,
+        "planner": args.planner, "planner_stats": planner_stats,
         "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)]
         or (["stalled"] if stalled else ["time"]),
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
         "provider_options": args.provider_options or {}, "preset": args.preset, "world_seed": env.unwrapped.world.seed,
         "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
         "simulated_s": len(trail) / env.unwrapped.config.control_rate, "overlap": bool(args.overlap),
-        "map_speeds": list(args.map_speeds),
+        "map_speeds": list(args.map_speeds), "lidar_rate_hz": env.unwrapped.config.sim.lidar.rate,
     }
     map_info = info.get("cost_map_info")
     if map_info:

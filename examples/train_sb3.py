@@ -66,6 +66,22 @@ def latest_checkpoint(run_dir: Path, algo: str) -> Path | None:
     return found[-1][1] if found else None
 
 
+def WallClockLimit(seconds: float):
+    """An SB3 callback that ends ``learn`` once ``seconds`` of wall time have passed."""
+    import time
+
+    from stable_baselines3.common.callbacks import BaseCallback
+
+    class _Limit(BaseCallback):
+        def _on_training_start(self) -> None:
+            self._end = time.monotonic() + seconds
+
+        def _on_step(self) -> bool:
+            return time.monotonic() < self._end
+
+    return _Limit()
+
+
 def train(args: argparse.Namespace) -> Path:
     import torch
     from stable_baselines3 import PPO, SAC
@@ -92,6 +108,10 @@ def train(args: argparse.Namespace) -> Path:
         model = algo_cls("MultiInputPolicy", venv, seed=args.seed, verbose=1, tensorboard_log=tb, **extra)
     callback = CheckpointCallback(save_freq=max(args.checkpoint_every // args.envs, 1), save_path=str(run_dir),
                                   name_prefix=args.algo, save_replay_buffer=args.algo == "sac")
+    if args.max_minutes is not None:
+        from stable_baselines3.common.callbacks import CallbackList
+
+        callback = CallbackList([callback, WallClockLimit(args.max_minutes * 60.0)])
     remaining = args.steps if ckpt is None else max(args.steps - model.num_timesteps, 0)  # --steps is the total
     model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=ckpt is None,
                 progress_bar=_has("rich") and _has("tqdm"))
@@ -271,6 +291,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--run-dir", default="runs/sb3")
     parser.add_argument("--checkpoint-every", type=int, default=25_000)
     parser.add_argument("--resume", action="store_true")
+    parser.add_argument("--max-minutes", type=float, default=None,
+                        help="end training after this much wall time (the final model is saved; --resume goes on)")
     parser.add_argument("--evaluate", default=None, help="a saved model to evaluate instead of training")
     parser.add_argument("--curve", default=None, help="a run directory: evaluate its checkpoints, plot the curve")
     parser.add_argument("--episodes", type=int, default=5, help="evaluation worlds")

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import math
+import os
 import threading
 import time
 from collections import deque
@@ -70,6 +71,9 @@ class OnlineConfig:
     max_update_norm: float = 5.0  # L2 norm of (adapted - meta-learned) parameters beyond which an update is rejected
     max_loss_ratio: float = 2.0  # adapted / unadapted loss on the update's own frames beyond which it is rejected
     reset_per_episode: bool = True  # :meth:`OnlineAdapter.reset` returns to the meta-learned weights
+    # CPUs the worker thread runs on (Linux; empty: the process's), e.g. the planner's core in a
+    # real-time loop whose main thread owns the other
+    worker_cpus: tuple[int, ...] = ()
     geometry: VehicleGeometry = field(default_factory=VehicleGeometry)  # wheel layout for the labels
 
     def __post_init__(self) -> None:
@@ -85,6 +89,9 @@ class OnlineConfig:
                 raise ValueError(f"OnlineConfig.{name} must be a finite number > 0, got {v!r}")
         if not (isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.buffer_s):
             raise ValueError(f"OnlineConfig.settle_s must be in [0, buffer_s), got {self.settle_s!r}")
+        if not all(isinstance(c, int) and c >= 0 for c in self.worker_cpus):
+            raise ValueError(f"OnlineConfig.worker_cpus must be CPU indices >= 0, got {self.worker_cpus!r}")
+        object.__setattr__(self, "worker_cpus", tuple(self.worker_cpus))
         if self.frames < 1 or self.min_labelled_cells < 1:
             raise ValueError("OnlineConfig.frames and min_labelled_cells must be >= 1")
         if self.steps is not None and self.steps < 0 or self.lr is not None and not self.lr >= 0:
@@ -283,6 +290,8 @@ class OnlineAdapter:
 
     def _worker(self) -> None:
         try:
+            if self.cfg.worker_cpus and hasattr(os, "sched_setaffinity"):
+                os.sched_setaffinity(threading.get_native_id(), self.cfg.worker_cpus)
             self._serve()
         except BaseException as exc:  # reported in info; the next update restarts the thread
             self.stats.last_error = f"worker died: {type(exc).__name__}: {exc}"
