@@ -231,3 +231,44 @@ def test_create_close_cycles_leave_no_client() -> None:
 def test_invalid_config_names_the_field(make, field: str) -> None:
     with pytest.raises(ValueError, match=field):
         make()
+
+
+def test_numpy_ground_rays_give_the_bullet_sweep() -> None:
+    """The LiDAR with the ground intersected in numpy returns Bullet's cloud: the same rays
+    hit, at the same ranges (up to the rare grazing ray), features and vegetation included."""
+    fracs = []
+    for numpy_rays in (False, True):
+        with World(replace(TINY, numpy_ground_rays=numpy_rays), seed=3) as world:
+            for _ in range(10):
+                world.advance(VehicleCommand(0.05, 6.0), 0.1, np.random.default_rng(0))
+            s = world.vehicle_state()
+            fracs.append(np.concatenate([world.lidar.fractions(s.position, s.rotation),
+                                         world.lidar.fractions(s.position + [3.0, 1.0, 0.0], s.rotation)]))
+    bullet, ours = fracs
+    err = np.abs(bullet - ours) * TINY.lidar.max_range  # m of range per ray
+    assert np.mean(bullet < 1) > 0.5  # most rays hit something
+    assert np.median(err) < 1e-4 and np.mean(err > 0.01) < 0.002, (np.median(err), np.mean(err > 0.01))
+
+
+def test_heightfield_rays_meet_a_tilted_plane_where_the_algebra_says() -> None:
+    from offroad_env.sim.ground_rays import HeightfieldRays
+
+    res, n = 0.5, 81
+    ax = (np.arange(n) - (n - 1) / 2) * res
+    xx, yy = np.meshgrid(ax, ax)  # rows along y, columns along x, as the base grid
+    h = 0.05 * xx - 0.02 * yy  # a plane: every triangulation is exact
+    rays = HeightfieldRays(h, res)
+    rng = np.random.default_rng(0)
+    d = rng.normal(size=(500, 3))
+    d[:, 2] = -np.abs(d[:, 2]) - 0.05
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    o = np.array([1.0, -2.0, 1.5])
+    t_true = (o[2] - 0.05 * o[0] + 0.02 * o[1]) / (0.05 * d[:, 0] - 0.02 * d[:, 1] - d[:, 2])
+    frac = rays.fractions(o, d, 30.0)
+    inside = (t_true < 30.0) & np.all(np.abs((o + d * t_true[:, None])[:, :2]) < ax[-1], axis=1)
+    np.testing.assert_allclose(frac[inside] * 30.0, t_true[inside], atol=2e-4)
+    assert np.all(frac[t_true > 30.5] == 1.0)
+    up = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    assert np.all(rays.fractions(o, up, 30.0) == 1.0)  # up and level rays above the plane miss
+    with pytest.raises(ValueError, match="finite"):
+        HeightfieldRays(np.full((3, 3), np.nan), res)

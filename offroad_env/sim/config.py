@@ -252,6 +252,9 @@ class SimConfig:
     physics_rate: float = 200.0  # Hz, pybullet fixed time step = 1 / physics_rate
     solver_iterations: int = 10  # pybullet constraint solver iterations per step
     num_threads: int = 0  # pybullet ray-cast threads (0 = all cores)
+    # the LiDAR's rays meet the base ground in numpy (offroad_env.sim.ground_rays: the same
+    # triangles, ~2x faster than Bullet's heightfield test); False: Bullet casts against everything
+    numpy_ground_rays: bool = True
     terrain: TerrainConfig = field(default_factory=TerrainConfig)
     course: CourseConfig = field(default_factory=CourseConfig)
     vehicle: VehicleConfig = field(default_factory=VehicleConfig)

@@ -12,6 +12,7 @@ import numpy as np
 import pybullet as pb
 
 from .config import GnssConfig, ImuConfig, LidarConfig, OdometryConfig
+from .ground_rays import HeightfieldRays
 
 MAX_RAYS_PER_CALL = 16383  # rayTestBatch returns nothing for 16,384 rays passed as numpy
 GRAVITY = np.array([0.0, 0.0, -9.81])  # m/s^2, world frame
@@ -29,8 +30,14 @@ class Lidar:
     returns, are left out), ranges with Gaussian noise of ``range_noise`` m.
     """
 
-    def __init__(self, client: int, cfg: LidarConfig, ray_mask: int = -1, num_threads: int = 0) -> None:
+    def __init__(self, client: int, cfg: LidarConfig, ray_mask: int = -1, num_threads: int = 0,
+                 ground: "HeightfieldRays | None" = None, no_ground_mask: int | None = None) -> None:
+        """``ground`` (with ``no_ground_mask``, the ray mask without the ground body): the
+        rays meet the ground in numpy and everything else in Bullet; the nearer hit counts."""
         self.client, self.cfg, self.ray_mask, self.num_threads = client, cfg, ray_mask, num_threads
+        if (ground is None) != (no_ground_mask is None):
+            raise ValueError("Lidar: ground and no_ground_mask go together")
+        self.ground, self.no_ground_mask = ground, no_ground_mask
         elev = np.radians(np.linspace(cfg.vertical_fov[0], cfg.vertical_fov[1], cfg.beams))
         half = math.radians(cfg.horizontal_fov) / 2
         if cfg.horizontal_fov >= 360:
@@ -59,14 +66,22 @@ class Lidar:
         frac[body < 0] = 1.0
         return frac, body
 
+    def fractions(self, position: np.ndarray, rotation: np.ndarray) -> np.ndarray:
+        """Noise-free hit fraction of ``max_range`` of every ray (1 = no hit), from the vehicle
+        at ``position`` (world) with body-to-world ``rotation``."""
+        origin = position + rotation @ self.mount
+        dirs_world = self.directions @ rotation.T
+        ends = origin + dirs_world * self.cfg.max_range
+        origins = np.ascontiguousarray(np.broadcast_to(origin, ends.shape))
+        if self.ground is None:
+            return self.cast(origins, ends)[0]
+        frac, _ = self.cast(origins, ends, mask=self.no_ground_mask)
+        return np.minimum(frac, self.ground.fractions(origin, dirs_world, self.cfg.max_range))
+
     def scan(self, position: np.ndarray, rotation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One sweep from the vehicle at ``position`` (world) with body-to-world ``rotation``."""
         cfg = self.cfg
-        origin = position + rotation @ self.mount
-        dirs_world = self.directions @ rotation.T
-        ends = origin + dirs_world * cfg.max_range
-        origins = np.broadcast_to(origin, ends.shape)
-        frac, _ = self.cast(np.ascontiguousarray(origins), ends)
+        frac = self.fractions(position, rotation)
         hit = frac < 1.0
         if cfg.dropout > 0:
             hit &= rng.random(len(hit)) >= cfg.dropout

@@ -14,7 +14,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pybullet as pb
 
-from .bodies import GROUND_RAY_MASK, GROUP_SOLID, GROUP_VEHICLE, LIDAR_RAY_MASK, build_feature, build_world_bodies
+from .bodies import (GROUND_RAY_MASK, GROUP_SOLID, GROUP_VEHICLE, LIDAR_NO_GROUND_MASK, LIDAR_RAY_MASK,
+                     build_feature, build_world_bodies)
+from .ground_rays import HeightfieldRays
 from .config import SimConfig
 from .sensors import Gnss, Imu, Lidar, WheelOdometry, rotation_matrix
 from .terrain import FeatureSpec, HiddenParams, TerrainPlan, plan_terrain
@@ -76,7 +78,9 @@ class World:
         self.vehicle = Vehicle(cid, cfg.vehicle)
         for link in self.vehicle.links:
             pb.setCollisionFilterGroupMask(self.vehicle.body, link, GROUP_VEHICLE, GROUP_SOLID, physicsClientId=cid)
-        self.lidar = Lidar(cid, cfg.lidar, ray_mask=LIDAR_RAY_MASK, num_threads=cfg.num_threads)
+        ground = HeightfieldRays(self.plan.base_heights, self.plan.base_resolution) if cfg.numpy_ground_rays else None
+        self.lidar = Lidar(cid, cfg.lidar, ray_mask=LIDAR_RAY_MASK, num_threads=cfg.num_threads, ground=ground,
+                           no_ground_mask=LIDAR_NO_GROUND_MASK if ground is not None else None)
         self.imu = Imu(cfg.imu, cfg.physics_rate, rng)
         self.gnss = Gnss(cfg.gnss)
         self.odometry = WheelOdometry(cfg.odometry, cfg.vehicle.wheel_radius)
