@@ -1,7 +1,6 @@
 """Turn a :class:`TerrainPlan` into pybullet bodies (ground heightfield and feature bodies).
 
-Collision groups (bit masks): ground and features ``GROUP_SOLID`` (features also
-``GROUP_FEATURE``, so that rays can skip the ground); vegetation
+Collision groups (bit masks): ground and features ``GROUP_SOLID``; vegetation
 ``GROUP_VEGETATION`` (collides with nothing: the vehicle drives through it, rays still hit it);
 the vehicle ``GROUP_VEHICLE`` (collides with solids only, invisible to the LiDAR's rays).
 """
@@ -18,12 +17,10 @@ from .terrain import FeatureSpec, HiddenParams, TerrainPlan
 GROUP_SOLID = 8
 GROUP_VEGETATION = 16
 GROUP_VEHICLE = 32
-GROUP_FEATURE = 64  # solid features carry it beside GROUP_SOLID: rays can see them without the ground
 RAY_GROUP = 1  # Bullet's ray callbacks belong to DefaultFilter (1): a body whose mask lacks it is invisible to rays
 SOLID_MASK = GROUP_VEHICLE | RAY_GROUP
 VEGETATION_MASK = RAY_GROUP  # seen by rays, collides with nothing
 LIDAR_RAY_MASK = GROUP_SOLID | GROUP_VEGETATION  # what the LiDAR sees
-LIDAR_NO_GROUND_MASK = GROUP_FEATURE | GROUP_VEGETATION  # the same without the base ground
 GROUND_RAY_MASK = GROUP_SOLID  # what a wheel stands on
 
 
@@ -117,7 +114,7 @@ def build_feature(client: int, plan: TerrainPlan, f: FeatureSpec, params: Hidden
     if f.role == "vegetation":
         pb.setCollisionFilterGroupMask(body, -1, GROUP_VEGETATION, VEGETATION_MASK, physicsClientId=client)
         return body
-    pb.setCollisionFilterGroupMask(body, -1, GROUP_SOLID | GROUP_FEATURE, SOLID_MASK, physicsClientId=client)
+    pb.setCollisionFilterGroupMask(body, -1, GROUP_SOLID, SOLID_MASK, physicsClientId=client)
     if f.role == "bump":
         pb.changeDynamics(body, -1, contactStiffness=params.contact_stiffness,
                           contactDamping=params.contact_damping, lateralFriction=1.0, physicsClientId=client)

@@ -31,13 +31,14 @@ class Lidar:
     """
 
     def __init__(self, client: int, cfg: LidarConfig, ray_mask: int = -1, num_threads: int = 0,
-                 ground: "HeightfieldRays | None" = None, no_ground_mask: int | None = None) -> None:
-        """``ground`` (with ``no_ground_mask``, the ray mask without the ground body): the
-        rays meet the ground in numpy and everything else in Bullet; the nearer hit counts."""
+                 ground: "HeightfieldRays | None" = None, sweep_client: int | None = None) -> None:
+        """``ground`` (with ``sweep_client``, a Bullet world of everything but the ground): the
+        sweep's rays meet the ground in numpy and everything else in ``sweep_client``; the
+        nearer hit counts.  :meth:`cast` itself always casts in ``client``."""
         self.client, self.cfg, self.ray_mask, self.num_threads = client, cfg, ray_mask, num_threads
-        if (ground is None) != (no_ground_mask is None):
-            raise ValueError("Lidar: ground and no_ground_mask go together")
-        self.ground, self.no_ground_mask = ground, no_ground_mask
+        if (ground is None) != (sweep_client is None):
+            raise ValueError("Lidar: ground and sweep_client go together")
+        self.ground, self.sweep_client = ground, sweep_client
         elev = np.radians(np.linspace(cfg.vertical_fov[0], cfg.vertical_fov[1], cfg.beams))
         half = math.radians(cfg.horizontal_fov) / 2
         if cfg.horizontal_fov >= 360:
@@ -50,17 +51,20 @@ class Lidar:
         ).reshape(-1, 3)  # (R, 3) unit vectors, vehicle frame
         self.mount = np.asarray(cfg.mount_xyz, dtype=float)
 
-    def cast(self, origins: np.ndarray, ends: np.ndarray, mask: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def cast(self, origins: np.ndarray, ends: np.ndarray, mask: int | None = None,
+             client: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Hit fraction ``(R,)`` (1 = no hit) and hit body id of world-frame rays, chunked.
 
-        ``mask`` selects the collision groups a ray can hit (default: the LiDAR's)."""
+        ``mask`` selects the collision groups a ray can hit (default: the LiDAR's); ``client``
+        the Bullet world (default: the simulation's)."""
         mask = self.ray_mask if mask is None else mask
+        client = self.client if client is None else client
         frac = np.ones(len(origins))
         body = np.full(len(origins), -1, dtype=int)
         for start in range(0, len(origins), MAX_RAYS_PER_CALL):
             stop = min(start + MAX_RAYS_PER_CALL, len(origins))
             hits = pb.rayTestBatch(origins[start:stop], ends[start:stop], collisionFilterMask=mask,
-                                   numThreads=self.num_threads, physicsClientId=self.client)
+                                   numThreads=self.num_threads, physicsClientId=client)
             body[start:stop] = [h[0] for h in hits]
             frac[start:stop] = [h[2] for h in hits]
         frac[body < 0] = 1.0
@@ -71,12 +75,16 @@ class Lidar:
         at ``position`` (world) with body-to-world ``rotation``."""
         origin = position + rotation @ self.mount
         dirs_world = self.directions @ rotation.T
-        ends = origin + dirs_world * self.cfg.max_range
-        origins = np.ascontiguousarray(np.broadcast_to(origin, ends.shape))
         if self.ground is None:
-            return self.cast(origins, ends)[0]
-        frac, _ = self.cast(origins, ends, mask=self.no_ground_mask)
-        return np.minimum(frac, self.ground.fractions(origin, dirs_world, self.cfg.max_range))
+            ends = origin + dirs_world * self.cfg.max_range
+            return self.cast(np.ascontiguousarray(np.broadcast_to(origin, ends.shape)), ends)[0]
+        # the ground first; the features' rays then end where the ground stops them (shorter
+        # rays pass fewer bodies' bounding boxes)
+        ground = self.ground.fractions(origin, dirs_world, self.cfg.max_range)
+        reach = np.minimum(ground + 1e-6, 1.0)
+        ends = origin + dirs_world * (self.cfg.max_range * reach)[:, None]
+        frac, _ = self.cast(np.ascontiguousarray(np.broadcast_to(origin, ends.shape)), ends, client=self.sweep_client)
+        return np.where(frac < 1.0, frac * reach, ground)
 
     def scan(self, position: np.ndarray, rotation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One sweep from the vehicle at ``position`` (world) with body-to-world ``rotation``."""

@@ -14,8 +14,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 import pybullet as pb
 
-from .bodies import (GROUND_RAY_MASK, GROUP_SOLID, GROUP_VEHICLE, LIDAR_NO_GROUND_MASK, LIDAR_RAY_MASK,
-                     build_feature, build_world_bodies)
+from .bodies import GROUND_RAY_MASK, GROUP_SOLID, GROUP_VEHICLE, LIDAR_RAY_MASK, build_feature, build_world_bodies
 from .ground_rays import HeightfieldRays
 from .config import SimConfig
 from .sensors import Gnss, Imu, Lidar, WheelOdometry, rotation_matrix
@@ -78,9 +77,16 @@ class World:
         self.vehicle = Vehicle(cid, cfg.vehicle)
         for link in self.vehicle.links:
             pb.setCollisionFilterGroupMask(self.vehicle.body, link, GROUP_VEHICLE, GROUP_SOLID, physicsClientId=cid)
-        ground = HeightfieldRays(self.plan.base_heights, self.plan.base_resolution) if cfg.numpy_ground_rays else None
+        ground, self.ray_client = None, -1
+        if cfg.numpy_ground_rays:
+            # the LiDAR's own Bullet world: the static features without the ground, whose
+            # heightfield costs Bullet's ray test ~10 us a ray even where a mask excludes it
+            ground = HeightfieldRays(self.plan.base_heights, self.plan.base_resolution)
+            self.ray_client = pb.connect(pb.DIRECT)
+            for f in self.plan.features:
+                build_feature(self.ray_client, self.plan, f)
         self.lidar = Lidar(cid, cfg.lidar, ray_mask=LIDAR_RAY_MASK, num_threads=cfg.num_threads, ground=ground,
-                           no_ground_mask=LIDAR_NO_GROUND_MASK if ground is not None else None)
+                           sweep_client=self.ray_client if ground is not None else None)
         self.imu = Imu(cfg.imu, cfg.physics_rate, rng)
         self.gnss = Gnss(cfg.gnss)
         self.odometry = WheelOdometry(cfg.odometry, cfg.vehicle.wheel_radius)
@@ -92,6 +98,8 @@ class World:
         taken from the base ground. Returns the pybullet body id."""
         spec = replace(spec, z=float(self.plan.base_height(spec.x, spec.y)))
         body = build_feature(self.client, self.plan, spec, params)
+        if self.ray_client >= 0:
+            build_feature(self.ray_client, self.plan, spec, params)
         self.feature_bodies.append(body)
         self.plan.features.append(spec)
         if spec.role == "obstacle":
@@ -212,9 +220,10 @@ class World:
         return self.client >= 0 and pb.isConnected(self.client)
 
     def close(self) -> None:
-        if self.client >= 0 and pb.isConnected(self.client):
-            pb.disconnect(self.client)
-        self.client = -1
+        for cid in (self.client, getattr(self, "ray_client", -1)):
+            if cid >= 0 and pb.isConnected(cid):
+                pb.disconnect(cid)
+        self.client = self.ray_client = -1
 
     def __enter__(self) -> "World":
         return self
