@@ -192,7 +192,8 @@ def main(argv: list[str] | None = None) -> dict:
     if args.planner == "process" and len(cpus) >= 2 and provider_name == "metaverse":
         # the adaptation worker beside the planner: the env's main thread keeps its core to itself
         opts = dict(args.provider_options or {})
-        opts["online"] = {"worker_cpus": cpus[1:], **dict(opts.get("online") or {})}
+        # (niced: the planner comes first on that core, the worker takes what it leaves)
+        opts["online"] = {"worker_cpus": cpus[1:], "worker_nice": 10, **dict(opts.get("online") or {})}
         args.provider_options = opts
     env = make_env(args.env, args.provider, args.max_steps, args.preset, video=not args.no_video,
                    provider_options=args.provider_options, map_speeds=args.map_speeds, lidar_rate=args.lidar_rate)

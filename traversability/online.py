@@ -74,6 +74,7 @@ class OnlineConfig:
     # CPUs the worker thread runs on (Linux; empty: the process's), e.g. the planner's core in a
     # real-time loop whose main thread owns the other
     worker_cpus: tuple[int, ...] = ()
+    worker_nice: int = 0  # niceness added to the worker thread (Linux; > 0: it yields to a planner on its CPU)
     geometry: VehicleGeometry = field(default_factory=VehicleGeometry)  # wheel layout for the labels
 
     def __post_init__(self) -> None:
@@ -89,6 +90,8 @@ class OnlineConfig:
                 raise ValueError(f"OnlineConfig.{name} must be a finite number > 0, got {v!r}")
         if not (isinstance(self.settle_s, (int, float)) and 0 <= self.settle_s < self.buffer_s):
             raise ValueError(f"OnlineConfig.settle_s must be in [0, buffer_s), got {self.settle_s!r}")
+        if not (isinstance(self.worker_nice, int) and 0 <= self.worker_nice <= 19):
+            raise ValueError(f"OnlineConfig.worker_nice must be an int in [0, 19], got {self.worker_nice!r}")
         if not all(isinstance(c, int) and c >= 0 for c in self.worker_cpus):
             raise ValueError(f"OnlineConfig.worker_cpus must be CPU indices >= 0, got {self.worker_cpus!r}")
         object.__setattr__(self, "worker_cpus", tuple(self.worker_cpus))
@@ -292,6 +295,9 @@ class OnlineAdapter:
         try:
             if self.cfg.worker_cpus and hasattr(os, "sched_setaffinity"):
                 os.sched_setaffinity(threading.get_native_id(), self.cfg.worker_cpus)
+            if self.cfg.worker_nice and hasattr(os, "setpriority"):
+                tid = threading.get_native_id()  # on Linux a thread's id names it to setpriority
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self.cfg.worker_nice)
             self._serve()
         except BaseException as exc:  # reported in info; the next update restarts the thread
             self.stats.last_error = f"worker died: {type(exc).__name__}: {exc}"
