@@ -57,6 +57,23 @@ def test_smppi_video_shows_what_the_controller_sees(tmp_path) -> None:
     assert summary["map"]["scored_labels"] >= 0 and "updates_applied" in summary["map"]
 
 
+def test_smppi_with_the_planner_in_its_own_process(tmp_path) -> None:
+    """``--planner process``: every step gets an action by its deadline (the planner's or the
+    fallback), the summary counts them, and no planner process outlives the run."""
+    import multiprocessing
+
+    import smppi_offroad
+
+    summary = smppi_offroad.main(["--preset", "tiny", "--dynamics", "bicycle", "--samples", "200",
+                                  "--max-steps", "20", "--lidar-rate", "5", "--planner", "process",
+                                  "--out", str(tmp_path), "--no-video"])
+    st = summary["planner_stats"]
+    assert summary["steps"] == 20 and summary["lidar_rate_hz"] == 5.0
+    assert st["requests"] == summary["steps"] + 1 and st["on_time"] + st["late"] == st["requests"]
+    assert st["on_time"] >= 10 and st["restarts"] == 0 and not st["errors"]
+    assert not [p for p in multiprocessing.active_children() if p.name == "smppi-planner"]
+
+
 def _recomputed_row(trial_dirs: list[Path]) -> list[float]:
     """A table row recomputed from the trials' own summary.json files: laps, trials, then per
     statistic the mean of the trials' means and the max of their maxima."""

@@ -1,0 +1,76 @@
+"""``SMPPIController.act()`` latency with the shipped ensemble: median and p99, K = 5000 and 2000,
+the weights as loaded (subnormals flushed) against the same weights as stored in the file.
+
+    .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N]
+
+The observation is the toy course's (controllers/toy_course.py), the cost configuration the
+example's defaults; each configuration runs ``--repeats`` calls after 5 warm-up calls, all in one
+process.  The "file" rows load the state dict without :meth:`ProbabilisticEnsemble.flush_subnormals_`
+(what every load did before the flush): on x86 a matmul meeting a subnormal weight slows down
+many times, which is what those rows show.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from controllers.costs import CostConfig
+from controllers.dynamics.ensemble import ProbabilisticEnsemble
+from controllers.dynamics.train import load_ensemble
+from controllers.smppi import SMPPIConfig
+from controllers.smppi_controller import ControllerConfig, SMPPIController
+from controllers.toy_course import ToyCourse
+
+SHIPPED = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
+
+
+def unflushed(path: Path) -> ProbabilisticEnsemble:
+    """The ensemble with the file's weights exactly as stored (subnormals kept)."""
+    flushed = load_ensemble(path)
+    model = ProbabilisticEnsemble(flushed.config)
+    model.load_state_dict(torch.load(path, weights_only=True))
+    return model.eval()
+
+
+def latency(model, samples: int, repeats: int) -> tuple[float, float]:
+    course = ToyCourse.straight_with_blob()
+    obs = course.observe(np.zeros(3), 8.0, 0.0, np.zeros(2))
+    cfg = ControllerConfig(smppi=SMPPIConfig(num_samples=samples), cost=CostConfig(map_resolution=course.map_resolution))
+    ctl = SMPPIController(cfg, model, generator=torch.Generator().manual_seed(0))
+    for _ in range(5):
+        ctl.act(obs)
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        ctl.act(obs)
+        ts.append(time.perf_counter() - t0)
+    t = np.asarray(ts) * 1e3
+    return float(np.median(t)), float(np.percentile(t, 99))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--repeats", type=int, default=60)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
+    ap.add_argument("--weights", type=Path, default=SHIPPED)
+    args = ap.parse_args()
+    if args.cpu is not None:
+        os.sched_setaffinity(0, [args.cpu])
+    torch.set_num_threads(args.threads)
+    models = {"loaded (subnormals flushed)": load_ensemble(args.weights), "as stored in the file": unflushed(args.weights)}
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {args.repeats} calls each")
+    print("| ensemble weights | K | act() median ms | act() p99 ms |\n|---|---|---|---|")
+    for name, model in models.items():
+        for k in (5000, 2000):
+            med, p99 = latency(model, k, args.repeats)
+            print(f"| {name} | {k} | {med:.1f} | {p99:.1f} |", flush=True)
+
+
+if __name__ == "__main__":
+    main()
