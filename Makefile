@@ -24,7 +24,7 @@ install: $(VENV)/.installed
 # OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (5 of 10 laps on
 # the current worlds; 17 of 20 on the earlier worlds and weights: docs/PERFORMANCE.md).
 demo: install
-	$(BIN)/python examples/smppi_offroad.py
+	$(BIN)/python examples/smppi_offroad.py --planner process
 
 test: install
 	$(BIN)/python -m pytest

@@ -149,13 +149,20 @@ class PlannerStats:
 class PlannerProcess:
     """``PlannerProcess(spec, layout)``; ``request(obs)`` + ``collect()`` (or ``act(obs)``);
     ``reset()``; ``close()``.  ``deadline_s``: seconds from ``request`` to the latest ``collect``
-    return (the control period of a real-time loop)."""
+    return (the control period of a real-time loop).  ``latency_steps = 1``: the answer is
+    applied one control period after the observation it was planned on (a loop that plans
+    while the simulator steps), so ``collect`` returns the plan's action for that next period
+    (its second), not the one for the period the observation starts (the action already being
+    applied)."""
 
     def __init__(self, spec: PlannerSpec, layout: Layout, deadline_s: float = 0.1,
-                 start_timeout_s: float = 120.0) -> None:
+                 start_timeout_s: float = 120.0, latency_steps: int = 0) -> None:
         if not deadline_s > 0:
             raise ValueError(f"deadline_s must be > 0, got {deadline_s!r}")
+        if latency_steps not in (0, 1):
+            raise ValueError(f"latency_steps must be 0 or 1, got {latency_steps!r}")
         self.spec, self.layout, self.deadline_s = spec, dict(layout), float(deadline_s)
+        self.latency_steps = latency_steps
         self._ctx = mp.get_context("spawn")
         nbytes = max(_Slots.nbytes(self.layout), 1)
         self._buffers = [self._ctx.RawArray("B", nbytes) for _ in range(2)]
@@ -223,7 +230,7 @@ class PlannerProcess:
             if seq > self._reset_seq:
                 # entry j of the plan is for the j-th step after the request it answers
                 self._plan = np.concatenate([np.asarray(action, np.float32)[None], plan]).astype(np.float32)
-                self._plan_step = self._seq - seq + 1
+                self._plan_step = self._seq - seq + 1 + self.latency_steps
                 self._answered = seq
         elif msg[0] == "error":
             self.stats.errors.append(msg[2])
@@ -267,7 +274,7 @@ class PlannerProcess:
             if self._answered == seq:
                 self._pending = None
                 self.stats.on_time += 1
-                return self._plan[0].copy()
+                return self._plan[min(self.latency_steps, len(self._plan) - 1)].copy()
             if left <= 0:
                 break
         self._pending = None

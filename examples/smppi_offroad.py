@@ -207,7 +207,7 @@ def main(argv: list[str] | None = None) -> dict:
             spec = replace(spec, cpus=tuple(cpus[1:]))
             os.sched_setaffinity(0, cpus[:1])
         remote = PlannerProcess(spec, observation_layout(env.observation_space),
-                                deadline_s=1.0 / env.unwrapped.config.control_rate)
+                                deadline_s=1.0 / env.unwrapped.config.control_rate, latency_steps=1)
         args.overlap = True
         controller = None
     else:
@@ -237,8 +237,10 @@ def main(argv: list[str] | None = None) -> dict:
         pool = ThreadPoolExecutor(1, thread_name_prefix="planner")
     t_start = time.perf_counter()
     if remote is not None:  # the first plan may take its time (warm-up); afterwards one period
+        remote.latency_steps = 0  # nothing is being applied yet: its first action, now
         remote.request(obs)
         action = remote.collect(wait_s=30.0)
+        remote.latency_steps = 1
     else:
         action = timed_act(obs)
     while True:

@@ -38,6 +38,14 @@ def test_the_planner_answers_as_the_in_process_controller(planner):
     for obs in observations(3):
         np.testing.assert_allclose(planner.act(obs), local.act(obs), atol=1e-6)
     assert planner.stats.on_time >= 3 and planner.stats.late == 0
+    planner.latency_steps = 1  # applied one period later: the plan's action for that period
+    try:
+        obs = observations(4)[3]
+        a = planner.act(obs)
+        local.act(obs)
+        np.testing.assert_allclose(a, local.optimizer.A[0].numpy(), atol=1e-6)
+    finally:
+        planner.latency_steps = 0
 
 
 def test_a_late_planner_yields_the_previous_plans_next_action(planner):
