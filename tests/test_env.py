@@ -309,3 +309,30 @@ def test_sb3_subproc_vec_env_steps() -> None:
     obs, r, done, info = venv.step(np.zeros((2, 2), np.float32))
     assert obs["state"].shape == (2, len(STATE_FIELDS)) and r.shape == (2,)
     venv.close()
+
+
+def test_make_vec_equals_single_envs_step_for_step() -> None:
+    """``gymnasium.make_vec("OffRoad-v0", num_envs=2)`` (sync) gives, env by env, what two single
+    envs reset with the same seeds give; the learned map (meta-learned weights, no adaptation
+    thread, so the step is deterministic) and its LiDAR at 5 Hz included."""
+    base = env_preset("tiny")
+    cfg = base.with_overrides(provider="metaverse_static",
+                              sim=replace(base.sim, lidar=replace(base.sim.lidar, rate=5.0)))
+    vec = gym.make_vec("OffRoad-v0", num_envs=2, vectorization_mode="sync", config=cfg)
+    singles = [gym.make("OffRoad-v0", config=cfg) for _ in range(2)]
+    obs, _ = vec.reset(seed=[21, 22])
+    one = [e.reset(seed=s)[0] for e, s in zip(singles, (21, 22))]
+    rng = np.random.default_rng(0)
+    for _ in range(6):
+        for i in range(2):
+            for key in one[i]:
+                np.testing.assert_array_equal(obs[key][i], one[i][key])
+        actions = rng.uniform(-0.3, 0.6, (2, 2)).astype(np.float32)
+        obs, r, term, trunc, _ = vec.step(actions)
+        steps = [e.step(a) for e, a in zip(singles, actions)]
+        one = [s[0] for s in steps]
+        np.testing.assert_array_equal(r, [s[1] for s in steps])
+    assert obs["cost_map"].shape == (2, 3, 64, 64)
+    vec.close()
+    for e in singles:
+        e.close()
