@@ -176,8 +176,10 @@ def env_preset(name: str) -> EnvConfig:
                        reward=reward_preset("drive"), stall_seconds=10.0, world_mode="pool", pool_size=4)
     if name == "learned-fast":
         fast = env_preset("fast")
-        sim = replace(fast.sim, lidar=replace(base.sim.lidar, rate=base.control_rate / LEARNED_FAST_SWEEP_PERIOD))
-        return replace(fast, sim=sim, provider=base.provider, use_lidar=True)
+        # one thread each for Bullet's rays and torch: RL runs one env process per core
+        sim = replace(fast.sim, lidar=replace(base.sim.lidar, rate=base.control_rate / LEARNED_FAST_SWEEP_PERIOD),
+                      num_threads=1)
+        return replace(fast, sim=sim, provider=base.provider, use_lidar=True, provider_options={"torch_threads": 1})
     if name == "adaptation":
         sim = replace(base.sim, terrain=replace(base.sim.terrain, scene="adaptation"))
         return replace(base, sim=sim)

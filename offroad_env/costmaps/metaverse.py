@@ -54,6 +54,9 @@ class MetaverseMapConfig:
     raster_margin: float = 8.0  # m of world raster beyond the farther of the model's and the map's reach
     mse_interval_s: float = 1.0  # s between two online-MSE updates
     speeds: tuple[float, ...] = ()  # m/s, speeds at which the map also predicts the cost (CostMap.speed_means)
+    # torch intra-op threads of the process, set when the map is built (None: torch's default,
+    # one per core); 1 where several env processes share the cores (docs/PERFORMANCE.md)
+    torch_threads: int | None = None
 
     def __post_init__(self) -> None:
         if not 0.0 < self.nontrav_threshold <= 1.0:
@@ -66,6 +69,8 @@ class MetaverseMapConfig:
         if not all(math.isfinite(v) and v >= 0 for v in sp) or list(sp) != sorted(set(sp)):
             raise ValueError(f"MetaverseMapConfig.speeds must be finite, >= 0 m/s and increasing, got {self.speeds!r}")
         object.__setattr__(self, "speeds", sp)
+        if self.torch_threads is not None and not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):
+            raise ValueError(f"MetaverseMapConfig.torch_threads must be None or an int >= 1, got {self.torch_threads!r}")
 
 
 class MetaverseProvider:
@@ -80,6 +85,10 @@ class MetaverseProvider:
 
         cfg = replace(config or MetaverseMapConfig(), **overrides)
         self.spec, self.config = spec, cfg
+        if cfg.torch_threads is not None:
+            import torch
+
+            torch.set_num_threads(cfg.torch_threads)
         path = cfg.weights if cfg.weights is not None else shipped_path(cfg.kind, cfg.preset)
         model, payload = load_checkpoint(path)  # CheckpointError naming the file if unusable
         self.weights_path = str(path)
