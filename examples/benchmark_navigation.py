@@ -129,6 +129,7 @@ def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
                        args.preset, "--max-steps", str(args.max_steps), "--no-video", "--out", str(run_dir),
                        "--dynamics", args.dynamics, "--threads", "1", "--controller-seed", str(cs)]
                 cli += ["--overlap"] if args.overlap else []
+                cli += ["--planner", args.planner] if args.planner != "inline" else []
                 cli += ["--map-speeds", ",".join(map(str, args.map_speeds))] if args.map_speeds else []
                 if options:
                     cli += ["--provider-options", json.dumps(options)]
@@ -149,7 +150,8 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
     if task["kind"] == "smppi":
         same &= (s.get("samples") == args.samples and s.get("provider_options", {}) == task["options"]
                  and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == args.overlap
-                 and s.get("map_speeds", []) == list(args.map_speeds))
+                 and s.get("map_speeds", []) == list(args.map_speeds)
+                 and s.get("planner", "inline") == args.planner)
     if not same or not (Path(task["dir"]) / "trail.npz").exists():
         return None
     s["row"] = task["row"]
@@ -250,6 +252,9 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--controller-seeds", nargs="+", type=int, default=None,
                         help="SMPPI sampler seeds tried on every world (default: one trial, the world's seed)")
     parser.add_argument("--overlap", action="store_true", help="smppi_offroad.py --overlap (plan while the simulator steps)")
+    parser.add_argument("--planner", choices=("inline", "process"), default="inline",
+                        help="smppi_offroad.py --planner (process: the real-time loop; it takes both cores, "
+                             "so run it with --workers 1)")
     parser.add_argument("--map-speeds", type=lambda s: tuple(float(v) for v in s.split(",") if v), default=(),
                         help="smppi_offroad.py --map-speeds (per-speed maps read at each sample's speed)")
     parser.add_argument("--preset", default="evaluation", help="env preset of the worlds (default: the evaluation scene)")
@@ -295,7 +300,7 @@ def main(argv: list[str] | None = None) -> dict:
         mine = sorted((r for r in runs if r["row"] == row), key=lambda r: (r["seed"], r.get("controller_seed", 0)))
         rows[row] = {**aggregate(mine), "runs": mine}
     meta = {"preset": args.preset, "seeds": args.seeds, "samples": args.samples, "dynamics": args.dynamics,
-            "max_steps": args.max_steps, "controller_seeds": args.controller_seeds, "overlap": args.overlap,
+            "max_steps": args.max_steps, "controller_seeds": args.controller_seeds, "overlap": args.overlap, "planner": args.planner,
             "wall_s_this_call": time.perf_counter() - t0, "quick": args.quick,
             "sb3": sb3, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
     atomic_write_json(out / "results.json", {"meta": meta, "rows": rows})

@@ -186,6 +186,7 @@ def main(argv: list[str] | None = None) -> dict:
                         help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
+    user_options = args.provider_options  # recorded as given (the real-time loop adds its worker placement)
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     provider_name = args.provider or offroad_env.env_preset(
         args.preset or offroad_env.ENV_IDS.get(args.env, "default")).provider
@@ -305,7 +306,7 @@ def main(argv: list[str] | None = None) -> dict:
         "ended_by": [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)]
         or (["stalled"] if stalled else ["time"]),
         "motion": stats, "provider": env.unwrapped.config.provider, "dynamics": args.dynamics,
-        "provider_options": args.provider_options or {}, "preset": args.preset, "world_seed": env.unwrapped.world.seed,
+        "provider_options": user_options or {}, "preset": args.preset, "world_seed": env.unwrapped.world.seed,
         "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
         "simulated_s": len(trail) / env.unwrapped.config.control_rate, "overlap": bool(args.overlap),
         "map_speeds": list(args.map_speeds), "lidar_rate_hz": env.unwrapped.config.sim.lidar.rate,
