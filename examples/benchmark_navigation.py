@@ -149,7 +149,7 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
         same &= s.get("controller") == f"sb3:{Path(task['model']).name}"
     if task["kind"] == "smppi":
         same &= (s.get("samples") == args.samples and s.get("provider_options", {}) == task["options"]
-                 and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == args.overlap
+                 and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == (args.overlap or args.planner == "process")
                  and s.get("map_speeds", []) == list(args.map_speeds)
                  and s.get("planner", "inline") == args.planner)
     if not same or not (Path(task["dir"]) / "trail.npz").exists():
