@@ -45,6 +45,7 @@ class PlannerSpec:
     seed: int = 0  # seed of the controller's sampling generator (torch.Generator)
     threads: int = 1  # torch intra-op threads of the planner process
     cpus: tuple[int, ...] = ()  # CPU affinity of the planner process (empty: inherit the parent's)
+    device: str = "cpu"  # torch device of the controller and its dynamics, e.g. "cuda"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.threads, int) and self.threads >= 1):
@@ -62,8 +63,10 @@ def build_controller(spec: PlannerSpec) -> SMPPIController:
     else:
         from controllers.dynamics.train import load_ensemble
 
-        model = load_ensemble(spec.dynamics)
-    return SMPPIController(spec.config, model, generator=torch.Generator().manual_seed(spec.seed))
+        model = load_ensemble(spec.dynamics, map_location=spec.device)
+    device = torch.device(spec.device)
+    generator = torch.Generator(device=device).manual_seed(spec.seed)
+    return SMPPIController(spec.config, model, device=device, generator=generator)
 
 
 Layout = dict  # observation key -> (shape tuple, numpy dtype string)

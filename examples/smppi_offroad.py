@@ -41,7 +41,8 @@ from traversability.atomic import atomic_path, atomic_write_json
 ENSEMBLE_WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
 
 
-def controller_spec(env: gym.Env, dynamics: str, samples: int, seed: int, threads: int = 1) -> PlannerSpec:
+def controller_spec(env: gym.Env, dynamics: str, samples: int, seed: int, threads: int = 1,
+                    device: str = "cpu") -> PlannerSpec:
     """The SMPPI controller this example drives ``env`` with, as a picklable spec (the planner
     process builds it from this; :func:`build_controller` builds it here)."""
     cfg = env.unwrapped.config
@@ -61,7 +62,7 @@ def controller_spec(env: gym.Env, dynamics: str, samples: int, seed: int, thread
     smppi = SMPPIConfig(num_samples=samples) if samples != SMPPIConfig().num_samples else SMPPIConfig()
     return PlannerSpec(ControllerConfig(smppi=smppi, cost=cost),
                        dynamics=str(ENSEMBLE_WEIGHTS) if dynamics == "ensemble" else "bicycle",
-                       bicycle=bicycle, seed=seed, threads=threads)
+                       bicycle=bicycle, seed=seed, threads=threads, device=device)
 
 
 def build_controller(env: gym.Env, dynamics: str, samples: int, seed: int) -> SMPPIController:
@@ -179,6 +180,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--map-speeds", type=lambda s: tuple(float(v) for v in s.split(",") if v), default=(),
                         help="comma-separated speeds [m/s]: the map is also predicted at these and SMPPI's Stable "
                              "term reads each sample at its own speed, e.g. 1,3,5,7,9 (default: one map)")
+    parser.add_argument("--device", default="cpu", help="torch device of the controller and its dynamics (e.g. cuda)")
     parser.add_argument("--lidar-rate", type=float, default=None,
                         help="LiDAR sweeps per second (the 10 Hz control rate divided by a whole number; default: "
                              "the preset's 10 Hz); the map carries itself between sweeps")
@@ -201,7 +203,8 @@ def main(argv: list[str] | None = None) -> dict:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     controller_seed = args.seed if args.controller_seed is None else args.controller_seed
-    spec = controller_spec(env, args.dynamics, args.samples, controller_seed, threads=args.threads)
+    spec = controller_spec(env, args.dynamics, args.samples, controller_seed, threads=args.threads,
+                           device=args.device)
     remote = None
     if args.planner == "process":  # the planner on the other core(s), the env on this one
         if len(cpus) >= 2:

@@ -117,3 +117,14 @@ def test_close_leaves_no_process_and_bad_observations_raise():
     assert not proc.is_alive() and proc.exitcode is not None
     with pytest.raises(ValueError, match="threads"):
         PlannerSpec(threads=0)
+
+
+@pytest.mark.skipif(not __import__("torch").cuda.is_available(), reason="no CUDA device")
+def test_the_controller_on_a_gpu_acts_like_the_cpu_one():
+    obs = observations(1)[0]
+    for dynamics in ("bicycle", "controllers/dynamics/weights/ensemble.pt"):
+        cpu = build_controller(PlannerSpec(SPEC.config, dynamics=dynamics, seed=3))
+        gpu = build_controller(PlannerSpec(SPEC.config, dynamics=dynamics, seed=3, device="cuda"))
+        a = gpu.act(obs)
+        assert a.shape == (2,) and np.isfinite(a).all()
+        assert np.abs(a - cpu.act(obs)).max() < 0.5  # different random streams: close, not equal
