@@ -89,7 +89,7 @@ def run_trial(task: dict) -> dict:
         import train_sb3
 
         s = train_sb3.sb3_trial(task["model"], task["seed"], task["dir"], preset=task["preset"],
-                                max_steps=task["max_steps"])
+                                max_steps=task["max_steps"], provider=task.get("provider", "fast"))
     else:
         s = smppi_offroad.main(task["cli"])
     s["row"] = task["row"]
@@ -122,7 +122,8 @@ def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
             task = {"row": row, "seed": seed, "controller_seed": cs, "dir": str(run_dir), "preset": args.preset,
                     "max_steps": args.max_steps}
             if row.startswith("sb3:"):
-                task.update(kind="sb3", model=sb3[row[4:]])
+                model, _, provider = sb3[row[4:]].partition("@")
+                task.update(kind="sb3", model=model, provider=provider or "fast")
             else:
                 provider, options = SMPPI_ROWS[row]
                 cli = ["--provider", provider, "--seed", str(seed), "--samples", str(args.samples), "--preset",
@@ -146,7 +147,7 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
     s = json.loads(f.read_text())
     same = s.get("preset") == args.preset and s.get("seed") == task["seed"]
     if task["kind"] == "sb3":
-        same &= s.get("controller") == f"sb3:{Path(task['model']).name}"
+        same &= s.get("controller") == f"sb3:{Path(task['model']).name}" and s.get("provider") == task["provider"]
     if task["kind"] == "smppi":
         same &= (s.get("samples") == args.samples and s.get("provider_options", {}) == task["options"]
                  and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == (args.overlap or args.planner == "process")
@@ -247,7 +248,8 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rows", nargs="+", default=None, help=f"rows: {list(SMPPI_ROWS)} and sb3:<name>")
     parser.add_argument("--sb3", nargs="*", default=None,
-                        help="NAME=path.zip policies (rows sb3:NAME); default: the shipped ppo_fast; a bare --sb3: none")
+                        help="NAME=path.zip[@PROVIDER] policies (rows sb3:NAME) on the cost map they were trained on "
+                             "(default fast; e.g. @metaverse); default: the shipped ppo_fast; a bare --sb3: none")
     parser.add_argument("--seeds", nargs="+", type=int, default=EVAL_SEEDS, help="reset seeds of the worlds")
     parser.add_argument("--controller-seeds", nargs="+", type=int, default=None,
                         help="SMPPI sampler seeds tried on every world (default: one trial, the world's seed)")
