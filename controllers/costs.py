@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import torch
 from torch.nn import functional as F
 
+from traversability.speeds import validated_speeds
+
 from controllers.scratch import ScratchBuffers
 
 
@@ -75,10 +77,7 @@ class CostConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"CostConfig.{name} must be a finite number > 0, got {v!r}")
-        sp = tuple(float(v) for v in self.map_speeds)
-        if len(sp) == 1 or not all(math.isfinite(v) for v in sp) or list(sp) != sorted(set(sp)):
-            raise ValueError(f"CostConfig.map_speeds must be empty or >= 2 increasing finite speeds, got {self.map_speeds!r}")
-        object.__setattr__(self, "map_speeds", sp)
+        object.__setattr__(self, "map_speeds", validated_speeds("CostConfig.map_speeds", self.map_speeds))
 
 
 def path_distance(points: torch.Tensor, path: torch.Tensor) -> torch.Tensor:

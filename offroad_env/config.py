@@ -11,6 +11,8 @@ import math
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+from traversability.speeds import validated_speeds
+
 from .costmaps.base import CostMapSpec
 from .sim.config import SimConfig, with_overrides
 
@@ -126,11 +128,7 @@ class EnvConfig:
             bad("control_rate", f"must divide sim.physics_rate ({self.sim.physics_rate} Hz)")
         if self.cost_map.size < 64:
             bad("cost_map", "size must be >= 64 cells")
-        speeds = tuple(self.map_speeds)
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in speeds) \
-                or list(speeds) != sorted(set(speeds)) or len(speeds) == 1:
-            bad("map_speeds", f"must be empty or >= 2 increasing finite speeds >= 0 m/s, got {self.map_speeds!r}")
-        object.__setattr__(self, "map_speeds", tuple(float(v) for v in speeds))
+        object.__setattr__(self, "map_speeds", validated_speeds("EnvConfig.map_speeds", self.map_speeds))
 
     @property
     def sweep_period(self) -> int:

@@ -120,3 +120,13 @@ def test_env_observes_per_speed_maps(tmp_path):
         env.close()
     with pytest.raises(ValueError, match="map_speeds"):
         env_preset("tiny").with_overrides(map_speeds=(3.0,))
+
+
+def test_one_rule_for_speed_lists_names_the_field():
+    from traversability.speeds import validated_speeds
+
+    assert validated_speeds("x", [1, 3.5]) == (1.0, 3.5) and validated_speeds("x", ()) == ()
+    assert validated_speeds("x", [4], allow_single=True) == (4.0,)
+    for bad in ([4.0], [3.0, 3.0], [-1.0, 2.0], [1.0, float("nan")], "ab"):
+        with pytest.raises(ValueError, match="MyConfig.speeds"):
+            validated_speeds("MyConfig.speeds", bad)

@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from traversability.model.config import NONTRAV_THRESHOLD
+from traversability.speeds import validated_speeds
 
 from .base import CostMap, CostMapSpec, cell_centres, register_provider
 from .elevation_grid import centred_origin, raster_cell, shifted, validate_cloud
@@ -65,10 +66,7 @@ class MetaverseMapConfig:
             raise ValueError(f"MetaverseMapConfig.blend must be in (0, 1], got {self.blend!r}")
         if self.known_dilation < 0 or not self.raster_margin >= 0 or not self.mse_interval_s > 0:
             raise ValueError("MetaverseMapConfig: known_dilation, raster_margin must be >= 0, mse_interval_s > 0")
-        sp = tuple(float(v) for v in self.speeds)
-        if not all(math.isfinite(v) and v >= 0 for v in sp) or list(sp) != sorted(set(sp)):
-            raise ValueError(f"MetaverseMapConfig.speeds must be finite, >= 0 m/s and increasing, got {self.speeds!r}")
-        object.__setattr__(self, "speeds", sp)
+        object.__setattr__(self, "speeds", validated_speeds("MetaverseMapConfig.speeds", self.speeds, allow_single=True))
         if self.torch_threads is not None and not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):
             raise ValueError(f"MetaverseMapConfig.torch_threads must be None or an int >= 1, got {self.torch_threads!r}")
 
