@@ -2,7 +2,8 @@
 
     python benchmarks/bench_env.py [--steps 100]
 
-Goals: OffRoad-fast-v0 >= 200 steps/s; OffRoad-v0 (elevation provider) >= 15 steps/s;
+Goals: OffRoad-fast-v0 >= 200 steps/s; OffRoad-learned-fast-v0 >= 30 steps/s on one core (pin it: taskset -c 0);
+OffRoad-v0 (elevation provider) >= 15 steps/s;
 a reset that reuses the built world <= 0.5 s. Baseline in the same process: the bare
 ``World.advance`` of one control period (physics only), so the ratio shows what the env adds.
 """
@@ -45,7 +46,7 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=100)
     args = parser.parse_args()
     rng = np.random.default_rng(0)
-    for env_id in ("OffRoad-fast-v0", "OffRoad-v0", "OffRoad-adaptation-v0"):
+    for env_id in ("OffRoad-fast-v0", "OffRoad-learned-fast-v0", "OffRoad-v0", "OffRoad-adaptation-v0"):
         env = gym.make(env_id)
         t0 = time.perf_counter()
         env.reset(seed=0)
