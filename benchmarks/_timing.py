@@ -1,4 +1,4 @@
-"""Shared timing helper of the benchmark scripts: median of repeated runs."""
+"""Shared timing helpers of the benchmark scripts: the times of repeated runs, their median."""
 
 from __future__ import annotations
 
@@ -7,8 +7,8 @@ import time
 from typing import Callable
 
 
-def median_seconds(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
-    """Median wall time [s] of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
+def sample_seconds(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> list[float]:
+    """Wall time [s] of each of ``repeats`` runs of ``fn()`` after ``warmup`` runs."""
     for _ in range(warmup):
         fn()
     times = []
@@ -16,4 +16,9 @@ def median_seconds(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) 
         t0 = time.perf_counter()
         fn()
         times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+    return times
+
+
+def median_seconds(fn: Callable[[], object], repeats: int = 7, warmup: int = 1) -> float:
+    """Median wall time [s] of ``fn()`` over ``repeats`` runs after ``warmup`` runs."""
+    return statistics.median(sample_seconds(fn, repeats, warmup))

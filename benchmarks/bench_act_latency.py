@@ -13,11 +13,14 @@ from __future__ import annotations
 
 import argparse
 import os
-import time
+import sys
 from pathlib import Path
 
 import numpy as np
 import torch
+
+sys.path.insert(0, str(Path(__file__).parent))
+from _timing import sample_seconds  # noqa: E402
 
 from controllers.costs import CostConfig
 from controllers.dynamics.ensemble import ProbabilisticEnsemble
@@ -42,14 +45,7 @@ def latency(model, samples: int, repeats: int) -> tuple[float, float]:
     obs = course.observe(np.zeros(3), 8.0, 0.0, np.zeros(2))
     cfg = ControllerConfig(smppi=SMPPIConfig(num_samples=samples), cost=CostConfig(map_resolution=course.map_resolution))
     ctl = SMPPIController(cfg, model, generator=torch.Generator().manual_seed(0))
-    for _ in range(5):
-        ctl.act(obs)
-    ts = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        ctl.act(obs)
-        ts.append(time.perf_counter() - t0)
-    t = np.asarray(ts) * 1e3
+    t = np.asarray(sample_seconds(lambda: ctl.act(obs), repeats=repeats, warmup=5)) * 1e3
     return float(np.median(t)), float(np.percentile(t, 99))
 
 

@@ -173,9 +173,8 @@ class PlannerProcess:
         self.stats = PlannerStats()
         self._seq = 0
         self._pending: Optional[tuple[int, float]] = None  # (seq, deadline) of the open request
-        self._plan = np.array([[0.0, BRAKE]], np.float32)  # fallback plan (actions of the coming steps)
-        self._plan_step = 0  # 1 + the index in _plan of the current step's fallback action
-        self._answered: Optional[int] = None  # seq of the newest answer handled by collect()
+        self._plan = np.array([[0.0, BRAKE]], np.float32)  # the newest plan (actions of the coming steps)
+        self._plan_seq = 0  # the request the newest plan answers (its entry j is for j steps after it)
         self._reset_seq = 0  # answers to requests up to this one belong to an earlier episode
         self._proc = None
         self._conn = None
@@ -233,8 +232,7 @@ class PlannerProcess:
             if seq > self._reset_seq:
                 # entry j of the plan is for the j-th step after the request it answers
                 self._plan = np.concatenate([np.asarray(action, np.float32)[None], plan]).astype(np.float32)
-                self._plan_step = self._seq - seq + 1 + self.latency_steps
-                self._answered = seq
+                self._plan_seq = seq
         elif msg[0] == "error":
             self.stats.errors.append(msg[2])
         return True
@@ -254,7 +252,6 @@ class PlannerProcess:
             view[...] = value
         self._pending = (self._seq, time.perf_counter() + self.deadline_s)
         self.stats.requests += 1
-        self._plan_step += 1  # a fallback now is one step further along the newest plan
         if self._ready:
             try:
                 self._conn.send(("plan", self._seq, slot))
@@ -269,15 +266,14 @@ class PlannerProcess:
         seq, deadline = self._pending
         if wait_s is not None:
             deadline += wait_s - self.deadline_s
-        self._answered = None
         while True:
             left = deadline - time.perf_counter()
             if not self._receive(max(left, 0.0)):
                 break
-            if self._answered == seq:
+            if self._plan_seq == seq:
                 self._pending = None
                 self.stats.on_time += 1
-                return self._plan[min(self.latency_steps, len(self._plan) - 1)].copy()
+                return self.fallback_action()
             if left <= 0:
                 break
         self._pending = None
@@ -286,8 +282,10 @@ class PlannerProcess:
         return self.fallback_action()
 
     def fallback_action(self) -> np.ndarray:
-        """The newest plan's action for the current step, or its last steering and full braking."""
-        j = self._plan_step - 1 if self._plan_step > 0 else 0
+        """The newest plan's action for the step the last request is for (its entry ``latency_steps``
+        when the plan answers that request), or once the plan is used up its last steering and
+        full braking."""
+        j = self._seq - self._plan_seq + self.latency_steps
         if j < len(self._plan):
             return self._plan[j].copy()
         return np.array([self._plan[-1, 0], BRAKE], np.float32)
@@ -300,7 +298,7 @@ class PlannerProcess:
     def reset(self) -> None:
         """Reset the planner's controller (new episode) and drop the fallback plan."""
         self._pending = None
-        self._plan, self._plan_step = np.array([[0.0, BRAKE]], np.float32), 0
+        self._plan, self._plan_seq = np.array([[0.0, BRAKE]], np.float32), self._seq
         self._reset_seq = self._seq
         if self._ready and self.alive:
             try:

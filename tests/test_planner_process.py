@@ -64,15 +64,16 @@ def test_a_late_planner_yields_the_previous_plans_next_action(planner):
     assert planner.stats.late == late_before + 1
     np.testing.assert_array_equal(late, plan[1])  # the previous plan's action for this step
     assert planner._receive(5.0)  # the late answer still arrives and becomes the newest plan
-    assert planner._plan_step == 1 and not np.array_equal(planner._plan, plan)
+    assert planner._plan_seq == planner._seq and not np.array_equal(planner._plan, plan)
 
 
 def test_the_fallback_runs_down_the_plan_and_then_brakes():
     p = PlannerProcess.__new__(PlannerProcess)  # only the fallback bookkeeping, no process
     p._plan = np.array([[0.1, 0.5], [0.2, 0.4], [0.3, 0.3]], np.float32)
+    p._plan_seq, p.latency_steps = 0, 0
     seen = []
     for step in range(1, 6):
-        p._plan_step = step
+        p._seq = step - 1  # requests since the one the plan answers
         seen.append(p.fallback_action())
     np.testing.assert_array_equal(seen[:3], p._plan)
     np.testing.assert_array_equal(seen[3], np.float32([0.3, BRAKE]))

@@ -75,16 +75,13 @@ class Lidar:
         at ``position`` (world) with body-to-world ``rotation``."""
         origin = position + rotation @ self.mount
         dirs_world = self.directions @ rotation.T
-        if self.ground is None:
-            ends = origin + dirs_world * self.cfg.max_range
-            return self.cast(np.ascontiguousarray(np.broadcast_to(origin, ends.shape)), ends)[0]
-        # the ground first; the features' rays then end where the ground stops them (shorter
-        # rays pass fewer bodies' bounding boxes)
-        ground = self.ground.fractions(origin, dirs_world, self.cfg.max_range)
-        reach = np.minimum(ground + 1e-6, 1.0)
+        # with a numpy ground: the ground first, and the features' rays end where it stops them
+        # (shorter rays pass fewer bodies' bounding boxes); reach is the fraction each ray is cast
+        ground = None if self.ground is None else self.ground.fractions(origin, dirs_world, self.cfg.max_range)
+        reach = np.ones(len(dirs_world)) if ground is None else np.minimum(ground + 1e-6, 1.0)
         ends = origin + dirs_world * (self.cfg.max_range * reach)[:, None]
         frac, _ = self.cast(np.ascontiguousarray(np.broadcast_to(origin, ends.shape)), ends, client=self.sweep_client)
-        return np.where(frac < 1.0, frac * reach, ground)
+        return frac if ground is None else np.where(frac < 1.0, frac * reach, ground)
 
     def scan(self, position: np.ndarray, rotation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One sweep from the vehicle at ``position`` (world) with body-to-world ``rotation``."""

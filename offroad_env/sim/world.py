@@ -60,6 +60,7 @@ class World:
         self.course = Course(config.course, rng)
         self.plan: TerrainPlan = plan_terrain(config.terrain, self.course, rng)
         self.client = pb.connect(pb.DIRECT)
+        self.ray_client = -1  # the LiDAR's own Bullet world (numpy_ground_rays), built in _build
         try:
             self._build(rng)
         except Exception:
@@ -77,7 +78,7 @@ class World:
         self.vehicle = Vehicle(cid, cfg.vehicle)
         for link in self.vehicle.links:
             pb.setCollisionFilterGroupMask(self.vehicle.body, link, GROUP_VEHICLE, GROUP_SOLID, physicsClientId=cid)
-        ground, self.ray_client = None, -1
+        ground = None
         if cfg.numpy_ground_rays:
             # the LiDAR's own Bullet world: the static features without the ground, whose
             # heightfield costs Bullet's ray test ~10 us a ray even where a mask excludes it
@@ -220,7 +221,7 @@ class World:
         return self.client >= 0 and pb.isConnected(self.client)
 
     def close(self) -> None:
-        for cid in (self.client, getattr(self, "ray_client", -1)):
+        for cid in (self.client, self.ray_client):
             if cid >= 0 and pb.isConnected(cid):
                 pb.disconnect(cid)
         self.client = self.ray_client = -1
