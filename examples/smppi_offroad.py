@@ -16,6 +16,7 @@ weight swaps) and ``summary.json``.
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import os
 import sys
@@ -224,6 +225,7 @@ def main(argv: list[str] | None = None) -> dict:
     frames, trail, accel, act_ms, progress_log, updates, rates = [], [], [], [], [], [], []
     version = 0
     stalled = False
+    trace = hashlib.sha256()  # every applied action and every cost map the controller saw
     window = int(round(args.stall_seconds * env.unwrapped.config.control_rate))  # steps
     def timed_act(o):
         t0 = time.perf_counter()
@@ -257,7 +259,11 @@ def main(argv: list[str] | None = None) -> dict:
                 remote.request(ahead)
             else:
                 planned = pool.submit(timed_act, ahead)
+        trace.update(np.asarray(action, np.float32).tobytes())
         obs, reward, terminated, truncated, info = env.step(action)
+        trace.update(obs["cost_map"].tobytes())
+        if "cost_map_speeds" in obs:
+            trace.update(obs["cost_map_speeds"].tobytes())
         progress_log.append(info["progress"])
         stalled = len(progress_log) > window and progress_log[-1] - progress_log[-1 - window] < 1.0
         done = terminated or truncated or stalled
@@ -313,6 +319,7 @@ def main(argv: list[str] | None = None) -> dict:
         "samples": args.samples, "seed": args.seed, "controller_seed": controller_seed,
         "simulated_s": len(trail) / env.unwrapped.config.control_rate, "overlap": bool(args.overlap),
         "map_speeds": list(args.map_speeds), "lidar_rate_hz": env.unwrapped.config.sim.lidar.rate,
+        "trace_sha256": trace.hexdigest(),
     }
     map_info = info.get("cost_map_info")
     if map_info:

@@ -37,11 +37,13 @@ def _fixed_dense(model: MetaVerseNet, params: Params, batch: FrameBatch, scope: 
     change across its steps); None otherwise."""
     if scope != "head" or create_graph or loss_cfg.inner_nontrav:
         return None
+    def sub(name: str) -> Params:
+        return {k[len(name) + 1:]: v for k, v in params.items() if k.startswith(name + ".")}
+
+    context = "unet" if model.cfg.context == "unet" else "pointwise"  # the point-wise baseline's per-cell MLP
     with torch.no_grad():
-        return functional_call(model.unet, {k[5:]: v for k, v in params.items() if k.startswith("unet.")},
-                               (functional_call(model.pillar_net, {k[11:]: v for k, v in params.items()
-                                                                   if k.startswith("pillar_net.")},
-                                                (batch.pillars,)),))
+        pillars = functional_call(model.pillar_net, sub("pillar_net"), (batch.pillars,))
+        return functional_call(getattr(model, context), sub(context), (pillars,))
 
 
 def parameters_of(model: MetaVerseNet) -> Params:

@@ -40,7 +40,7 @@ from .meta import MetaConfig, all_reduce_sum, meta_step
 from .adapt import frame_loss, parameters_of
 from .model.batch import FrameBatch, concat_batches, frames_to_batch
 from .model.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from .model.config import ModelConfig, model_preset
+from .model.config import CONTEXTS, ModelConfig, model_preset
 from .model.loss import LossConfig, gaussian_nll, nnpu_loss
 from .model.network import MetaVerseNet
 from .normalise import CostNormaliser, fit_normaliser
@@ -54,6 +54,7 @@ class TrainConfig:
 
     mode: str = "meta"  # "baseline" (FrameDataset, no meta-objective) or "meta" (MAML)
     preset: str = "cpu"  # model preset name
+    context: str = "unet"  # the network's dense context: "unet" (METAVerse, the baseline) or "pointwise"
     epochs: int = 60  # passes over the (sub-sampled) training windows / frames
     steps_per_epoch: int = 0  # outer steps per epoch; 0 = a full pass over the training windows
     tasks_per_step: int = 16  # N (meta) ; frames per step for the baseline = tasks_per_step * n_frames
@@ -84,6 +85,10 @@ class TrainConfig:
         if self.mode not in MODES:
             raise ValueError(f"TrainConfig.mode must be one of {MODES}, got {self.mode!r}")
         model_preset(self.preset)
+        if self.context not in CONTEXTS:
+            raise ValueError(f"TrainConfig.context must be one of {CONTEXTS}, got {self.context!r}")
+        if self.context == "pointwise" and self.mode != "baseline":
+            raise ValueError("TrainConfig.context 'pointwise' is the point-wise baseline: mode must be 'baseline'")
         for name in ("epochs", "tasks_per_step", "n_frames"):
             if getattr(self, name) < 1:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
@@ -239,7 +244,7 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
     out = Path(out)
     if tc.threads > 0:
         torch.set_num_threads(tc.threads)
-    cfg = model_preset(tc.preset)
+    cfg = dataclasses.replace(model_preset(tc.preset), context=tc.context)
     splits = load_splits(data, tc.split_seed)
     normaliser = normaliser_of(splits.train, tc.label_transform, tc.label_quantile)
     with torch.random.fork_rng():  # initial weights from the run's seed, the caller's RNG untouched
@@ -349,6 +354,8 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
 
 
 def _kind(tc: TrainConfig) -> str:
+    if tc.context == "pointwise":
+        return "pointwise"
     return "metaverse" if tc.mode == "meta" else "baseline"
 
 

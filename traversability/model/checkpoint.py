@@ -10,6 +10,7 @@ Writes are atomic (temporary file, fsync, ``os.replace``). Loading uses
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from .network import MetaVerseNet
 
 FORMAT = "offroad-metaverse-model"
 VERSION = 1
-KINDS = ("baseline", "metaverse")
+KINDS = ("baseline", "metaverse", "pointwise")  # pointwise: the point-wise baseline (no dense context)
 
 
 WEIGHTS_DIR = Path(__file__).resolve().parents[1] / "weights"
@@ -38,7 +39,7 @@ def shipped_path(kind: str, preset: str = "cpu") -> Path:
 
 
 def load_shipped(kind: str = "metaverse", preset: str = "cpu") -> tuple["MetaVerseNet", dict]:
-    """The shipped weights of ``kind`` ("metaverse" or "baseline") and ``preset``."""
+    """The shipped weights of ``kind`` ("metaverse", "baseline" or "pointwise") and ``preset``."""
     return load_checkpoint(shipped_path(kind, preset), preset=preset, kind=kind)
 
 
@@ -94,7 +95,8 @@ def load_checkpoint(path: str | os.PathLike, *, preset: str | None = None, kind:
         cfg = ModelConfig.from_dict(payload["model_config"])
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad model config ({e})") from e
-    if payload["preset"] in ("paper", "cpu", "tiny") and cfg != model_preset(payload["preset"]):
+    if payload["preset"] in ("paper", "cpu", "tiny") and cfg != dataclasses.replace(
+            model_preset(payload["preset"]), context=cfg.context):
         raise CheckpointError(f"{path}: model config differs from preset {payload['preset']!r}")
     try:
         payload["normaliser"] = (CostNormaliser.from_dict(payload["label_transform"]) if "label_transform" in payload

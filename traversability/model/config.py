@@ -23,6 +23,9 @@ from dataclasses import dataclass
 from ..grid import BevGrid
 
 NORMS = ("group", "layer", "none")
+# What gives each cell its dense features: "unet" (the paper's U-Net over the pillar canvas) or
+# "pointwise" (a per-pillar MLP that sees no neighbour: the paper's point-wise baseline)
+CONTEXTS = ("unet", "pointwise")
 # Non-traversability probability at or above which a cell is an obstacle: the one threshold the
 # learned map uses (offroad_env's METAVerse providers) and its evaluation scores (docs/METAVERSE.md).
 NONTRAV_THRESHOLD = 0.4
@@ -45,6 +48,7 @@ class ModelConfig:
     dense_channels: int = 64  # D
     head_hidden: int = 64  # hidden width of the per-cell MLP head
     nontrav_channels: int = 16  # width of the non-traversability branch (our addition, after ScaTE)
+    context: str = "unet"  # "unet" (dense context, the paper's network) or "pointwise" (per pillar, no neighbours)
     norm: str = "group"  # "group" (GroupNorm), "layer" (GroupNorm with one group), "none"
     norm_groups: int = 8  # GroupNorm groups (clipped to the channel count)
     # velocity conditioning (eq. 2)
@@ -69,6 +73,8 @@ class ModelConfig:
         if len(self.unet_widths) < 2 or min(self.unet_widths) < 1:
             raise ValueError(f"ModelConfig.unet_widths needs >= 2 positive widths, got {self.unet_widths}")
         object.__setattr__(self, "unet_widths", tuple(int(w) for w in self.unet_widths))
+        if self.context not in CONTEXTS:
+            raise ValueError(f"ModelConfig.context must be one of {CONTEXTS}, got {self.context!r}")
         if self.norm not in NORMS:
             raise ValueError(f"ModelConfig.norm must be one of {NORMS}, got {self.norm!r}")
         if not self.sigma_floor > 0 or not self.fourier_std > 0:
@@ -77,7 +83,7 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.speed_scale must be >= 0 (0 = raw m/s), got {self.speed_scale!r}")
         g = self.grid  # validates the extent / resolution
         levels = len(self.unet_widths) - 1
-        if g.H % 2**levels or g.W % 2**levels:
+        if self.context == "unet" and (g.H % 2**levels or g.W % 2**levels):
             raise ValueError(f"ModelConfig: the {g.H} x {g.W} grid must be divisible by 2^{levels} "
                              f"(one halving per U-Net level, unet_widths has {levels} levels)")
 

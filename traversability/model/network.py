@@ -31,7 +31,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .pillars import PillarFeatureNet, PillarInput, pillarize
-from .unet import UNet
+from .unet import PointwiseContext, UNet
 
 
 def fourier_frequencies(cfg: ModelConfig) -> torch.Tensor:
@@ -79,7 +79,10 @@ class MetaVerseNet(nn.Module):
         super().__init__()
         self.cfg = cfg
         self.pillar_net = PillarFeatureNet(cfg)
-        self.unet = UNet(cfg)
+        if cfg.context == "unet":
+            self.unet = UNet(cfg)
+        else:  # the point-wise baseline: the same pillars and head, no dense context
+            self.pointwise = PointwiseContext(cfg)
         self.register_buffer("fourier_b", fourier_frequencies(cfg))
         f, hid, nt = 2 * cfg.fourier_features, cfg.head_hidden, cfg.nontrav_channels
         # per-cell MLP head over [dense features, gamma(v)]: applied as matrix products on the
@@ -93,8 +96,10 @@ class MetaVerseNet(nn.Module):
         self.nontrav_out = nn.Linear(nt, 1)
 
     def dense_features(self, pillars: PillarInput) -> torch.Tensor:
-        """``(B, D, H, W)``: pillar net and U-Net (what a head-only adaptation keeps fixed)."""
-        return self.unet(self.pillar_net(pillars))
+        """``(B, D, H, W)``: pillar net and U-Net, or the per-cell MLP of the point-wise baseline
+        (what a head-only adaptation keeps fixed)."""
+        context = self.unet if self.cfg.context == "unet" else self.pointwise
+        return context(self.pillar_net(pillars))
 
     def forward(self, pillars: PillarInput, speed: torch.Tensor, dense: torch.Tensor | None = None,
                 with_nontrav: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:

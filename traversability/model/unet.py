@@ -3,6 +3,10 @@ then per encoder level a 2x2 max pooling and two 3x3 convolutions, per decoder l
 transposed convolution, the skip concatenation and two 3x3 convolutions, and a 1x1 projection to
 the D dense features. Every 3x3 convolution is followed by normalisation and ReLU.
 
+:class:`PointwiseContext` is its stand-in for the paper's point-wise baseline: the same pillar
+features mapped to the D dense features cell by cell (1x1 convolutions, no normalisation, whose
+statistics would span the frame), so a cell's cost is judged from its own points alone.
+
 Normalisation is GroupNorm (``ModelConfig.norm``), not the paper's BatchNorm: its statistics are
 per sample, so MAML's functional inner loop (``torch.func``) has no running buffers to mutate, a
 batch of one frame on the vehicle normalises exactly as in training, and tasks of different
@@ -51,3 +55,17 @@ class UNet(nn.Module):
         for k in reversed(range(len(self.up))):
             h = self.up[k](torch.cat([self.upsample[k](h), skips.pop()], dim=1))
         return self.project(h)
+
+
+class PointwiseContext(nn.Module):
+    """``(B, C, H, W)`` -> ``(B, D, H, W)`` per cell: C -> w0 -> w0 -> D, ReLU between (no neighbour
+    and no frame statistic reaches a cell)."""
+
+    def __init__(self, cfg: ModelConfig):
+        super().__init__()
+        w = cfg.unet_widths[0]
+        self.mlp = nn.Sequential(nn.Conv2d(cfg.pillar_channels, w, 1), nn.ReLU(), nn.Conv2d(w, w, 1), nn.ReLU(),
+                                 nn.Conv2d(w, cfg.dense_channels, 1))
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.mlp(x)
