@@ -61,7 +61,7 @@ def build_controller(spec: PlannerSpec) -> SMPPIController:
 
         model = KinematicBicycle(spec.bicycle)
     else:
-        from controllers.dynamics.train import load_ensemble
+        from controllers.dynamics.checkpoint import load_ensemble
 
         model = load_ensemble(spec.dynamics, map_location=spec.device)
     device = torch.device(spec.device)

@@ -1,5 +1,8 @@
 import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -9,7 +12,8 @@ from controllers.dynamics.base import PastContext, RolloutDynamics, rollout_by_s
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
 from controllers.dynamics.ensemble import EnsembleConfig, ProbabilisticEnsemble
 from controllers.dynamics.synthetic import synthetic_sequences
-from controllers.dynamics.train import TrainConfig, load_ensemble, save_ensemble, train_ensemble
+from controllers.dynamics.checkpoint import load_ensemble, save_ensemble
+from controllers.dynamics.training import TrainConfig, train_ensemble
 
 
 def test_bicycle_straight_turn_and_speed_lag():
@@ -121,6 +125,24 @@ def test_save_load_round_trip(trained, tmp_path):
         for u, v in zip(model(x), m2(x)):
             assert torch.equal(u, v)
     assert torch.equal(m2.in_std, model.in_std) and torch.equal(m2.out_mean, model.out_mean)
+
+
+def test_loading_weights_does_not_import_the_trainer():
+    """controllers/dynamics/checkpoint.py loads the shipped weights without the trainer or the CLI."""
+    code = ("import sys; from controllers.dynamics.checkpoint import load_ensemble; "
+            "load_ensemble('controllers/dynamics/weights/ensemble'); "
+            "print(sorted(m for m in sys.modules if m.startswith('controllers.dynamics.')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True,
+                         cwd=Path(__file__).resolve().parents[1]).stdout
+    assert "controllers.dynamics.training" not in out and "controllers.dynamics.train'" not in out, out
+
+
+def test_train_module_keeps_the_old_names():
+    from controllers.dynamics import checkpoint, evaluation, train, training
+
+    assert train.load_ensemble is checkpoint.load_ensemble and train.save_ensemble is checkpoint.save_ensemble
+    assert train.train_ensemble is training.train_ensemble and train.TrainConfig is training.TrainConfig
+    assert train.heldout_table is evaluation.heldout_table and train.REPORT_BICYCLE is evaluation.REPORT_BICYCLE
 
 
 def test_training_rejects_bad_sequences():

@@ -12,7 +12,8 @@ import torch
 
 from controllers.dynamics.base import PastContext
 from controllers.dynamics.data import sequences_from_episodes
-from controllers.dynamics.train import load_ensemble, main as train_main
+from controllers.dynamics.checkpoint import load_ensemble
+from controllers.dynamics.train import main as train_main
 from offroad_env.collect import collect
 from traversability.dataset import Episode, EpisodeMeta, EpisodeWriter, open_dataset
 
