@@ -10,64 +10,36 @@ ground under the tyres, and the drag of its vegetation. LiDAR sees none of them:
 can give a different ride, which is the aleatoric uncertainty the paper is about (Sec. I, III-B).
 
 Each terrain class is one short pure function ``(rng, course, region) -> list[FeatureSpec]``
-placing features in course coordinates (arc length ``s``, lateral offset ``d``).
+placing features in course coordinates (arc length ``s``, lateral offset ``d``), in
+:mod:`offroad_env.sim.sub_terrains`; this module assembles the plan from them (base heights,
+regions, hidden properties, rasters). Every name of both stays importable from here.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 
 from .config import TERRAIN_CLASSES, TerrainConfig
 from .roughness import profile_std, roughness_heights
+from .sub_terrains import (SUB_TERRAINS, Placer, adaptation_features, carve_potholes, course_placer,
+                           grassland_features, large_bump_features, make_feature, obstacle_features,
+                           profiled_road_features, rough_features, unpaved_features)
+from .terrain_types import FeatureSpec, HiddenParams, Region
 from .track import Course
 
-
-@dataclass(frozen=True)
-class HiddenParams:
-    """Per-region physical properties that LiDAR cannot see."""
-
-    contact_stiffness: float  # N/m, contact stiffness of the region's feature bodies
-    contact_damping: float  # N s/m, contact damping of the region's feature bodies
-    friction: float  # multiplier on tyre friction while a wheel is in the region
-    vegetation_drag: float  # N per (m/s), drag on the chassis while inside vegetation
-
-
-@dataclass(frozen=True)
-class Region:
-    index: int
-    terrain_class: str
-    arc_start: float  # m
-    arc_end: float  # m
-    params: HiddenParams
-    roughness: float = 0.0  # m^3, ISO 8608 G_d(n_0) of the ground between the features (0 = smooth)
-
-
-@dataclass(frozen=True)
-class FeatureSpec:
-    """One body of the terrain. ``kind`` picks the shape; ``dims`` its sizes in metres.
-
-    kinds: ``cap`` (mound: footprint radii rx, ry, height h), ``box`` (lx, ly, lz),
-    ``prism`` (trapezoid bump across the road: base length, top length, width, height),
-    ``hump`` (half-sine hump: length, width, height), ``cylinder`` (radius, height).
-    ``z`` is the ground height under the feature centre; shapes rest on it (``sink`` m below).
-    """
-
-    kind: str
-    x: float
-    y: float
-    z: float
-    yaw: float
-    dims: tuple[float, ...]
-    region: int
-    role: str  # "bump", "vegetation", "obstacle", "puddle"
-    sink: float = 0.0  # m, how far the shape's base lies below the ground
+__all__ = ["ADAPTATION_BUMP_PARAMS", "EVALUATION_CLASSES", "SUB_TERRAINS", "FeatureSpec", "HiddenParams", "Placer",
+           "Region", "TerrainPlan", "adaptation_features", "base_undulation", "carve_potholes", "class_id",
+           "course_placer", "draw_hidden_params", "draw_roughness", "feature_footprints", "grassland_features",
+           "ground_roughness", "large_bump_features", "make_feature", "obstacle_features", "plan_terrain",
+           "profiled_road_features", "rough_features", "unpaved_features"]
 
 
 @dataclass
 class TerrainPlan:
+    """A whole world as data: base heights, regions, feature bodies and their rasters."""
+
     config: TerrainConfig
     base_heights: np.ndarray  # (n, n) float64 m, row = y index, column = x index
     regions: list[Region]
@@ -158,138 +130,8 @@ def draw_hidden_params(rng: np.random.Generator, terrain_class: str) -> HiddenPa
     )
 
 
-# ------------------------------------------------------------------- sub-terrain functions
-
-Placer = Callable[[float, float], tuple[float, float, float]]
-
-
-def _placer(course: Course) -> Placer:
-    """Map course coordinates (s [m], d [m], + = left) to world (x, y, tangent yaw)."""
-
-    def place(s: float, d: float) -> tuple[float, float, float]:
-        x, y, yaw = course.pose_at(s)
-        return x - np.sin(yaw) * d, y + np.cos(yaw) * d, yaw
-
-    return place
-
-
-def _feature(place: Placer, kind: str, s: float, d: float, dims: tuple[float, ...], region: int,
-             role: str, yaw_offset: float = 0.0, sink: float = 0.0) -> FeatureSpec:
-    x, y, yaw = place(s, d)
-    return FeatureSpec(kind, float(x), float(y), 0.0, float(yaw + yaw_offset),
-                       tuple(float(v) for v in dims), region, role, sink)
-
-
-def unpaved_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
-    """Dirt track: scattered mounds of varied size and shallow slippery puddles."""
-    place, hw, out = _placer(course), course.half_width, []
-    length = region.arc_end - region.arc_start
-    for _ in range(int(density * length / 2.5)):
-        r = rng.uniform(0.4, 1.2)
-        out.append(_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end),
-                            rng.uniform(-hw, hw), (r, r * rng.uniform(0.6, 1.0), rng.uniform(0.06, 0.22)),
-                            region.index, "bump", rng.uniform(0, np.pi)))
-    for _ in range(int(density * length / 15)):
-        out.append(_feature(place, "box", rng.uniform(region.arc_start, region.arc_end),
-                            rng.uniform(-hw, hw), (rng.uniform(1.5, 3.5), rng.uniform(1.0, 2.5), 0.04),
-                            region.index, "puddle", rng.uniform(0, np.pi), sink=0.02))
-    return out
-
-
-def grassland_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
-    """Grassy road: vegetation clumps that rays hit but the vehicle drives through, and cobblestones."""
-    place, hw, out = _placer(course), course.half_width, []
-    length = region.arc_end - region.arc_start
-    for _ in range(int(density * length / 6)):
-        # most clumps line the road (edges and verges); one in five stands on the track
-        s0 = rng.uniform(region.arc_start, region.arc_end)
-        d0 = rng.uniform(-hw + 1.0, hw - 1.0) if rng.random() < 0.2 else rng.choice([-1.0, 1.0]) * rng.uniform(hw - 1.0, hw + 3.0)
-        for _ in range(int(rng.integers(4, 10))):
-            out.append(_feature(place, "cylinder", s0 + rng.normal(0, 0.6), d0 + rng.normal(0, 0.6),
-                                (rng.uniform(0.04, 0.1), rng.uniform(0.5, 1.3)), region.index, "vegetation"))
-    for _ in range(int(density * length / 1.5)):
-        size = rng.uniform(0.15, 0.35)
-        out.append(_feature(place, "box", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
-                            (size, size * rng.uniform(0.7, 1.0), rng.uniform(0.08, 0.18)), region.index, "bump",
-                            rng.uniform(0, np.pi), sink=0.04))
-    return out
-
-
-def profiled_road_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
-    """Road profiles across the full width: sinusoid humps, trapezoid speed bumps, washboard, steps.
-
-    Potholes are carved into the base heightfield by :func:`carve_potholes`.
-    """
-    place, out = _placer(course), []
-    if density <= 0:
-        return out
-    width = 2 * course.half_width + 1.0
-    gap = (4.0 / density, 8.0 / density)  # m, free road between profiles
-    s = region.arc_start + 4.0
-    kinds = ["sinusoid", "trapezoid", "washboard", "step"]
-    while s < region.arc_end - 6.0:
-        kind = kinds[int(rng.integers(len(kinds)))]
-        if kind == "sinusoid":
-            length, h = rng.uniform(2.0, 5.0), rng.uniform(0.06, 0.2)
-            out.append(_feature(place, "hump", s, 0.0, (length, width, h), region.index, "bump"))
-            s += length + rng.uniform(*gap)
-        elif kind == "trapezoid":
-            base, h = rng.uniform(1.2, 3.0), rng.uniform(0.05, 0.15)
-            out.append(_feature(place, "prism", s, 0.0, (base, base * rng.uniform(0.3, 0.6), width, h),
-                                region.index, "bump"))
-            s += base + rng.uniform(*gap)
-        elif kind == "washboard":
-            pitch, h = rng.uniform(0.5, 0.9), rng.uniform(0.02, 0.05)
-            for k in range(int(rng.integers(6, 12))):
-                out.append(_feature(place, "hump", s + k * pitch, 0.0, (pitch, width, h), region.index, "bump"))
-            s += 12 * pitch + rng.uniform(*gap)
-        else:  # a raised slab: a step up, a plateau, a step down
-            length, h = rng.uniform(2.0, 4.0), rng.uniform(0.04, 0.1)
-            out.append(_feature(place, "box", s, 0.0, (length, width, h), region.index, "bump"))
-            s += length + rng.uniform(*gap)
-    return out
-
-
-def rough_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
-    """Randomly patterned rough ground (dense small mounds) and large irregular bumps."""
-    place, hw, out = _placer(course), course.half_width, []
-    length = region.arc_end - region.arc_start
-    for _ in range(int(density * length * 2 * hw / 3.0)):
-        r = rng.uniform(0.25, 0.6)
-        out.append(_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
-                            (r, r * rng.uniform(0.5, 1.0), rng.uniform(0.04, 0.12)), region.index, "bump",
-                            rng.uniform(0, np.pi)))
-    for _ in range(int(density * length / 9)):
-        r = rng.uniform(1.2, 2.5)
-        out.append(_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
-                            (r, r * rng.uniform(0.5, 0.9), rng.uniform(0.2, 0.45)), region.index, "bump",
-                            rng.uniform(0, np.pi)))
-    return out
-
-
-def large_bump_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
-    """The evaluation scene's addition to every region: large, irregularly patterned bumps across
-    the track (elongated caps of 1-3 m radius and 0.12-0.4 m height at random headings, about one
-    every 5 m of course), where a map that only classifies the ground is not enough."""
-    place, hw, out = _placer(course), course.half_width, []
-    length = region.arc_end - region.arc_start
-    for _ in range(int(density * length / 5.0)):
-        r = rng.uniform(1.0, 3.0)
-        out.append(_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
-                            (r, r * rng.uniform(0.35, 0.9), rng.uniform(0.12, 0.4)), region.index, "bump",
-                            rng.uniform(0, np.pi)))
-    return out
-
-
 EVALUATION_CLASSES: tuple[str, ...] = ("rough", "profiled_road", "grassland")
 """Ground of the evaluation scene (paper Sec. IV-B2: rough and profiled-road ground, some grassland)."""
-
-SUB_TERRAINS: dict[str, Callable[..., list[FeatureSpec]]] = {
-    "unpaved": unpaved_features,
-    "grassland": grassland_features,
-    "profiled_road": profiled_road_features,
-    "rough": rough_features,
-}
 
 ADAPTATION_BUMP_PARAMS: tuple[HiddenParams, ...] = (
     HiddenParams(8e6, 2e4, 0.9, 0.0),  # bump #1: hard
@@ -297,33 +139,6 @@ ADAPTATION_BUMP_PARAMS: tuple[HiddenParams, ...] = (
     HiddenParams(4e6, 5e3, 0.9, 0.0),  # bump #3: hard and springy
 )
 """The adaptation scene's three bump types: one look, three hidden severities (Sec. IV-B3)."""
-
-
-def adaptation_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
-    """Bump fields of one footprint and look; the hidden severity is the region's (bump #1..#3)."""
-    place, hw, out = _placer(course), course.half_width, []
-    if density <= 0:
-        return out
-    s = region.arc_start + 6.0
-    side = 1.0 if rng.random() < 0.5 else -1.0
-    while s < region.arc_end - 6.0:
-        for d in np.linspace(-hw * 0.1, hw * 0.9, 3) * side:
-            out.append(_feature(place, "cap", s, float(d), (0.9, 0.9, 0.18), region.index, "bump"))
-        s += 3.0 / density
-        side = -side
-    return out
-
-
-def carve_potholes(rng: np.random.Generator, heights: np.ndarray, axis: np.ndarray, course: Course,
-                   region: Region, density: float) -> None:
-    """Lower the base heightfield in round potholes (in place) along a profiled-road region."""
-    xx, yy = np.meshgrid(axis, axis)
-    place = _placer(course)
-    for _ in range(int(density * (region.arc_end - region.arc_start) / 12)):
-        x, y, _ = place(rng.uniform(region.arc_start, region.arc_end), rng.uniform(-course.half_width, course.half_width))
-        radius, depth = rng.uniform(0.6, 1.2), rng.uniform(0.08, 0.2)
-        r2 = ((xx - x) ** 2 + (yy - y) ** 2) / radius**2
-        heights -= depth * np.clip(1 - r2, 0, None) ** 0.5
 
 
 # ------------------------------------------------------------------------------- the plan
@@ -341,29 +156,9 @@ def base_undulation(rng: np.random.Generator, config: TerrainConfig) -> np.ndarr
     return config.undulation_amplitude * h / np.sqrt(6 / 2)
 
 
-def _obstacles(rng: np.random.Generator, course: Course, regions: list[Region], config: TerrainConfig) -> list[FeatureSpec]:
-    """Rocks and trees: some on the course (to be steered around), some just off its edges."""
-    place, hw, out = _placer(course), course.half_width, []
-    for k in range(config.obstacle_count):
-        s = rng.uniform(10.0, course.length - 5.0)  # keep the start line clear
-        region = int(np.searchsorted([r.arc_end for r in regions], s % course.length, side="right"))
-        region = min(region, len(regions) - 1)
-        if k % 2 == 0:  # on course near one edge, leaving the rest of the width free
-            d = rng.choice([-1.0, 1.0]) * (hw - config.obstacle_clearance - rng.uniform(0.0, 1.0))
-        else:  # off the edge
-            d = rng.choice([-1.0, 1.0]) * (hw + rng.uniform(1.0, 4.0))
-        if rng.random() < 0.5:
-            r = rng.uniform(0.5, 0.9)
-            out.append(_feature(place, "cap", s, d, (r, r * rng.uniform(0.7, 1.0), rng.uniform(0.9, 1.5)), region,
-                                "obstacle", rng.uniform(0, np.pi), sink=0.1))
-        else:
-            out.append(_feature(place, "cylinder", s, d, (rng.uniform(0.2, 0.4), rng.uniform(4.0, 8.0)), region,
-                                "obstacle"))
-    return out
-
-
 def _rasterise(config: TerrainConfig, course: Course, regions: list[Region],
                features: list[FeatureSpec], resolution: float) -> tuple[np.ndarray, np.ndarray]:
+    """(m, m) int16 region index and bool vegetation mask on ``resolution`` m cells over the world."""
     m = int(np.ceil(config.size / resolution))
     centres = (np.arange(m) + 0.5) * resolution - config.size / 2
     xx, yy = np.meshgrid(centres, centres)
@@ -427,7 +222,7 @@ def plan_terrain(config: TerrainConfig, course: Course, rng: np.random.Generator
         if region.terrain_class == "profiled_road":
             carve_potholes(rng, heights, axis, course, region, config.feature_density)
     heights += ground_roughness(rng, config, course, regions, axis)
-    features += _obstacles(rng, course, regions, config)
+    features += obstacle_features(rng, course, regions, config)
     plan = TerrainPlan(config, heights, regions, [], np.zeros((1, 1), np.int16), np.zeros((1, 1), bool),
                        raster_resolution)
     features = [FeatureSpec(f.kind, f.x, f.y, float(plan.base_height(f.x, f.y)), f.yaw, f.dims, f.region,
