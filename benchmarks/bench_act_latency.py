@@ -19,12 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import sample_seconds  # noqa: E402
+from _timing import sample_seconds
 
 from controllers.costs import CostConfig
 from controllers.dynamics.ensemble import ProbabilisticEnsemble
-from controllers.dynamics.train import load_ensemble
+from controllers.dynamics.checkpoint import load_ensemble
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from controllers.toy_course import ToyCourse

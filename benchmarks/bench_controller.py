@@ -16,12 +16,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_seconds  # noqa: E402
+from _timing import median_seconds
 
 from controllers.costs import CostConfig, RunningCost
 from controllers.dynamics.bicycle import KinematicBicycle
-from controllers.dynamics.train import load_ensemble
+from controllers.dynamics.checkpoint import load_ensemble
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from controllers.toy_course import ToyCourse, run_closed_loop

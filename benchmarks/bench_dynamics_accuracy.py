@@ -1,7 +1,7 @@
 """Held-out accuracy of the shipped ensemble dynamics vs the kinematic bicycle, per terrain class.
 
 One-step (every step) and 40-step open-loop (4 s, starts every 10 steps) position [m] and yaw
-[rad] errors (controllers.dynamics.train.heldout_table) on driving episodes the weights were not
+[rad] errors (controllers.dynamics.evaluation.heldout_table) on driving episodes the weights were not
 trained on. Default: the held-out episodes listed in the weights' JSON (``training.episodes_heldout``);
 ``--data DIR`` instead takes the last ``--holdout`` fraction of DIR's episodes by name, skipping any
 the weights were trained on.
@@ -19,12 +19,12 @@ from pathlib import Path
 
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controllers.dynamics.bicycle import KinematicBicycle  # noqa: E402
-from controllers.dynamics.data import sequences_from_episodes  # noqa: E402
-from controllers.dynamics.train import REPORT_BICYCLE, format_table, heldout_table, load_ensemble  # noqa: E402
-from traversability.dataset import Episode, open_dataset  # noqa: E402
+from controllers.dynamics.bicycle import KinematicBicycle
+from controllers.dynamics.data import sequences_from_episodes
+from controllers.dynamics.checkpoint import load_ensemble
+from controllers.dynamics.evaluation import REPORT_BICYCLE, format_table, heldout_table
+from traversability.dataset import Episode, open_dataset
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
 

@@ -19,11 +19,10 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_seconds  # noqa: E402
+from _timing import median_seconds
 
-import offroad_env  # noqa: E402,F401
-from offroad_env.sim.vehicle import VehicleCommand  # noqa: E402
+import offroad_env,F401
+from offroad_env.sim.vehicle import VehicleCommand
 
 
 def steps_per_second(env: gym.Env, steps: int, rng: np.random.Generator) -> float:

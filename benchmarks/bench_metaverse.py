@@ -19,12 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _timing import median_seconds  # noqa: E402
+from _timing import median_seconds
 
-from traversability.adapt import adapt, parameters_of  # noqa: E402
-from traversability.meta import MetaConfig, meta_gradient  # noqa: E402
-from traversability.model import MetaVerseNet, make_batch, model_preset, pillarize  # noqa: E402
+from traversability.adapt import adapt, parameters_of
+from traversability.meta import MetaConfig, meta_gradient
+from traversability.model import MetaVerseNet, make_batch, model_preset, pillarize
 
 
 def clouds(args, n: int) -> list[np.ndarray]:

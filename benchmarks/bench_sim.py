@@ -15,13 +15,12 @@ from pathlib import Path
 import numpy as np
 import pybullet as pb
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_seconds  # noqa: E402
+from _timing import median_seconds
 
-from offroad_env.sim.config import SimConfig  # noqa: E402
-from offroad_env.sim.sensors import MAX_RAYS_PER_CALL  # noqa: E402
-from offroad_env.sim.vehicle import VehicleCommand  # noqa: E402
-from offroad_env.sim.world import World  # noqa: E402
+from offroad_env.sim.config import SimConfig
+from offroad_env.sim.sensors import MAX_RAYS_PER_CALL
+from offroad_env.sim.vehicle import VehicleCommand
+from offroad_env.sim.world import World
 
 
 def main() -> None:

@@ -21,8 +21,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-import smppi_offroad  # noqa: E402
+from experiments import AttemptSpec, controller_for, make_env
 
 
 def main() -> None:
@@ -33,10 +32,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=70)
     args = ap.parse_args()
     torch.set_num_threads(1)
-    env = smppi_offroad.make_env(provider=args.provider)
+    attempt = AttemptSpec(provider=args.provider, seed=args.seed, controller_seed=args.controller_seed, dynamics="ensemble")
+    env = make_env(attempt)
     spec = env.unwrapped.config.cost_map
-    cs = args.seed if args.controller_seed is None else args.controller_seed
-    ctl = smppi_offroad.build_controller(env, "ensemble", 5000, cs)
+    ctl = controller_for(env, attempt)
     obs, info = env.reset(seed=args.seed)
     ctl.reset()
     xs = (spec.size / 2 - np.arange(spec.size) - 0.5) * spec.resolution  # row (and column) centres, m

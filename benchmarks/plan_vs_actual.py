@@ -21,8 +21,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-import smppi_offroad  # noqa: E402
+from experiments import AttemptSpec, controller_for, make_env
 
 
 def true_pose(env: gym.Env) -> np.ndarray:
@@ -41,9 +40,9 @@ def main() -> None:
     ap.add_argument("--print-from", type=int, default=0, help="first step whose row is printed")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    env = smppi_offroad.make_env(provider=args.provider)
-    cs = args.seed if args.controller_seed is None else args.controller_seed
-    ctl = smppi_offroad.build_controller(env, args.dynamics, 5000, cs)
+    attempt = AttemptSpec(provider=args.provider, seed=args.seed, controller_seed=args.controller_seed, dynamics=args.dynamics)
+    env = make_env(attempt)
+    ctl = controller_for(env, attempt)
     obs, info = env.reset(seed=args.seed)
     ctl.reset()
     poses, preds, actions = [true_pose(env)], [], []

@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import median_seconds  # noqa: E402
+from _timing import median_seconds
 
 from controllers.costs import CostConfig, RunningCost
 from controllers.dynamics.bicycle import KinematicBicycle

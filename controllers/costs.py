@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 import torch
 from torch.nn import functional as F
@@ -78,6 +79,19 @@ class CostConfig:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"CostConfig.{name} must be a finite number > 0, got {v!r}")
         object.__setattr__(self, "map_speeds", validated_speeds("CostConfig.map_speeds", self.map_speeds))
+
+    @classmethod
+    def for_map(cls, contract: Any, **overrides: Any) -> "CostConfig":
+        """The cost that reads a cost map as its provider's contract says (``contract``: any object
+        with ``resolution`` [m], ``cost_scale``, ``std_scale``, ``saturated_mean_is_obstacle`` and
+        ``speeds`` [m/s], such as an OffRoad env's ``cost_map_contract``): a saturated mean is lethal
+        (``obstacle_threshold = cost_scale``) only where the map marks obstacles that way, else
+        never (``2 cost_scale``); ``overrides`` set the other fields."""
+        lethal = 1.0 if bool(contract.saturated_mean_is_obstacle) else 2.0
+        fields = dict(map_resolution=float(contract.resolution), cost_scale=float(contract.cost_scale),
+                      std_scale=float(contract.std_scale), obstacle_threshold=float(contract.cost_scale) * lethal,
+                      map_speeds=tuple(contract.speeds))
+        return cls(**{**fields, **overrides})
 
 
 def path_distance(points: torch.Tensor, path: torch.Tensor) -> torch.Tensor:

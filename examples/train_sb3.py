@@ -29,6 +29,7 @@ import gymnasium as gym
 import numpy as np
 
 import offroad_env  # noqa: F401  registers the ids
+from experiments.policy_attempt import drive_policy, load_policy
 from offroad_env.metrics import format_header, format_row
 from traversability.atomic import atomic_path, atomic_write_json
 
@@ -121,40 +122,17 @@ def train(args: argparse.Namespace) -> Path:
     return final
 
 
-def drive_episode(model, env: gym.Env, seed: int) -> tuple[dict, list[np.ndarray], list[float]]:
-    """One episode of the deterministic policy from ``reset(seed=seed)``: the last ``info``, the
-    true (x, y) [m] after each step and each step's max |vertical acceleration| [m/s^2]."""
-    obs, info = env.reset(seed=seed)
-    trail, accel, done = [], [], False
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, _, term, trunc, info = env.step(action)
-        done = term or trunc
-        trail.append(info["true_pose"][:2])
-        acc = info["motion_step"]["vertical_acc_max"]
-        accel.append(acc if np.isfinite(acc) else 0.0)
-    return info, trail, accel
-
-
-def ended_by(info: dict) -> list[str]:
-    """How an episode ended, from its last ``info``: the flags set, or ``["time"]``."""
-    return [k for k in ("lap_complete", "off_course", "rollover", "collision", "stalled") if info.get(k)] or ["time"]
-
-
 def evaluate(path: str | Path, env_id: str, episodes: int, seed: int, config: offroad_env.EnvConfig,
              verbose: bool = True) -> dict:
     """The deterministic policy on ``episodes`` worlds (reset seeds ``seed``, ``seed + 1``, ...),
     each built afresh and never in a training pool; progress [m], success and the motion row."""
-    from stable_baselines3 import PPO, SAC
-
-    algo_cls = SAC if "sac" in Path(path).name else PPO
-    model = algo_cls.load(path, device="cpu")
+    model = load_policy(path)
     env = gym.make(env_id, config=config.with_overrides(world_mode="reuse"))
     runs = []
     for ep in range(episodes):
-        info, _, _ = drive_episode(model, env, seed + ep)
+        info, _, _ = drive_policy(model, env, seed + ep)
         runs.append({"seed": seed + ep, "progress_m": float(info["progress"]), "success": bool(info.get("success")),
-                     "ended_by": ended_by(info), "course_length_m": float(info["course_length"]),
+                     "ended_by": info["ended_by"], "course_length_m": float(info["course_length"]),
                      "motion": info["motion_episode"]})
     env.close()
     mean = {k: float(np.nanmean([r["motion"][k] for r in runs])) for k in runs[0]["motion"]}
@@ -167,42 +145,6 @@ def evaluate(path: str | Path, env_id: str, episodes: int, seed: int, config: of
         print(f"mean progress {result['progress_mean_m']:.1f} m over {episodes} unseen worlds: "
               f"{[round(r['progress_m']) for r in runs]}")
     return result
-
-
-def sb3_trial(model_path: str | Path, seed: int, out: str | Path, preset: str = "evaluation",
-              max_steps: int = 1200, stall_seconds: float = 30.0, provider: str = "fast") -> dict:
-    """One lap attempt of a trained policy, scored like ``examples/smppi_offroad.py`` scores SMPPI
-    (same world for the same reset ``seed`` and ``preset``, same physics, a lap without leaving the
-    course, colliding or rolling over, ended after ``stall_seconds`` with < 1 m of progress), on
-    the cost map it was trained on (``provider``, 64 x 64 at 0.5 m); writes ``summary.json`` and
-    ``trail.npz`` into ``out`` and returns the summary."""
-    import time
-
-    import torch
-    from stable_baselines3 import PPO, SAC
-
-    torch.set_num_threads(1)
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    model = (SAC if "sac" in Path(model_path).name else PPO).load(model_path, device="cpu")
-    config = offroad_env.env_preset(preset).with_overrides(
-        provider=provider, use_lidar=provider not in ("fast", "privileged"), max_episode_steps=max_steps,
-        stall_seconds=stall_seconds, world_mode="reuse")
-    env = gym.make("OffRoad-v0", config=config)
-    t0 = time.perf_counter()
-    info, trail, accel = drive_episode(model, env, seed)
-    wall = time.perf_counter() - t0
-    summary = {"success": bool(info.get("success")), "progress_m": float(info["progress"]),
-               "course_length_m": float(info["course_length"]), "steps": len(trail), "wall_s": wall,
-               "ended_by": ended_by(info), "motion": info["motion_episode"], "provider": provider,
-               "controller": f"sb3:{Path(model_path).name}", "seed": seed, "controller_seed": seed, "preset": preset,
-               "world_seed": env.unwrapped.world.seed, "simulated_s": len(trail) / config.control_rate}
-    with atomic_path(out / "trail.npz") as tmp:
-        np.savez(tmp, xy=np.asarray(trail, np.float32), vertical_acc=np.asarray(accel, np.float32),
-                 updates=np.zeros(0, int))
-    atomic_write_json(out / "summary.json", summary)
-    env.close()
-    return summary
 
 
 def training_episodes(run_dir: Path) -> dict[str, list[float]]:

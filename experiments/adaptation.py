@@ -1,13 +1,13 @@
 """The adaptation benchmark, the analogue of Table IV and Fig. 6 (metaverse.tex Sec. IV-B3).
 
-    python examples/benchmark_adaptation.py              # 5 trials with and 5 without adaptation
-    python examples/benchmark_adaptation.py --quick      # <= 3 min smoke run on the tiny scene
+    python -m experiments.adaptation              # 5 trials with and 5 without adaptation
+    python -m experiments.adaptation --quick      # <= 3 min smoke run on the tiny scene
 
 The adaptation scene (``OffRoad-adaptation-v0``): bump fields of one footprint and look whose
 hidden severity cycles by region (bump #1 hard, #2 soft and deformable, #3 hard and springy).
 SMPPI with the shipped ensemble drives each world (reset seeds 2000-2004) twice, on the
 meta-learned map without adaptation (``metaverse_static``) and with online adaptation
-(``metaverse``); the trials run through :mod:`benchmark_navigation` (resumable, parallel).
+(``metaverse``); the trials run through :mod:`experiments.navigation` (resumable, parallel).
 
 Outputs in ``--out``: the trials, ``table.md`` / ``table.csv`` (success and the mean / max motion
 statistics per setting, as Table IV reports the means), ``bump_types.md`` and ``adaptation.json``
@@ -21,14 +21,13 @@ coloured by the rotational impact sqrt(roll rate^2 + pitch rate^2)).
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-import benchmark_navigation  # noqa: E402
 from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
+
+from .navigation import NavigationRun, run_navigation, world_background
 
 SETTINGS = {"metaverse_static": "without adaptation", "metaverse": "with online adaptation"}
 BUMP_TYPES = ("bump #1 (hard)", "bump #2 (soft)", "bump #3 (springy)")  # region index % 3, ADAPTATION_BUMP_PARAMS
@@ -100,7 +99,7 @@ def plot_figures(out: Path, seed: int, preset: str, control_rate: float = 10.0) 
     ax.grid(alpha=0.3)
     _save(fig, out / "vertical_acc.png")
 
-    background, half = benchmark_navigation.world_background(preset, seed)
+    background, half = world_background(preset, seed)
     fig, axes = plt.subplots(1, len(trails), figsize=(5 * len(trails), 5), squeeze=False)
     sc = None
     for ax, (row, tr) in zip(axes[0], trails.items()):
@@ -130,10 +129,8 @@ def main(argv: list[str] | None = None) -> dict:
         preset, max_steps, samples, seeds = "tiny-adaptation", 150, 500, seeds[:1]
         if args.out == parser.get_default("out"):
             args.out = "outputs/adaptation_quick"
-    cli = ["--rows", *SETTINGS, "--preset", preset, "--seeds", *map(str, seeds), "--samples", str(samples),
-           "--max-steps", str(max_steps), "--workers", str(args.workers), "--out", args.out]
-    cli += ["--force"] if args.force else []
-    result = benchmark_navigation.main(cli)
+    result = run_navigation(NavigationRun(rows=tuple(SETTINGS), preset=preset, seeds=tuple(seeds), samples=samples,
+                                          max_steps=max_steps, workers=args.workers, out=args.out, force=args.force))
     out = Path(args.out)
     table = bump_table(out, result["rows"])
     plot_figures(out, seeds[0], preset)

@@ -1,16 +1,16 @@
 """The navigation benchmark, the analogue of Table III (metaverse.tex Sec. IV-B2).
 
-    python examples/benchmark_navigation.py                    # every row x 15 evaluation worlds
-    python examples/benchmark_navigation.py --quick            # <= 3 min: the tiny scene, 10 s a row
-    python examples/benchmark_navigation.py --rows privileged elevation --seeds 1000 1001
+    python -m experiments.navigation                    # every row x 15 evaluation worlds
+    python -m experiments.navigation --quick            # <= 3 min: the tiny scene, 10 s a row
+    python -m experiments.navigation --rows privileged elevation --seeds 1000 1001
 
 Each row drives the same vehicle on the same worlds: the ``evaluation`` preset
 (``OffRoad-evaluation-v0``: rough, profiled-road and grassland ground with large irregular bumps, a
 ~200 m course, a vehicle outside the data's family), reset seeds 1000-1014 (the data's worlds come
 from the collector's seed streams, the rule maps were tuned on seeds 500 and 501). SMPPI rows
-(:func:`smppi_offroad.main`, ``--samples`` trajectories, the shipped ensemble) differ only in the
+(:func:`experiments.run_attempt`, ``--samples`` trajectories, the shipped ensemble) differ only in the
 cost map: the rule-based ``elevation`` and ``slope`` maps with the constants of
-``benchmarks/tune_rule_maps.py``, the non-meta ``baseline`` network, ``metaverse_static``,
+``experiments/tune_rule_maps.py``, the non-meta ``baseline`` network, ``metaverse_static``,
 ``metaverse`` (online adaptation) and the ``privileged`` map as a reference. An ``sb3:<name>``
 row drives a Stable-Baselines3 policy (``--sb3 NAME=path.zip``; by default the shipped
 ``examples/policies/ppo_fast.zip``) on the map it was trained on.
@@ -28,6 +28,8 @@ coloured by vertical acceleration).
 from __future__ import annotations
 
 import argparse
+import dataclasses
+from dataclasses import dataclass, replace
 import json
 import sys
 import time
@@ -35,13 +37,12 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-import smppi_offroad  # noqa: E402
-
-from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval  # noqa: E402
+from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval
 from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
-# Constants of the rule-based maps, chosen by benchmarks/tune_rule_maps.py on tuning worlds
+from .attempt import AttemptSpec, run_attempt
+
+# Constants of the rule-based maps, chosen by experiments/tune_rule_maps.py on tuning worlds
 # 500 and 501 on 2026-12-16 (docs/RESULTS.md, "Fair baselines"); each rule map had the same four candidates.
 TUNED_OPTIONS: dict[str, dict] = {
     "elevation": {"config": {"max_step": 0.5}},  # 2/2 laps, 2.07 m/s^2 (shipped constants: 0/2)
@@ -62,7 +63,7 @@ ROW_TITLES = {"elevation": "Elevation Based", "slope": "Slope Based", "elevation
               "slope_default": "Slope (untuned)", "baseline": "Non-meta baseline network",
               "metaverse_static": "METAVerse (static)", "metaverse": "METAVerse + online adaptation",
               "privileged": "Privileged map (reference)"}
-DEFAULT_SB3 = Path(__file__).parent / "policies" / "ppo_fast.zip"  # PPO, 300k steps on OffRoad-fast-v0 (RESULTS.md)
+DEFAULT_SB3 = Path(__file__).resolve().parents[1] / "examples" / "policies" / "ppo_fast.zip"  # PPO, 300k steps on OffRoad-fast-v0 (RESULTS.md)
 EVAL_SEEDS = list(range(1000, 1015))
 
 
@@ -86,12 +87,12 @@ def row_dir(row: str) -> str:
 def run_trial(task: dict) -> dict:
     """One trial (a picklable task dict, so it runs in a pool worker); returns its summary."""
     if task["kind"] == "sb3":
-        import train_sb3
+        from .policy_attempt import policy_attempt
 
-        s = train_sb3.sb3_trial(task["model"], task["seed"], task["dir"], preset=task["preset"],
-                                max_steps=task["max_steps"], provider=task.get("provider", "fast"))
+        s = policy_attempt(task["model"], task["seed"], task["dir"], preset=task["preset"],
+                           max_steps=task["max_steps"], provider=task.get("provider", "fast"))
     else:
-        s = smppi_offroad.main(task["cli"])
+        s = run_attempt(task["spec"], out=task["dir"])
     s["row"] = task["row"]
     return s
 
@@ -114,6 +115,14 @@ def run_trials(tasks: list[dict], workers: int) -> list[tuple[dict, dict]]:
     return done
 
 
+def smppi_spec(args: argparse.Namespace, provider: str, options: dict, seed: int, controller_seed: int) -> AttemptSpec:
+    """The attempt of an SMPPI row on world ``seed``: the benchmark's settings, the row's map."""
+    return AttemptSpec(preset=args.preset, provider=provider, provider_options=options, seed=seed,
+                       controller_seed=controller_seed, samples=args.samples, max_steps=args.max_steps,
+                       dynamics=args.dynamics, threads=1, overlap=args.overlap, planner=args.planner,
+                       map_speeds=tuple(args.map_speeds), progress_every=0)
+
+
 def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
     tasks = []
     for row in args.rows:
@@ -126,17 +135,14 @@ def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
                 task.update(kind="sb3", model=model, provider=provider or "fast")
             else:
                 provider, options = SMPPI_ROWS[row]
-                cli = ["--provider", provider, "--seed", str(seed), "--samples", str(args.samples), "--preset",
-                       args.preset, "--max-steps", str(args.max_steps), "--no-video", "--out", str(run_dir),
-                       "--dynamics", args.dynamics, "--threads", "1", "--controller-seed", str(cs)]
-                cli += ["--overlap"] if args.overlap else []
-                cli += ["--planner", args.planner] if args.planner != "inline" else []
-                cli += ["--map-speeds", ",".join(map(str, args.map_speeds))] if args.map_speeds else []
-                if options:
-                    cli += ["--provider-options", json.dumps(options)]
-                task.update(kind="smppi", cli=cli, options=options)
+                task.update(kind="smppi", spec=smppi_spec(args, provider, options, seed, cs))
             tasks.append(task)
     return tasks
+
+
+def spec_record(spec: AttemptSpec) -> dict:
+    """An attempt spec as its summary records it (JSON: tuples as lists)."""
+    return json.loads(json.dumps(dataclasses.asdict(spec)))
 
 
 def reusable(task: dict, args: argparse.Namespace) -> dict | None:
@@ -145,14 +151,11 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
     if args.force or not f.exists():
         return None
     s = json.loads(f.read_text())
-    same = s.get("preset") == args.preset and s.get("seed") == task["seed"]
     if task["kind"] == "sb3":
-        same &= s.get("controller") == f"sb3:{Path(task['model']).name}" and s.get("provider") == task["provider"]
-    if task["kind"] == "smppi":
-        same &= (s.get("samples") == args.samples and s.get("provider_options", {}) == task["options"]
-                 and s.get("controller_seed") == task["controller_seed"] and s.get("overlap", False) == (args.overlap or args.planner == "process")
-                 and s.get("map_speeds", []) == list(args.map_speeds)
-                 and s.get("planner", "inline") == args.planner)
+        same = (s.get("preset") == args.preset and s.get("seed") == task["seed"] and s.get("provider") == task["provider"]
+                and s.get("controller") == f"sb3:{Path(task['model']).name}")
+    else:
+        same = s.get("spec") == spec_record(task["spec"])
     if not same or not (Path(task["dir"]) / "trail.npz").exists():
         return None
     s["row"] = task["row"]
@@ -170,7 +173,7 @@ def aggregate(runs: list[dict]) -> dict:
     lo, hi = wilson_interval(k, n)
     return {"laps": k, "trials": n, "success_rate": k / n, "ci95": [lo, hi], "motion": motion,
             "progress_mean_m": float(np.mean([r["progress_m"] for r in runs])),
-            "failures": [f"{r['ended_by'][0]} at {r['progress_m']:.0f} m (seed {r['seed']})"
+            "failures": [f"{r['ended_by']} at {r['progress_m']:.0f} m (seed {r['seed']})"
                          for r in runs if not r["success"]],
             "wall_s": float(sum(r["wall_s"] for r in runs)), "seeds": [r["seed"] for r in runs]}
 
@@ -230,7 +233,7 @@ def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) 
             sc = ax.scatter(tr["xy"][:, 0], tr["xy"][:, 1], c=np.abs(tr["vertical_acc"]), s=3, cmap="inferno",
                             vmin=0, vmax=15)
             run = next((r for r in rows[row]["runs"] if r["seed"] == seed), None)
-            verdict = ("lap" if run["success"] else run["ended_by"][0]) if run else ""
+            verdict = ("lap" if run["success"] else run["ended_by"]) if run else ""
             ax.set_title(f"{ROW_TITLES.get(row, row)}\n{verdict}", fontsize=9)
         ax.set_xticks([])
         ax.set_yticks([])
@@ -244,72 +247,124 @@ def plot_trajectories(rows: dict[str, dict], out: Path, preset: str, seed: int) 
     plt.close(fig)
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--rows", nargs="+", default=None, help=f"rows: {list(SMPPI_ROWS)} and sb3:<name>")
-    parser.add_argument("--sb3", nargs="*", default=None,
-                        help="NAME=path.zip[@PROVIDER] policies (rows sb3:NAME) on the cost map they were trained on "
-                             "(default fast; e.g. @metaverse); default: the shipped ppo_fast; a bare --sb3: none")
-    parser.add_argument("--seeds", nargs="+", type=int, default=EVAL_SEEDS, help="reset seeds of the worlds")
-    parser.add_argument("--controller-seeds", nargs="+", type=int, default=None,
-                        help="SMPPI sampler seeds tried on every world (default: one trial, the world's seed)")
-    parser.add_argument("--overlap", action="store_true", help="smppi_offroad.py --overlap (plan while the simulator steps)")
-    parser.add_argument("--planner", choices=("inline", "process"), default="inline",
-                        help="smppi_offroad.py --planner (process: the real-time loop; it takes both cores, "
-                             "so run it with --workers 1)")
-    parser.add_argument("--map-speeds", type=lambda s: tuple(float(v) for v in s.split(",") if v), default=(),
-                        help="smppi_offroad.py --map-speeds (per-speed maps read at each sample's speed)")
-    parser.add_argument("--preset", default="evaluation", help="env preset of the worlds (default: the evaluation scene)")
-    parser.add_argument("--samples", type=int, default=2000, help="SMPPI sampled trajectories K")
-    parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
-    parser.add_argument("--max-steps", type=int, default=1200)
-    parser.add_argument("--workers", type=int, default=2, help="trials in parallel (one per core)")
-    parser.add_argument("--out", default="outputs/navigation_eval")
-    parser.add_argument("--force", action="store_true", help="re-run trials whose summary.json exists")
-    parser.add_argument("--quick", action="store_true",
-                        help="smoke run (<= 3 min on 2 cores): tiny evaluation world, one seed, 100 steps, K=500")
-    args = parser.parse_args(argv)
-    if args.quick:
-        args.preset, args.seeds, args.max_steps, args.samples = "tiny-evaluation", args.seeds[:1], 100, 500
-        if args.out == parser.get_default("out"):
-            args.out = "outputs/navigation_quick"
-    sb3 = dict(s.split("=", 1) for s in args.sb3) if args.sb3 is not None else (
-        {"ppo_fast": str(DEFAULT_SB3)} if DEFAULT_SB3.exists() else {})
-    if args.rows is None:
-        args.rows = list(DEFAULT_ROWS) + [f"sb3:{name}" for name in sb3]
-    for row in args.rows:
-        if row.startswith("sb3:") and row[4:] not in sb3:
-            parser.error(f"row {row}: no policy given (--sb3 {row[4:]}=path.zip)")
-        if not row.startswith("sb3:") and row not in SMPPI_ROWS:
-            parser.error(f"unknown row {row!r}; known: {list(SMPPI_ROWS)} and sb3:<name>")
-    out = Path(args.out)
+@dataclass(frozen=True)
+class NavigationRun:
+    """One run of the benchmark: which rows on which worlds with which controller settings."""
+
+    rows: tuple[str, ...] = ()  # SMPPI rows (SMPPI_ROWS) and sb3:<name>; empty: DEFAULT_ROWS + every policy
+    sb3: tuple[tuple[str, str], ...] = ()  # (name, "path.zip[@PROVIDER]") of the sb3:<name> rows
+    seeds: tuple[int, ...] = tuple(EVAL_SEEDS)  # reset seeds of the worlds
+    controller_seeds: tuple[int, ...] = ()  # SMPPI sampler seeds tried on every world; empty: the world's seed
+    overlap: bool = False  # plan while the simulator steps
+    planner: str = "inline"  # "process": the real-time loop (takes both cores: workers = 1)
+    map_speeds: tuple[float, ...] = ()  # m/s, per-speed maps read at each sample's speed
+    preset: str = "evaluation"  # env preset of the worlds
+    samples: int = 2000  # SMPPI sampled trajectories K
+    dynamics: str = "ensemble"
+    max_steps: int = 1200  # control steps per trial
+    workers: int = 2  # trials in parallel (one per core)
+    out: str = "outputs/navigation_eval"
+    force: bool = False  # re-run trials whose summary.json exists
+    quick: bool = False  # recorded in the results (a smoke run's settings)
+
+    def quick_form(self) -> "NavigationRun":
+        """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 100 steps, K = 500."""
+        return replace(self, preset="tiny-evaluation", seeds=self.seeds[:1], max_steps=100, samples=500, quick=True)
+
+    def with_default_rows(self) -> "NavigationRun":
+        if self.rows:
+            return self
+        return replace(self, rows=tuple(DEFAULT_ROWS) + tuple(f"sb3:{name}" for name, _ in self.sb3))
+
+    def check(self) -> None:
+        known = dict(self.sb3)
+        for row in self.rows:
+            if row.startswith("sb3:") and row[4:] not in known:
+                raise ValueError(f"row {row}: no policy given (sb3 {row[4:]}=path.zip)")
+            if not row.startswith("sb3:") and row not in SMPPI_ROWS:
+                raise ValueError(f"unknown row {row!r}; known: {list(SMPPI_ROWS)} and sb3:<name>")
+
+
+def run_navigation(run: NavigationRun) -> dict:
+    """Every trial of ``run`` (reusing those already on disk), the tables and Fig. 5; the results."""
+    run = run.with_default_rows()
+    run.check()
+    sb3 = dict(run.sb3)
+    out = Path(run.out)
     out.mkdir(parents=True, exist_ok=True)
-    tasks = plan_tasks(args, sb3)
+    tasks = plan_tasks(run, sb3)
     runs: list[dict] = []
     pending = []
     for t in tasks:
-        s = reusable(t, args)
+        s = reusable(t, run)
         if s is not None:
             runs.append(s)
         else:
             pending.append(t)
-    print(f"{len(tasks)} trials, {len(tasks) - len(pending)} reused, {len(pending)} to run on {args.workers} workers",
+    print(f"{len(tasks)} trials, {len(tasks) - len(pending)} reused, {len(pending)} to run on {run.workers} workers",
           file=sys.stderr)
     t0 = time.perf_counter()
-    runs += [summary for _, summary in run_trials(pending, args.workers)]
+    runs += [summary for _, summary in run_trials(pending, run.workers)]
     rows = {}
-    for row in args.rows:
+    for row in run.rows:
         mine = sorted((r for r in runs if r["row"] == row), key=lambda r: (r["seed"], r.get("controller_seed", 0)))
         rows[row] = {**aggregate(mine), "runs": mine}
-    meta = {"preset": args.preset, "seeds": args.seeds, "samples": args.samples, "dynamics": args.dynamics,
-            "max_steps": args.max_steps, "controller_seeds": args.controller_seeds, "overlap": args.overlap, "planner": args.planner,
-            "wall_s_this_call": time.perf_counter() - t0, "quick": args.quick,
-            "sb3": sb3, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
+    meta = {"preset": run.preset, "seeds": list(run.seeds), "samples": run.samples, "dynamics": run.dynamics,
+            "max_steps": run.max_steps, "controller_seeds": list(run.controller_seeds) or None,
+            "overlap": run.overlap, "planner": run.planner, "wall_s_this_call": time.perf_counter() - t0,
+            "quick": run.quick, "sb3": sb3, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
     atomic_write_json(out / "results.json", {"meta": meta, "rows": rows})
     write_tables(rows, out)
-    plot_trajectories(rows, out, args.preset, args.seeds[0])
-    print((out / "table.md").read_text())
+    plot_trajectories(rows, out, run.preset, run.seeds[0])
     return {"meta": meta, "rows": rows}
+
+
+def parse_run(argv: list[str] | None = None) -> NavigationRun:
+    d = NavigationRun()
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--rows", nargs="+", default=[], help=f"rows: {list(SMPPI_ROWS)} and sb3:<name>")
+    parser.add_argument("--sb3", nargs="*", default=None,
+                        help="NAME=path.zip[@PROVIDER] policies (rows sb3:NAME) on the cost map they were trained on "
+                             "(default fast; e.g. @metaverse); default: the shipped ppo_fast; a bare --sb3: none")
+    parser.add_argument("--seeds", nargs="+", type=int, default=list(d.seeds), help="reset seeds of the worlds")
+    parser.add_argument("--controller-seeds", nargs="+", type=int, default=[],
+                        help="SMPPI sampler seeds tried on every world (default: one trial, the world's seed)")
+    parser.add_argument("--overlap", action="store_true", help="plan while the simulator steps (AttemptSpec.overlap)")
+    parser.add_argument("--planner", choices=("inline", "process"), default=d.planner,
+                        help="AttemptSpec.planner (process: the real-time loop; it takes both cores, "
+                             "so run it with --workers 1)")
+    parser.add_argument("--map-speeds", type=lambda s: tuple(float(v) for v in s.split(",") if v), default=(),
+                        help="comma-separated m/s: per-speed maps read at each sample's speed (AttemptSpec.map_speeds)")
+    parser.add_argument("--preset", default=d.preset, help="env preset of the worlds (default: the evaluation scene)")
+    parser.add_argument("--samples", type=int, default=d.samples, help="SMPPI sampled trajectories K")
+    parser.add_argument("--dynamics", choices=("ensemble", "bicycle"), default=d.dynamics)
+    parser.add_argument("--max-steps", type=int, default=d.max_steps)
+    parser.add_argument("--workers", type=int, default=d.workers, help="trials in parallel (one per core)")
+    parser.add_argument("--out", default=None, help=f"output folder (default {d.out}; --quick: outputs/navigation_quick)")
+    parser.add_argument("--force", action="store_true", help="re-run trials whose summary.json exists")
+    parser.add_argument("--quick", action="store_true",
+                        help="smoke run (<= 3 min on 2 cores): tiny evaluation world, one seed, 100 steps, K=500")
+    a = parser.parse_args(argv)
+    sb3 = [s.split("=", 1) for s in a.sb3] if a.sb3 is not None else (
+        [("ppo_fast", str(DEFAULT_SB3))] if DEFAULT_SB3.exists() else [])
+    run = NavigationRun(rows=tuple(a.rows), sb3=tuple((n, p) for n, p in sb3), seeds=tuple(a.seeds),
+                        controller_seeds=tuple(a.controller_seeds), overlap=a.overlap, planner=a.planner,
+                        map_speeds=a.map_speeds, preset=a.preset, samples=a.samples, dynamics=a.dynamics,
+                        max_steps=a.max_steps, workers=a.workers, out=a.out or d.out, force=a.force)
+    if a.quick:
+        run = replace(run.quick_form(), out=a.out or "outputs/navigation_quick")
+    try:
+        run.with_default_rows().check()
+    except ValueError as e:
+        parser.error(str(e))
+    return run
+
+
+def main(argv: list[str] | None = None) -> dict:
+    run = parse_run(argv)
+    result = run_navigation(run)
+    print((Path(run.out) / "table.md").read_text())
+    return result
 
 
 if __name__ == "__main__":

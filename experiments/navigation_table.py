@@ -1,6 +1,6 @@
-"""Markdown table of lap attempts from the ``summary.json`` files of ``examples/benchmark_navigation.py``.
+"""Markdown table of lap attempts from the ``summary.json`` files of ``python -m experiments.navigation``.
 
-    .venv/bin/python benchmarks/navigation_table.py outputs/navigation_mv [more folders ...]
+    python -m experiments.navigation_table outputs/navigation_mv [more folders ...]
 
 One row per (provider, dynamics, samples, overlap) found: laps / attempts with a 95 % Wilson
 interval, how the failed attempts ended, the laps' wall time against their simulated time
@@ -35,7 +35,7 @@ def rows(folders: list[Path]) -> list[dict]:
     out = []
     for (provider, dynamics, samples, overlap), runs in groups.items():
         k, n = sum(r["success"] for r in runs), len(runs)
-        fails = [f"{r['ended_by'][0]} at {r['progress_m']:.0f} m (world {r['seed']}, sampler {r['controller_seed']})"
+        fails = [f"{r['ended_by']} at {r['progress_m']:.0f} m (world {r['seed']}, sampler {r['controller_seed']})"
                  for r in runs if not r["success"]]
         laps = [r for r in runs if r["success"]]
         ratio = [r["wall_s"] / r["simulated_s"] for r in laps if r.get("simulated_s")]

@@ -2,15 +2,14 @@
 rule-based map, driven by the same SMPPI controller on tuning worlds disjoint from the
 evaluation worlds.
 
-    .venv/bin/python benchmarks/tune_rule_maps.py [--seeds 500 501] [--workers 2]
-                                                  [--out outputs/tune_rule_maps]
+    python -m experiments.tune_rule_maps [--seeds 500 501] [--workers 2] [--out outputs/tune_rule_maps]
 
 Each map gets four candidates: its shipped constants and three that loosen the terms that
 saturate (a saturated rule-map cell is an obstacle to SMPPI, so an over-eager term walls off the
 course). A candidate is scored by laps, then lower mean vertical acceleration (the paper's
 measure of a smoother ride), then mean course progress, over the tuning worlds (reset seeds 500 and 501 of the ``evaluation`` preset; the
 benchmark's worlds are 1000-1014). Prints the ranking and writes ``tuning.json``; the winners go
-into ``examples/benchmark_navigation.py``'s ``TUNED_OPTIONS`` by hand (docs/RESULTS.md records it).
+into :data:`experiments.navigation.TUNED_OPTIONS` by hand (docs/RESULTS.md records it).
 Trials are reused when their summary exists, so a killed search resumes.
 """
 from __future__ import annotations
@@ -22,9 +21,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "examples"))
-import benchmark_navigation  # noqa: E402
 from traversability.atomic import atomic_write_json
+
+from .attempt import AttemptSpec
+from .navigation import run_trials
 
 CANDIDATES: dict[str, list[dict]] = {
     "elevation": [{}, {"max_step": 0.5}, {"max_step": 0.5, "max_spread_std": 0.3},
@@ -50,10 +50,9 @@ def main(argv: list[str] | None = None) -> dict:
             for seed in args.seeds:
                 run_dir = out / f"{provider}_{i}" / str(seed)
                 options = {"config": cand} if cand else {}
-                cli = ["--provider", provider, "--seed", str(seed), "--samples", str(args.samples), "--preset",
-                       args.preset, "--no-video", "--out", str(run_dir), "--threads", "1"]
-                cli += ["--provider-options", json.dumps(options)] if options else []
-                tasks.append({"kind": "smppi", "row": f"{provider}_{i}", "seed": seed, "cli": cli, "dir": str(run_dir),
+                spec = AttemptSpec(provider=provider, provider_options=options, seed=seed, samples=args.samples,
+                                   preset=args.preset, threads=1, progress_every=0)
+                tasks.append({"kind": "smppi", "row": f"{provider}_{i}", "seed": seed, "spec": spec, "dir": str(run_dir),
                               "candidate": cand, "provider": provider})
     done, pending = [], []
     for t in tasks:
@@ -61,7 +60,7 @@ def main(argv: list[str] | None = None) -> dict:
         (done if f.exists() else pending).append(t)
     results = {t["dir"]: json.loads((Path(t["dir"]) / "summary.json").read_text()) for t in done}
     print(f"{len(tasks)} trials, {len(done)} reused", file=sys.stderr)
-    for task, summary in benchmark_navigation.run_trials(pending, args.workers):
+    for task, summary in run_trials(pending, args.workers):
         results[task["dir"]] = summary
     ranking: dict[str, list[dict]] = {}
     for provider in args.maps:
@@ -71,7 +70,7 @@ def main(argv: list[str] | None = None) -> dict:
             rows.append({"candidate": cand, "laps": int(sum(r["success"] for r in runs)), "trials": len(runs),
                          "progress_mean_m": float(np.mean([r["progress_m"] for r in runs])),
                          "vertical_acc_mean": float(np.mean([r["motion"]["vertical_acc_mean"] for r in runs])),
-                         "ended_by": [r["ended_by"][0] for r in runs]})
+                         "ended_by": [r["ended_by"] for r in runs]})
         rows.sort(key=lambda r: (-r["laps"], r["vertical_acc_mean"], -r["progress_mean_m"]))
         ranking[provider] = rows
         print(f"\n{provider}: (laps, mean progress, mean vertical acc.) on seeds {args.seeds}")

@@ -30,15 +30,17 @@ from gymnasium import spaces
 from traversability.labels import OnlineCost
 
 from .config import EnvConfig, env_preset
-from .costmaps import encode, make_provider, provider_per_speed
+from .costmaps import CostMapContract, encode, make_provider, provider_per_speed
 from .costmaps.base import encode_speed_means
-from .costmaps.privileged import PrivilegedProvider
 from .metrics import MotionStats
 from .sim.config import CourseConfig, TerrainConfig, VehicleConfig, with_overrides
 from .sim.estimator import PlanarEkf
 from .sim.vehicle import VehicleCommand
 from .sim.world import World
 
+# what can end an episode, in the order info["ended_by"] names the first that holds ("time" if none:
+# truncated at EnvConfig.max_episode_steps)
+ENDINGS = ("lap_complete", "off_course", "rollover", "collision", "stalled")
 STATE_FIELDS = ("speed", "yaw_rate", "roll", "pitch", "lateral_offset", "heading_error",
                 "prev_steer", "prev_longitudinal", "half_width", "target_speed")
 RESET_OPTIONS = ("classes", "scene", "vehicle", "course", "new_world", "start_arc")
@@ -118,6 +120,13 @@ class OffRoadEnv(gym.Env):
             self._sim_cfg, rebuild = new, True
         return rebuild
 
+    @property
+    def cost_map_contract(self) -> CostMapContract:
+        """How to read the observation's cost map: the provider's contract, with the speeds of the
+        observation's ``cost_map_speeds`` layers (``EnvConfig.map_speeds``; a provider whose cost
+        does not depend on speed repeats its mean there)."""
+        return replace(self.provider.contract, speeds=tuple(self.config.map_speeds))
+
     # ------------------------------------------------------------------------- gym API
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -131,8 +140,7 @@ class OffRoadEnv(gym.Env):
         start = float((options or {}).get("start_arc", 0.0))
         world.place_vehicle(start)
         self._sensor_rng = np.random.default_rng(int(self.np_random.integers(2**31 - 1)))
-        if isinstance(self.provider, PrivilegedProvider):
-            self.provider.bind_world(world)
+        self.provider.bind_world(world)  # a no-op but for the privileged maps
         self.provider.reset(np.random.default_rng(int(self.np_random.integers(2**31 - 1))))
         s = world.vehicle_state()
         self.ekf = PlanarEkf(gnss_noise=self._sim_cfg.gnss.position_noise,
@@ -163,9 +171,7 @@ class OffRoadEnv(gym.Env):
         world, cfg, veh = self.world, self.config, self._sim_cfg.vehicle
         command = VehicleCommand(steer=float(a[0]) * veh.max_steer, target_speed=(float(a[1]) + 1) / 2 * veh.max_speed)
         rec = world.advance(command, 1.0 / cfg.control_rate, self._sensor_rng)
-        observe_motion = getattr(self.provider, "observe_motion", None)
-        if observe_motion is not None:  # a learned map self-labels the IMU (metaverse provider)
-            observe_motion(rec.imu)
+        self.provider.observe_motion(rec.imu)  # a learned map self-labels the IMU (metaverse provider)
         self._steps += 1
         self._prev_action = a
         self._estimate(rec)
@@ -213,11 +219,13 @@ class OffRoadEnv(gym.Env):
             "stalled": stalled,
             "true_pose": np.array([s.position[0], s.position[1], s.yaw]), "estimated_pose": self.ekf.state[:3],
         }
-        map_info = getattr(self.provider, "info", None)
+        map_info = self.provider.info()
         if map_info is not None:  # the learned map: online MSE and adaptation counters
-            info["cost_map_info"] = map_info()
+            info["cost_map_info"] = map_info
         if terminated or truncated:
             info["success"] = bool(lap)
+            # the first of the endings that holds (a lap ends it before anything else), else "time"
+            info["ended_by"] = next((k for k in ENDINGS if info[k]), "time")
         if self.render_mode == "human":
             self.render()
         return obs, reward, terminated, truncated, info
@@ -302,9 +310,7 @@ class OffRoadEnv(gym.Env):
 
     def close(self) -> None:
         self._close_worlds()
-        close_provider = getattr(self.provider, "close", None)
-        if close_provider is not None:  # stops the metaverse provider's adaptation worker
-            close_provider()
+        self.provider.close()  # stops the metaverse provider's adaptation worker
         super().close()
 
     def __getstate__(self) -> dict[str, Any]:
@@ -315,4 +321,4 @@ class OffRoadEnv(gym.Env):
         self.__init__(config=state["config"], render_mode=state["render_mode"])
 
 
-__all__ = ["OffRoadEnv", "STATE_FIELDS"]
+__all__ = ["ENDINGS", "OffRoadEnv", "STATE_FIELDS"]

@@ -123,23 +123,41 @@ def test_registry():
 
 
 def test_providers_declare_how_they_mark_obstacles():
-    """Rule-based maps mark obstacles by a saturated mean, the privileged ones by std."""
+    """Rule-based maps mark obstacles by a saturated mean, the privileged ones by std; the
+    contract carries it with the raster's scales."""
     from offroad_env.costmaps import saturated_mean_is_obstacle
 
     assert saturated_mean_is_obstacle(make_provider("elevation", SPEC))
     assert saturated_mean_is_obstacle(make_provider("slope", SPEC))
     assert not saturated_mean_is_obstacle(make_provider("privileged", SPEC))
-    assert not saturated_mean_is_obstacle(make_provider("fast", SPEC))
+    assert not make_provider("fast", SPEC).contract.saturated_mean_is_obstacle
+    c = make_provider("slope", SPEC).contract
+    assert (c.resolution, c.size, c.cost_scale, c.std_scale, c.speeds) == (
+        SPEC.resolution, SPEC.size, SPEC.cost_scale, SPEC.std_scale, ())
 
-    class Undeclared:
+    class Undeclared(CostMapProvider):
         spec = SPEC
 
-    class Bad:
+    class Bad(CostMapProvider):
+        spec = SPEC
         saturated_mean_is_obstacle = "yes"
 
     assert saturated_mean_is_obstacle(Undeclared())  # the safe default: saturated = lethal
+    assert Undeclared().info() is None  # the base's hooks are no-ops
     with pytest.raises(ValueError, match="Bad.saturated_mean_is_obstacle"):
-        saturated_mean_is_obstacle(Bad())
+        Bad().contract
+    with pytest.raises(NotImplementedError):
+        Undeclared().update(np.zeros((0, 3), np.float32), (0.0, 0.0, 0.0), 0.0)
+
+
+def test_a_factory_must_return_a_provider():
+    name = "_test_not_a_provider"
+    cm_base.register_provider(name, lambda spec, **kw: object(), overwrite=True)
+    try:
+        with pytest.raises(TypeError, match=name):
+            make_provider(name, SPEC)
+    finally:
+        cm_base._REGISTRY.pop(name)
 
 
 @pytest.mark.parametrize("name", ["elevation", "slope"])

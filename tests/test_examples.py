@@ -40,7 +40,7 @@ def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:
     assert (tmp_path / "trajectory.png").exists()
     saved = json.loads((tmp_path / "summary.json").read_text())
     assert saved["steps"] == summary["steps"] and saved["fallbacks"] == 0
-    assert summary["success"] and summary["ended_by"] == ["lap_complete"], summary
+    assert summary["success"] and summary["ended_by"] == "lap_complete", summary
 
 
 def test_smppi_video_shows_what_the_controller_sees(tmp_path) -> None:
@@ -90,7 +90,7 @@ def test_benchmark_navigation_quick_mode_table_comes_from_the_trials(tmp_path, c
     """``--quick`` drives every default row on the tiny evaluation world; the CSV and markdown
     tables have one row per method and the paper's 12 motion columns, every number equals what
     the trials' own summary.json files give, and a second call reuses the trials."""
-    import benchmark_navigation
+    from experiments import navigation as benchmark_navigation
 
     assert benchmark_navigation.DEFAULT_SB3.exists()
 
@@ -121,7 +121,7 @@ def test_benchmark_navigation_quick_mode_table_comes_from_the_trials(tmp_path, c
 def test_benchmark_adaptation_quick_mode(tmp_path) -> None:
     """``--quick``: both settings on the tiny adaptation scene, the per-bump-type table built from
     the learned map's scored labels, and the Fig. 6 plots."""
-    import benchmark_adaptation
+    from experiments import adaptation as benchmark_adaptation
 
     summary = benchmark_adaptation.main(["--quick", "--out", str(tmp_path), "--workers", "2"])
     assert set(summary["rows"]) == {"metaverse_static", "metaverse"}

@@ -23,9 +23,10 @@ def imported_modules(path: Path) -> set[str]:
 
 
 @pytest.mark.parametrize("package,forbidden", [
-    ("traversability", ("offroad_env", "pybullet", "controllers")),
+    ("traversability", ("offroad_env", "pybullet", "controllers", "experiments")),
     # the ensemble's trainer reads the episode files (traversability.dataset): data flows down
-    ("controllers", ("offroad_env", "pybullet")),
+    ("controllers", ("offroad_env", "pybullet", "experiments")),
+    ("offroad_env", ("controllers", "experiments")),
 ])
 def test_package_imports_point_one_way(package, forbidden):
     files = sorted((ROOT / package).rglob("*.py"))
@@ -39,3 +40,10 @@ def test_the_rule_detects_a_forbidden_import(tmp_path):
     src = tmp_path / "m.py"
     src.write_text("def f():\n    from offroad_env.sim import world\n")
     assert "offroad_env.sim" in imported_modules(src)
+
+
+@pytest.mark.parametrize("folder", ["examples", "benchmarks", "experiments"])
+def test_no_script_edits_the_import_path(folder):
+    """Scripts import the installed packages, never each other through sys.path."""
+    bad = [f"{f.relative_to(ROOT)}" for f in sorted((ROOT / folder).rglob("*.py")) if "sys.path" in f.read_text()]
+    assert not bad, "sys.path edited in: " + ", ".join(bad)

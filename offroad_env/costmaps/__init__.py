@@ -8,6 +8,7 @@ and ``"metaverse_static"``; ``"baseline"``, the non-meta network: :mod:`.metaver
 """
 from .base import (
     CostMap,
+    CostMapContract,
     CostMapProvider,
     CostMapSpec,
     available_providers,
@@ -27,7 +28,7 @@ from . import privileged  # noqa: F401  registers "privileged" and "fast"
 from . import metaverse  # noqa: F401  registers "metaverse" and "metaverse_static" (torch loads lazily)
 
 __all__ = [
-    "CostMap", "CostMapProvider", "CostMapSpec", "available_providers", "cell_centres", "decode",
+    "CostMap", "CostMapContract", "CostMapProvider", "CostMapSpec", "available_providers", "cell_centres", "decode",
     "encode", "make_provider", "provider_per_speed", "register_provider", "saturated_mean_is_obstacle", "world_to_cell", "ElevationCostConfig",
     "ElevationProvider", "ElevationGrid", "ElevationGridConfig", "GridCostProvider",
     "SlopeCostConfig", "SlopeProvider",

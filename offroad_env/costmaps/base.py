@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Callable, Protocol, runtime_checkable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -22,6 +22,7 @@ __all__ = [
     "CostMapSpec",
     "CostMap",
     "CostMapProvider",
+    "CostMapContract",
     "cell_centres",
     "encode",
     "encode_speed_means",
@@ -187,21 +188,39 @@ def decode(obs: np.ndarray, spec: CostMapSpec) -> CostMap:
     return CostMap(mean=f[0] * spec.cost_scale, std=f[1] * spec.std_scale, known=f[2] > 0.5)
 
 
-@runtime_checkable
-class CostMapProvider(Protocol):
-    """Anything that turns a LiDAR sweep into a :class:`CostMap`.
+@dataclass(frozen=True)
+class CostMapContract:
+    """What a consumer of a provider's maps must know to read them (the SMPPI cost reads it
+    instead of copying the numbers by hand): the raster and its scales, and whether a mean cost
+    at ``cost_scale`` marks an obstacle."""
 
-    A provider may also set ``saturated_mean_is_obstacle`` (bool, read with
-    :func:`saturated_mean_is_obstacle`, default True): whether a mean cost at ``cost_scale``
-    marks an obstacle. The rule-based maps have no other way to say "obstacle"; the privileged
-    maps mark obstacles by std = ``std_scale``, and a saturated mean there is a hard but drivable
-    cell. Consumers (the SMPPI example's Track term) make such cells lethal only when it is True.
+    resolution: float  # m per cell
+    size: int  # cells per side
+    cost_scale: float  # mean cost of a saturated cell (encode's 255)
+    std_scale: float  # std of a saturated cell; the learned and privileged maps mark obstacles by it
+    saturated_mean_is_obstacle: bool  # True: a mean at cost_scale is lethal (the rule-based maps)
+    speeds: tuple[float, ...] = ()  # m/s of CostMap.speed_means (a per-speed provider), else ()
+
+
+class CostMapProvider:
+    """Base class of everything that turns a LiDAR sweep into a :class:`CostMap`.
+
+    Subclasses implement :meth:`reset` and :meth:`update`; the other hooks are no-ops here and
+    overridden by the providers that need them (the privileged maps read the world,
+    the learned map self-labels the IMU and reports its adaptation, and must stop its worker).
+
+    ``saturated_mean_is_obstacle``: whether a mean cost at ``cost_scale`` marks an obstacle. The
+    rule-based maps have no other way to say "obstacle"; the privileged and learned maps mark
+    obstacles by std = ``std_scale``, and a saturated mean there is a hard but drivable cell.
     """
 
     spec: CostMapSpec
+    saturated_mean_is_obstacle: bool = True
+    speeds: tuple[float, ...] = ()  # m/s at which the maps carry speed_means (per-speed providers)
 
     def reset(self, rng: np.random.Generator) -> None:
         """Forget all map state at the start of an episode (all randomness from ``rng``)."""
+        raise NotImplementedError
 
     def update(self, cloud: np.ndarray, pose: Any, speed: float) -> CostMap:
         """Integrate one sweep and return the current cost map.
@@ -211,15 +230,34 @@ class CostMapProvider(Protocol):
             6-vector ``[x, y, z, roll, pitch, yaw]`` of docs/INTERFACES.md).
         speed: estimated speed [m/s].
         """
-        ...
+        raise NotImplementedError
+
+    def bind_world(self, world: Any) -> None:
+        """Called at every reset with the episode's simulated world (before :meth:`reset`); only
+        a privileged map reads it."""
+
+    def observe_motion(self, imu: np.ndarray) -> None:
+        """The IMU samples of the last control period (a learned map labels itself with them)."""
+
+    def info(self) -> dict[str, Any] | None:
+        """Per-step diagnostics for the env's ``info["cost_map_info"]`` (None: nothing to say)."""
+        return None
+
+    def close(self) -> None:
+        """Release workers and files."""
+
+    @property
+    def contract(self) -> CostMapContract:
+        flag = self.saturated_mean_is_obstacle
+        if not isinstance(flag, (bool, np.bool_)):
+            raise ValueError(f"{type(self).__name__}.saturated_mean_is_obstacle must be a bool, got {flag!r}")
+        return CostMapContract(self.spec.resolution, self.spec.size, self.spec.cost_scale, self.spec.std_scale,
+                               bool(flag), tuple(float(v) for v in self.speeds))
 
 
-def saturated_mean_is_obstacle(provider: Any) -> bool:
-    """The provider's declaration (see :class:`CostMapProvider`); True when it declares none."""
-    flag = getattr(provider, "saturated_mean_is_obstacle", True)
-    if not isinstance(flag, (bool, np.bool_)):
-        raise ValueError(f"{type(provider).__name__}.saturated_mean_is_obstacle must be a bool, got {flag!r}")
-    return bool(flag)
+def saturated_mean_is_obstacle(provider: CostMapProvider) -> bool:
+    """The provider's declaration (see :class:`CostMapProvider`)."""
+    return provider.contract.saturated_mean_is_obstacle
 
 
 ProviderFactory = Callable[..., CostMapProvider]
@@ -263,4 +301,8 @@ def make_provider(name: str, spec: CostMapSpec | None = None, **kwargs: Any) -> 
         raise ValueError(
             f"unknown cost-map provider {name!r}; known: {', '.join(available_providers())}"
         )
-    return _REGISTRY[name](spec if spec is not None else CostMapSpec(), **kwargs)
+    provider = _REGISTRY[name](spec if spec is not None else CostMapSpec(), **kwargs)
+    if not isinstance(provider, CostMapProvider):
+        raise TypeError(f"cost-map provider {name!r}: its factory returned a {type(provider).__name__}, "
+                        "not a subclass of offroad_env.costmaps.CostMapProvider")
+    return provider

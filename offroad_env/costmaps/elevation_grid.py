@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from .base import CostMap, CostMapSpec, cell_centres
+from .base import CostMap, CostMapProvider, CostMapSpec, cell_centres
 
 __all__ = ["ElevationGridConfig", "ElevationGrid", "GridCostProvider", "centred_origin", "parse_pose",
            "raster_cell", "shifted", "validate_cloud"]
@@ -239,7 +239,7 @@ class ElevationGrid:
         k_[idx] = True
 
 
-class GridCostProvider:
+class GridCostProvider(CostMapProvider):
     """Common body of the grid-based providers: fuse, compute a world-grid cost, sample it into
     the vehicle-frame heading-aligned output (nearest cell). Subclasses implement
     :meth:`_world_cost` returning ``(cost, std, valid)`` arrays of the grid's shape.

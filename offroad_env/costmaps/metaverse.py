@@ -36,7 +36,7 @@ import numpy as np
 from traversability.model.config import NONTRAV_THRESHOLD
 from traversability.speeds import validated_speeds
 
-from .base import CostMap, CostMapSpec, cell_centres, register_provider
+from .base import CostMap, CostMapProvider, CostMapSpec, cell_centres, register_provider
 from .elevation_grid import centred_origin, raster_cell, shifted, validate_cloud
 
 __all__ = ["MetaverseMapConfig", "MetaverseProvider"]
@@ -46,7 +46,7 @@ __all__ = ["MetaverseMapConfig", "MetaverseProvider"]
 class MetaverseMapConfig:
     weights: str | None = None  # checkpoint path; None = the shipped metaverse_<preset>.pt
     preset: str = "cpu"  # model preset of the shipped weights
-    kind: str = "metaverse"  # shipped weights taken when weights=None: "metaverse" or "baseline" (non-meta)
+    kind: str = "metaverse"  # shipped weights taken when weights=None: "metaverse", "baseline" (non-meta) or "pointwise" (no dense context)
     adapt: bool = True  # online adaptation (``metaverse``) or the meta-learned weights (``metaverse_static``)
     online: Any = None  # traversability.online.OnlineConfig (None: its defaults)
     nontrav_threshold: float = NONTRAV_THRESHOLD  # probability at or above which a cell is lethal (the evaluation's too)
@@ -71,7 +71,7 @@ class MetaverseMapConfig:
             raise ValueError(f"MetaverseMapConfig.torch_threads must be None or an int >= 1, got {self.torch_threads!r}")
 
 
-class MetaverseProvider:
+class MetaverseProvider(CostMapProvider):
     """The learned map; see the module docstring."""
 
     saturated_mean_is_obstacle = False  # obstacles are std = std_scale cells (non-traversability)
@@ -121,6 +121,10 @@ class MetaverseProvider:
         self._sq_err, self._n_err, self._last_mse_t, self._mse_label_t = 0.0, 0, -math.inf, -math.inf
         self._recent_err: list[float] = []
         self._scored: list[np.ndarray] = []  # (n, 4) blocks: x [m], y [m], predicted, measured (label units)
+
+    @property
+    def speeds(self) -> tuple[float, ...]:  # m/s of the maps' speed_means
+        return self.config.speeds
 
     def observe_motion(self, imu: np.ndarray) -> None:
         """The IMU rows ``(n, 7)`` of the control period that just ended (the env calls this
@@ -273,4 +277,7 @@ register_provider("metaverse", lambda spec, **kw: MetaverseProvider(spec, **kw),
 register_provider("metaverse_static", lambda spec, **kw: MetaverseProvider(spec, adapt=False, **kw), overwrite=True,
                   per_speed=True)
 register_provider("baseline", lambda spec, **kw: MetaverseProvider(spec, adapt=False, kind="baseline", **kw),
+                  overwrite=True, per_speed=True)
+# the point-wise baseline: the same pipeline, a network that judges each pillar by its own points
+register_provider("pointwise", lambda spec, **kw: MetaverseProvider(spec, adapt=False, kind="pointwise", **kw),
                   overwrite=True, per_speed=True)

@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from scipy.ndimage import map_coordinates, maximum_filter, minimum_filter, uniform_filter
 
-from .base import CostMap, CostMapSpec, cell_centres, register_provider
+from .base import CostMap, CostMapProvider, CostMapSpec, cell_centres, register_provider
 
 
 @dataclass
@@ -85,7 +85,7 @@ def terrain_raster(world: Any, resolution: float = 0.5) -> TerrainRaster:
     return cache[resolution]
 
 
-class PrivilegedProvider:
+class PrivilegedProvider(CostMapProvider):
     """The true cost around the vehicle's true pose; bind a world with :meth:`bind_world`."""
 
     saturated_mean_is_obstacle = False  # obstacles are the std = std_scale cells; mean 1 is a hard bump

@@ -1,0 +1,234 @@
+"""One lap attempt from Python: the env, the SMPPI controller built from it, the driving loop.
+
+    from experiments import AttemptSpec, run_attempt
+    summary = run_attempt(AttemptSpec(preset="tiny", provider="slope", samples=500, max_steps=100))
+
+:func:`make_env` builds the env an attempt drives (the preset's map at 64 m x 64 m, 0.5 m cells,
+so that SMPPI's 4 s horizon at 30 km/h stays on the map); :func:`controller_spec` builds the
+controller from the env's cost-map contract (resolution, scales, how obstacles are marked, the
+per-speed layers), never from hand copies; :func:`run_attempt` drives one attempt (inline, or the
+real-time loop with the planner in its own process) until the env ends it (lap, off course,
+rollover, collision, the env's stall rule) and returns the summary: a JSON-ready dict
+(``success``, ``progress_m``, ``ended_by``, ``motion`` (the six statistics of Table III),
+``trace_sha256`` (every applied action and every cost map seen: equal for equal behaviour), timings
+and the settings). With ``out`` it also writes the attempt's files (:mod:`experiments.attempt_outputs`).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import math
+import os
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+import offroad_env  # noqa: F401  registers the ids
+import controllers.dynamics
+from controllers import planner_process
+from controllers.costs import CostConfig
+from controllers.dynamics.bicycle import BicycleConfig
+from controllers.planner_process import PlannerSpec
+from controllers.smppi import SMPPIConfig
+from controllers.smppi_controller import ControllerConfig
+from offroad_env.costmaps import CostMapSpec
+
+from .planners import InlinePlanner, ProcessPlanner
+from .recording import AttemptRecorder
+
+ENSEMBLE_WEIGHTS = Path(controllers.dynamics.__file__).parent / "weights" / "ensemble.pt"  # the shipped ensemble
+PLANNERS = ("inline", "process")
+DYNAMICS = ("ensemble", "bicycle")
+
+
+@dataclass(frozen=True)
+class AttemptSpec:
+    """Everything one attempt depends on (one spec, one behaviour: see ``trace_sha256``)."""
+
+    env_id: str = "OffRoad-v0"
+    preset: str | None = None  # env preset instead of the id's (e.g. "tiny", "evaluation")
+    provider: str | None = None  # cost-map provider; None: the preset's
+    provider_options: dict = field(default_factory=dict)  # the provider's keyword arguments
+    map_speeds: tuple[float, ...] = ()  # m/s; per-speed maps, read by SMPPI's Stable term at each sample's speed
+    lidar_rate: float | None = None  # Hz, the control rate divided by a whole number; None: the preset's
+    max_steps: int = 1200  # control steps (10 Hz: 120 s)
+    stall_seconds: float = 30.0  # s with < 1 m of course progress that end the attempt ("stalled", the env's rule)
+    seed: int = 0  # world and episode seed (env.reset)
+    controller_seed: int | None = None  # SMPPI sampler seed; None: ``seed``
+    dynamics: str = "ensemble"  # "ensemble" (the shipped probabilistic ensemble) or "bicycle" (kinematic)
+    samples: int = 5000  # SMPPI sampled trajectories K
+    planner: str = "inline"  # "inline" or "process" (own process, a deadline of one period; implies overlap)
+    overlap: bool = False  # plan a_{k+1} on o_k while the simulator applies a_k (one period of latency)
+    threads: int = 1  # torch threads of the controller
+    device: str = "cpu"  # torch device of the controller and its dynamics
+    video: bool = False  # render frames for lap.mp4 (needs ``out``)
+    progress_every: int = 50  # steps between progress lines on stderr; 0: silent
+
+    def __post_init__(self) -> None:
+        if self.planner not in PLANNERS:
+            raise ValueError(f"AttemptSpec.planner must be one of {PLANNERS}, got {self.planner!r}")
+        if self.dynamics not in DYNAMICS:
+            raise ValueError(f"AttemptSpec.dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
+        for name in ("max_steps", "samples", "threads"):
+            if int(getattr(self, name)) < 1:
+                raise ValueError(f"AttemptSpec.{name} must be >= 1, got {getattr(self, name)}")
+        if not (math.isfinite(self.stall_seconds) and self.stall_seconds >= 0):
+            raise ValueError(f"AttemptSpec.stall_seconds must be finite and >= 0, got {self.stall_seconds}")
+        object.__setattr__(self, "provider_options", dict(self.provider_options or {}))
+        object.__setattr__(self, "map_speeds", tuple(float(v) for v in self.map_speeds))
+
+    @property
+    def sampler_seed(self) -> int:
+        return self.seed if self.controller_seed is None else int(self.controller_seed)
+
+    @property
+    def provider_name(self) -> str:
+        """The provider the env will use (the spec's, else the preset's)."""
+        return self.provider or offroad_env.env_preset(self.preset_name).provider
+
+    @property
+    def preset_name(self) -> str:
+        return self.preset or offroad_env.ENV_IDS.get(self.env_id, "default")
+
+
+def make_env(spec: AttemptSpec, provider_options: dict | None = None) -> gym.Env:
+    """The env ``spec`` drives: its preset with the 64 m cost map (128 x 128 at 0.5 m), its step
+    limit, stall rule, provider (``provider_options`` in place of the spec's, e.g. with a worker
+    placement), per-speed maps and LiDAR rate."""
+    # the step limit is the config's (the env ends the attempt and says so in info["ended_by"]);
+    # Gymnasium's TimeLimit gets the same number
+    overrides: dict[str, Any] = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": spec.max_steps,
+                                 "map_speeds": spec.map_speeds, "stall_seconds": spec.stall_seconds}
+    if spec.provider:
+        overrides["provider"] = spec.provider
+    options = spec.provider_options if provider_options is None else provider_options
+    if options:
+        overrides["provider_options"] = dict(options)
+    config = offroad_env.env_preset(spec.preset_name)
+    if spec.lidar_rate is not None:  # Hz, the control rate divided by a whole number
+        overrides["sim"] = replace(config.sim, lidar=replace(config.sim.lidar, rate=spec.lidar_rate))
+    config = config.with_overrides(**overrides)
+    return gym.make(spec.env_id, config=config, render_mode="rgb_array" if spec.video else None,
+                    max_episode_steps=config.max_episode_steps)
+
+
+def controller_spec(env: gym.Env, spec: AttemptSpec) -> PlannerSpec:
+    """The SMPPI controller ``spec`` drives ``env`` with, as a picklable spec (the planner process
+    builds it from this; :func:`controllers.planner_process.build_controller` builds it here). The
+    cost reads the env's cost-map contract; the bicycle gets the vehicle in force."""
+    cfg = env.unwrapped.config
+    veh = env.unwrapped.sim_config.vehicle  # the vehicle in force (reset options included)
+    bicycle = BicycleConfig(wheelbase=veh.wheelbase, delta_max=veh.max_steer, v_max=veh.max_speed,
+                            dt=1.0 / cfg.control_rate)
+    dynamics = spec.dynamics
+    if dynamics == "ensemble" and not ENSEMBLE_WEIGHTS.exists():
+        print(f"no ensemble weights at {ENSEMBLE_WEIGHTS}: using the kinematic bicycle", file=sys.stderr)
+        dynamics = "bicycle"
+    cost = CostConfig.for_map(env.unwrapped.cost_map_contract, off_map_is_track=False, unknown_cost=0.0,
+                              track_edge_ramp=0.5, default_target_speed=cfg.target_speed)
+    smppi = SMPPIConfig(num_samples=spec.samples) if spec.samples != SMPPIConfig().num_samples else SMPPIConfig()
+    return PlannerSpec(ControllerConfig(smppi=smppi, cost=cost),
+                       dynamics=str(ENSEMBLE_WEIGHTS) if dynamics == "ensemble" else "bicycle",
+                       bicycle=bicycle, seed=spec.sampler_seed, threads=spec.threads, device=spec.device)
+
+
+def controller_for(env: gym.Env, spec: AttemptSpec):
+    """The SMPPI controller of :func:`controller_spec`, built in this process."""
+    return planner_process.build_controller(controller_spec(env, spec))
+
+
+def _cores() -> list[int]:
+    return sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
+
+
+def _placed_options(spec: AttemptSpec, cpus: list[int]) -> dict:
+    """The provider options of the real-time loop: the adaptation worker beside the planner (niced:
+    the planner comes first on that core), so that the env's main thread keeps its core."""
+    opts = dict(spec.provider_options)
+    if spec.planner == "process" and len(cpus) >= 2 and spec.provider_name == "metaverse":
+        opts["online"] = {"worker_cpus": cpus[1:], "worker_nice": 10, **dict(opts.get("online") or {})}
+    return opts
+
+
+def run_attempt(spec: AttemptSpec, out: str | os.PathLike | None = None) -> dict:
+    """Drive one attempt; return its summary (see the module docstring) and, with ``out``, write
+    ``summary.json``, ``trail.npz``, ``trajectory.png`` (and ``lap.mp4`` with ``spec.video``) there."""
+    torch.set_num_threads(spec.threads)
+    cpus = _cores()
+    env = make_env(spec, _placed_options(spec, cpus))
+    try:
+        planner_spec = controller_spec(env, spec)
+        if spec.planner == "process":  # the planner on the other core(s), the env on this one
+            planner = ProcessPlanner(planner_spec, env, cpus)
+        else:
+            planner = InlinePlanner(planner_process.build_controller(planner_spec), overlap=spec.overlap)
+        try:
+            summary, recorder = _drive(env, spec, planner)
+        finally:
+            planner.close()
+        if out is not None:
+            from .attempt_outputs import write_attempt
+
+            write_attempt(Path(out), env, recorder, summary)
+        return summary
+    finally:
+        env.close()
+
+
+def _drive(env: gym.Env, spec: AttemptSpec, planner: InlinePlanner | ProcessPlanner) -> tuple[dict, AttemptRecorder]:
+    """The loop: a_{k+1} is planned on o_k while the simulator applies a_k when the planner
+    overlaps (the plan starting from the action the vehicle is about to apply)."""
+    obs, info = env.reset(seed=spec.seed)
+    planner.reset()
+    recorder = AttemptRecorder(env, planner, video=spec.video, progress_every=spec.progress_every)
+    trace = hashlib.sha256()  # every applied action and every cost map the controller saw
+    t_start = time.perf_counter()
+    action = planner.first(obs)
+    while True:
+        if planner.overlaps:
+            ahead = dict(obs, state=obs["state"].copy())
+            ahead["state"][6:8] = action
+            planner.request(ahead)
+        trace.update(np.asarray(action, np.float32).tobytes())
+        obs, reward, terminated, truncated, info = env.step(action)
+        trace.update(obs["cost_map"].tobytes())
+        if "cost_map_speeds" in obs:
+            trace.update(obs["cost_map_speeds"].tobytes())
+        done = terminated or truncated
+        action = planner.next(obs, done)
+        recorder.add(obs, info)
+        if done:
+            break
+    wall = time.perf_counter() - t_start
+    return summarise(env, spec, info, recorder, planner, wall, trace.hexdigest()), recorder
+
+
+def summarise(env: gym.Env, spec: AttemptSpec, info: dict, recorder: AttemptRecorder,
+              planner: InlinePlanner | ProcessPlanner, wall: float, trace: str) -> dict:
+    """The attempt's JSON summary from the last step's ``info``."""
+    cfg = env.unwrapped.config
+    summary = {
+        "success": bool(info.get("success", False)), "progress_m": info["progress"],
+        "course_length_m": info["course_length"], "steps": recorder.steps, "wall_s": wall,
+        "act_ms_median": planner.act_ms_median(), "fallbacks": planner.fallbacks(),
+        "planner": spec.planner, "planner_stats": planner.stats(), "ended_by": info.get("ended_by", "time"),
+        "motion": info["motion_episode"], "provider": cfg.provider, "dynamics": spec.dynamics,
+        "provider_options": dict(spec.provider_options), "preset": spec.preset, "world_seed": env.unwrapped.world.seed,
+        "samples": spec.samples, "seed": spec.seed, "controller_seed": spec.sampler_seed,
+        "simulated_s": recorder.steps / cfg.control_rate, "overlap": bool(spec.overlap or spec.planner == "process"),
+        "map_speeds": list(spec.map_speeds), "lidar_rate_hz": cfg.sim.lidar.rate, "trace_sha256": trace,
+        "spec": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(spec).items()},
+    }
+    map_info = info.get("cost_map_info")
+    if map_info:
+        a = map_info["adaptation"] or {}
+        summary["map"] = {"online_mse": map_info["online_mse"], "scored_labels": map_info["scored_labels"],
+                          **{k: a.get(k) for k in ("updates_applied", "updates_rejected", "updates_skipped",
+                                                    "worker_errors", "worker_restarts") if a}}
+    return summary

@@ -1,0 +1,126 @@
+"""The two ways an attempt runs its controller, behind one small interface.
+
+``first(obs)`` gives the first action (the planner may take its time: nothing is applied yet);
+``request(obs_ahead)`` starts planning the next action on the observation with the action about to
+be applied (only when ``overlaps``); ``next(obs, done)`` gives the action to apply after a step.
+
+* :class:`InlinePlanner` -- the controller in this process: plans on the step's observation, or,
+  with ``overlap``, in a thread while the simulator steps (one control period of latency).
+* :class:`ProcessPlanner` -- the real-time loop: the controller in its own process on the other
+  core(s) (:class:`controllers.planner_process.PlannerProcess`), a deadline of one control period,
+  a late plan replaced by the previous plan's next action.
+"""
+from __future__ import annotations
+
+import os
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import replace
+from typing import Any, Mapping
+
+import gymnasium as gym
+import numpy as np
+
+from controllers.planner_process import PlannerProcess, PlannerSpec, observation_layout
+from controllers.smppi_controller import SMPPIController
+
+
+class InlinePlanner:
+    """The controller in this process; ``act_ms`` holds each ``act()``'s wall time [ms]."""
+
+    def __init__(self, controller: SMPPIController, overlap: bool = False) -> None:
+        self.controller = controller
+        self.overlaps = bool(overlap)
+        self.act_ms: list[float] = []
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="planner") if overlap else None
+        self._planned: Future | None = None
+
+    def _act(self, obs: Mapping[str, Any]) -> np.ndarray:
+        t0 = time.perf_counter()
+        a = self.controller.act(obs)
+        self.act_ms.append((time.perf_counter() - t0) * 1e3)
+        return a
+
+    def reset(self) -> None:
+        self.controller.reset()
+
+    def first(self, obs: Mapping[str, Any]) -> np.ndarray:
+        return self._act(obs)
+
+    def request(self, obs_ahead: Mapping[str, Any]) -> None:
+        self._planned = self._pool.submit(self._act, obs_ahead)
+
+    def next(self, obs: Mapping[str, Any], done: bool) -> np.ndarray | None:
+        if self._planned is not None:
+            planned, self._planned = self._planned, None
+            return planned.result()
+        return None if done else self._act(obs)  # no plan after the attempt's last step
+
+    def recent_act_ms(self) -> list[float]:
+        return self.act_ms[-50:]
+
+    def act_ms_median(self) -> float:
+        return float(np.median(self.act_ms))
+
+    def fallbacks(self) -> int:
+        return self.controller.fallback_count
+
+    def stats(self) -> None:
+        return None
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
+
+class ProcessPlanner:
+    """The controller in a spawned process pinned to ``cpus[1:]`` (this process to ``cpus[0]``
+    while it runs, when there are two or more), with a deadline of one control period."""
+
+    overlaps = True
+    controller = None  # in the other process
+
+    def __init__(self, spec: PlannerSpec, env: gym.Env, cpus: list[int]) -> None:
+        self._cpus = list(cpus)
+        if len(cpus) >= 2:
+            spec = replace(spec, cpus=tuple(cpus[1:]))
+            os.sched_setaffinity(0, cpus[:1])
+        self.remote = PlannerProcess(spec, observation_layout(env.observation_space),
+                                     deadline_s=1.0 / env.unwrapped.config.control_rate, latency_steps=1)
+
+    def reset(self) -> None:
+        self.remote.reset()
+
+    def first(self, obs: Mapping[str, Any]) -> np.ndarray:
+        self.remote.latency_steps = 0  # nothing is being applied yet: its first action, now
+        self.remote.request(obs)
+        action = self.remote.collect(wait_s=30.0)  # the first plan may take its time (warm-up)
+        self.remote.latency_steps = 1
+        return action
+
+    def request(self, obs_ahead: Mapping[str, Any]) -> None:
+        self.remote.request(obs_ahead)
+
+    def next(self, obs: Mapping[str, Any], done: bool) -> np.ndarray:
+        return self.remote.collect()
+
+    def recent_act_ms(self) -> list[float]:
+        return [1e3 * c for c in self.remote.stats.compute_s[-50:]]
+
+    def act_ms_median(self) -> float:
+        return float(np.median([1e3 * c for c in self.remote.stats.compute_s]))
+
+    def fallbacks(self) -> None:
+        return None
+
+    def stats(self) -> dict:
+        st = self.remote.stats
+        act_ms = [1e3 * c for c in st.compute_s]
+        return {"requests": st.requests, "on_time": st.on_time, "late": st.late, "late_share": st.late_share,
+                "restarts": st.restarts, "errors": st.errors[:5],
+                "act_ms_p99": float(np.percentile(act_ms, 99)) if act_ms else None}
+
+    def close(self) -> None:
+        self.remote.close()
+        if len(self._cpus) >= 2:
+            os.sched_setaffinity(0, self._cpus)

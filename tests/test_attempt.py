@@ -1,0 +1,57 @@
+"""One lap attempt through the public API (experiments.run_attempt): a few lines, the real env,
+the real controller; the trace hash pins behaviour (equal specs drive alike, a different sampler
+seed drives differently)."""
+from __future__ import annotations
+
+import json
+
+import gymnasium as gym
+import pytest
+
+from experiments import AttemptSpec, controller_spec, make_env, run_attempt
+
+
+def test_one_attempt_in_a_few_lines(tmp_path) -> None:
+    spec = AttemptSpec(preset="tiny", provider="slope", dynamics="bicycle", samples=200, max_steps=15,
+                       progress_every=0)
+    summary = run_attempt(spec, out=tmp_path)
+    assert summary["steps"] == 15 and summary["ended_by"] == "time" and not summary["success"]
+    assert summary["progress_m"] > 1.0  # it drove
+    saved = json.loads((tmp_path / "summary.json").read_text())
+    assert saved["trace_sha256"] == summary["trace_sha256"] and saved["spec"]["provider"] == "slope"
+    assert (tmp_path / "trail.npz").exists() and (tmp_path / "trajectory.png").exists()
+    again = run_attempt(spec)
+    assert again["trace_sha256"] == summary["trace_sha256"]  # one spec, one behaviour
+    other = run_attempt(AttemptSpec(**{**spec.__dict__, "controller_seed": 99}))
+    assert other["trace_sha256"] != summary["trace_sha256"]
+
+
+def test_the_controller_reads_the_maps_contract() -> None:
+    """Rule maps: a saturated mean is lethal; the privileged map: never (obstacles by std)."""
+    for provider, lethal in (("slope", True), ("privileged", False)):
+        env = make_env(AttemptSpec(preset="tiny", provider=provider, map_speeds=(2.0, 6.0)))
+        try:
+            c = env.unwrapped.cost_map_contract
+            cost = controller_spec(env, AttemptSpec(preset="tiny", provider=provider)).config.cost
+            assert (cost.map_resolution, cost.cost_scale, cost.std_scale) == (c.resolution, c.cost_scale, c.std_scale)
+            assert cost.map_speeds == (2.0, 6.0) == c.speeds
+            assert (cost.obstacle_threshold <= cost.cost_scale) == lethal
+        finally:
+            env.close()
+
+
+def test_bad_specs_name_the_field() -> None:
+    with pytest.raises(ValueError, match="AttemptSpec.planner"):
+        AttemptSpec(planner="thread")
+    with pytest.raises(ValueError, match="AttemptSpec.samples"):
+        AttemptSpec(samples=0)
+
+
+def test_every_episode_says_how_it_ended() -> None:
+    env = gym.make("OffRoad-v0", config=__import__("offroad_env").env_preset("tiny").with_overrides(
+        provider="privileged", max_episode_steps=3))
+    env.reset(seed=0)
+    for _ in range(3):
+        _, _, term, trunc, info = env.step([0.0, 0.0])
+    assert trunc and info["ended_by"] == "time"
+    env.close()
