@@ -115,29 +115,38 @@ def plot_figures(out: Path, seed: int, preset: str, control_rate: float = 10.0) 
     _save(fig, out / "rotation.png")
 
 
-def main(argv: list[str] | None = None) -> dict:
-    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--seeds", nargs="+", type=int, default=[2000, 2001, 2002, 2003, 2004])
-    parser.add_argument("--samples", type=int, default=2000)
-    parser.add_argument("--workers", type=int, default=2)
-    parser.add_argument("--out", default="outputs/adaptation_eval")
-    parser.add_argument("--quick", action="store_true", help="smoke run: tiny scene, one seed, 150 steps, K=500")
-    parser.add_argument("--force", action="store_true")
-    args = parser.parse_args(argv)
-    preset, max_steps, samples, seeds = "adaptation", 1500, args.samples, args.seeds
-    if args.quick:
-        preset, max_steps, samples, seeds = "tiny-adaptation", 150, 500, seeds[:1]
-        if args.out == parser.get_default("out"):
-            args.out = "outputs/adaptation_quick"
-    result = run_navigation(NavigationRun(rows=tuple(SETTINGS), preset=preset, seeds=tuple(seeds), samples=samples,
-                                          max_steps=max_steps, workers=args.workers, out=args.out, force=args.force))
-    out = Path(args.out)
+def run_adaptation(out: str | Path, seeds: tuple[int, ...] = (2000, 2001, 2002, 2003, 2004), samples: int = 2000,
+                   workers: int = 2, quick: bool = False, force: bool = False, planner: str = "inline") -> dict:
+    """Both settings on the adaptation worlds ``seeds`` (``quick``: the tiny scene, the first seed,
+    150 steps, K = 500), the per-bump-type table and the Fig. 6 plots; the summary."""
+    preset, max_steps = ("tiny-adaptation", 150) if quick else ("adaptation", 1500)
+    seeds, samples = (tuple(seeds[:1]), 500) if quick else (tuple(seeds), samples)
+    result = run_navigation(NavigationRun(rows=tuple(SETTINGS), preset=preset, seeds=seeds, samples=samples,
+                                          max_steps=max_steps, workers=workers, out=str(out), force=force,
+                                          planner=planner, quick=quick))
+    out = Path(out)
     table = bump_table(out, result["rows"])
     plot_figures(out, seeds[0], preset)
     summary = {"meta": {**result["meta"], "benchmark": "adaptation"}, "bump_types": table,
                "rows": {row: {k: v for k, v in r.items() if k != "runs"} for row, r in result["rows"].items()}}
     atomic_write_json(out / "adaptation.json", summary)
-    print((out / "bump_types.md").read_text())
+    return summary
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--seeds", nargs="+", type=int, default=[2000, 2001, 2002, 2003, 2004])
+    parser.add_argument("--samples", type=int, default=2000)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--planner", choices=("inline", "process"), default="inline",
+                        help="process: the real-time loop (takes both cores: --workers 1)")
+    parser.add_argument("--out", default=None, help="default outputs/adaptation_eval (--quick: outputs/adaptation_quick)")
+    parser.add_argument("--quick", action="store_true", help="smoke run: tiny scene, one seed, 150 steps, K=500")
+    parser.add_argument("--force", action="store_true")
+    a = parser.parse_args(argv)
+    out = a.out or ("outputs/adaptation_quick" if a.quick else "outputs/adaptation_eval")
+    summary = run_adaptation(out, tuple(a.seeds), a.samples, a.workers, a.quick, a.force, a.planner)
+    print((Path(out) / "bump_types.md").read_text())
     return summary
 
 

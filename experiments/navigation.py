@@ -10,7 +10,7 @@ Each row drives the same vehicle on the same worlds: the ``evaluation`` preset
 from the collector's seed streams, the rule maps were tuned on seeds 500 and 501). SMPPI rows
 (:func:`experiments.run_attempt`, ``--samples`` trajectories, the shipped ensemble) differ only in the
 cost map: the rule-based ``elevation`` and ``slope`` maps with the constants of
-``experiments/tune_rule_maps.py``, the non-meta ``baseline`` network, ``metaverse_static``,
+``experiments/tune_rule_maps.py``, the ``pointwise`` network (no dense context), the non-meta ``baseline`` network, ``metaverse_static``,
 ``metaverse`` (online adaptation) and the ``privileged`` map as a reference. An ``sb3:<name>``
 row drives a Stable-Baselines3 policy (``--sb3 NAME=path.zip``; by default the shipped
 ``examples/policies/ppo_fast.zip``) on the map it was trained on.
@@ -53,14 +53,15 @@ SMPPI_ROWS: dict[str, tuple[str, dict]] = {  # row -> (provider, provider option
     "slope": ("slope", TUNED_OPTIONS["slope"]),
     "elevation_default": ("elevation", {}),  # the providers' own constants, before the search
     "slope_default": ("slope", {}),
+    "pointwise": ("pointwise", {}),  # the point-wise baseline (per pillar, no dense context)
     "baseline": ("baseline", {}),
     "metaverse_static": ("metaverse_static", {}),
     "metaverse": ("metaverse", {}),
     "privileged": ("privileged", {}),
 }
-DEFAULT_ROWS = ("elevation", "slope", "baseline", "metaverse_static", "metaverse", "privileged")
+DEFAULT_ROWS = ("elevation", "slope", "pointwise", "baseline", "metaverse_static", "metaverse", "privileged")
 ROW_TITLES = {"elevation": "Elevation Based", "slope": "Slope Based", "elevation_default": "Elevation (untuned)",
-              "slope_default": "Slope (untuned)", "baseline": "Non-meta baseline network",
+              "slope_default": "Slope (untuned)", "pointwise": "Point-wise network", "baseline": "Non-meta baseline network",
               "metaverse_static": "METAVerse (static)", "metaverse": "METAVerse + online adaptation",
               "privileged": "Privileged map (reference)"}
 DEFAULT_SB3 = Path(__file__).resolve().parents[1] / "examples" / "policies" / "ppo_fast.zip"  # PPO, 300k steps on OffRoad-fast-v0 (RESULTS.md)

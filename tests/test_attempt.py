@@ -55,3 +55,13 @@ def test_every_episode_says_how_it_ended() -> None:
         _, _, term, trunc, info = env.step([0.0, 0.0])
     assert trunc and info["ended_by"] == "time"
     env.close()
+
+
+def test_the_navigation_command_line_builds_its_run() -> None:
+    from experiments.navigation import parse_run
+
+    run = parse_run(["--quick", "--rows", "privileged", "pointwise", "--sb3", "--seeds", "7", "8"])
+    assert (run.preset, run.seeds, run.max_steps, run.samples, run.quick) == ("tiny-evaluation", (7,), 100, 500, True)
+    assert run.rows == ("privileged", "pointwise") and run.sb3 == () and run.out == "outputs/navigation_quick"
+    with pytest.raises(SystemExit):
+        parse_run(["--rows", "no_such_row"])

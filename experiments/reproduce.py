@@ -1,0 +1,190 @@
+"""Every table of docs/RESULTS.md from the shipped weights, by one command.
+
+    python -m experiments.reproduce                  # the full protocol (see below for its time)
+    python -m experiments.reproduce --quick          # a smoke run of every stage (tiny worlds, minutes)
+    python -m experiments.reproduce --stages table3  # one stage; the others' outputs are kept
+
+Stages, each resumable (a trial or an evaluation whose outputs exist is reused; ``--force`` redoes):
+
+* ``table2`` -- Table II: the cost maps' MSE before and after adaptation on a held-out collection
+  the weights never saw (collected first if ``--heldout`` is missing: 16 episodes of 60 s, seed
+  4242), for the non-meta baseline, METAVerse and the point-wise network
+  (:func:`traversability.evaluate.evaluate`).
+* ``table3`` -- Table III: every navigation row on the same evaluation worlds with the same
+  controller settings (:func:`experiments.navigation.run_navigation`): elevation and slope (their
+  tuned constants), point-wise, the non-meta baseline, METAVerse, METAVerse + online adaptation,
+  the privileged map, and the shipped PPO policies (on the learned map and on the privileged map).
+* ``table4`` -- Table IV / Fig. 6: with and without adaptation on the adaptation worlds
+  (:func:`experiments.adaptation.run_adaptation`).
+
+Writes ``OUT/results.md`` (the tables, with the date, host CPU, command and each stage's wall
+time) and ``OUT/reproduce.json``; each stage's own outputs and figures under ``OUT/<stage>/``.
+"""
+from __future__ import annotations
+
+import argparse
+import platform
+import shlex
+import sys
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from traversability.atomic import atomic_write_json, atomic_write_text
+
+STAGES = ("table2", "table3", "table4")
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+POLICIES = (("ppo_learned", f"{EXAMPLES / 'policies' / 'ppo_learned.zip'}@metaverse"),
+            ("ppo_fast", f"{EXAMPLES / 'policies' / 'ppo_fast.zip'}@fast"))
+TABLE3_ROWS = ("elevation", "slope", "pointwise", "baseline", "metaverse_static", "metaverse", "privileged",
+               "sb3:ppo_learned", "sb3:ppo_fast")
+
+
+@dataclass(frozen=True)
+class ReproduceConfig:
+    out: str = "outputs/results"
+    stages: tuple[str, ...] = STAGES
+    quick: bool = False  # tiny worlds, one seed a row, short attempts: every stage in minutes
+    nav_seeds: tuple[int, ...] = tuple(range(1000, 1015))  # 15 evaluation worlds (the paper's 15 trials a row)
+    adapt_seeds: tuple[int, ...] = (2000, 2001, 2002, 2003, 2004)  # Table IV: 5 trials a setting
+    samples: int = 5000  # SMPPI's K, the paper's
+    planner: str = "process"  # the real-time loop: the planner on the second core, one trial at a time
+    workers: int = 1  # trials in parallel (1 with the process planner: it takes both cores)
+    heldout: str = "data/heldout"  # Table II's held-out collection
+    force: bool = False
+
+    def __post_init__(self) -> None:
+        bad = [s for s in self.stages if s not in STAGES]
+        if bad:
+            raise ValueError(f"ReproduceConfig.stages: unknown {bad}; known {STAGES}")
+
+
+def _shipped(kind: str) -> str:
+    from traversability.model.checkpoint import shipped_path
+
+    return str(shipped_path(kind, "cpu"))
+
+
+def ensure_heldout(cfg: ReproduceConfig) -> Path:
+    """The held-out collection (collected when absent: resumable, as the collector is)."""
+    from offroad_env.collect.collector import main as collect
+
+    path = Path(cfg.heldout)
+    if cfg.quick:  # two short tiny episodes beside the outputs
+        path = Path(cfg.out) / "table2" / "heldout_tiny"
+        argv = ["--out", str(path), "--episodes", "2", "--seconds", "12", "--preset", "tiny", "--workers", "1",
+                "--seed", "4242", "--no-progress"]
+    else:
+        argv = ["--out", str(path), "--episodes", "16", "--seconds", "60", "--workers", "2", "--seed", "4242"]
+    if not (path / "collection.json").exists() or len(list(path.glob("ep*.h5"))) < int(argv[argv.index("--episodes") + 1]):
+        collect(argv)
+    return path
+
+
+def run_table2(cfg: ReproduceConfig) -> dict:
+    from traversability.evaluate import EvalConfig, evaluate
+
+    out = Path(cfg.out) / "table2"
+    if (out / "eval.json").exists() and not cfg.force:
+        import json
+
+        return json.loads((out / "eval.json").read_text())
+    data = ensure_heldout(cfg)
+    ecfg = EvalConfig(max_windows=4) if cfg.quick else EvalConfig()
+    return evaluate(data, _shipped("baseline"), _shipped("metaverse"), out, ecfg, threads=2, split="all",
+                    extra={"pointwise": _shipped("pointwise")})
+
+
+def run_table3(cfg: ReproduceConfig) -> dict:
+    from .navigation import NavigationRun, run_navigation
+
+    run = NavigationRun(rows=TABLE3_ROWS, sb3=POLICIES, seeds=cfg.nav_seeds, samples=cfg.samples,
+                        planner=cfg.planner, workers=cfg.workers, out=str(Path(cfg.out) / "table3"), force=cfg.force)
+    if cfg.quick:  # inline, two trials at a time: no deadline to meet on a busy machine
+        run = replace(run.quick_form(), planner="inline", workers=2)
+    return run_navigation(run)
+
+
+def run_table4(cfg: ReproduceConfig) -> dict:
+    from .adaptation import run_adaptation
+
+    planner, workers = ("inline", 2) if cfg.quick else (cfg.planner, cfg.workers)
+    return run_adaptation(Path(cfg.out) / "table4", cfg.adapt_seeds, cfg.samples, workers, quick=cfg.quick,
+                          force=cfg.force, planner=planner)
+
+
+def host_cpu() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                import os
+
+                return f"{line.split(':', 1)[1].strip()}, {os.cpu_count()} CPUs"
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def write_report(cfg: ReproduceConfig, walls: dict[str, float], command: str) -> Path:
+    """``OUT/results.md``: when, where, how and how long, then each stage's tables."""
+    out = Path(cfg.out)
+    lines = [f"# Results ({'quick smoke run' if cfg.quick else 'full protocol'})", "",
+             f"- date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}", f"- host: {host_cpu()}",
+             f"- command: `{command}`",
+             f"- wall time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items()), ""]
+    sources = {"table2": ("Table II (MSE, label units^2, before / after adaptation)", ["table2/table2.md"]),
+               "table3": ("Table III (navigation)", ["table3/table.md"]),
+               "table4": ("Table IV (adaptation)", ["table4/table.md", "table4/bump_types.md"])}
+    for stage in STAGES:
+        title, files = sources[stage]
+        present = [f for f in files if (out / f).exists()]
+        if not present:
+            continue
+        lines += [f"## {title}", ""]
+        for f in present:
+            lines += [(out / f).read_text().rstrip(), ""]
+    path = out / "results.md"
+    atomic_write_text(path, "\n".join(lines) + "\n")
+    return path
+
+
+def reproduce(cfg: ReproduceConfig, command: str = "python -m experiments.reproduce") -> dict:
+    """Run ``cfg.stages`` in order; the wall time of each [s] and the report's path."""
+    from tqdm import tqdm
+
+    runners = {"table2": run_table2, "table3": run_table3, "table4": run_table4}
+    Path(cfg.out).mkdir(parents=True, exist_ok=True)
+    walls: dict[str, float] = {}
+    for stage in tqdm(cfg.stages, desc="stages", unit="stage"):
+        t0 = time.perf_counter()
+        runners[stage](cfg)
+        walls[stage] = time.perf_counter() - t0
+    report = write_report(cfg, walls, command)
+    summary = {"config": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cfg.__dict__.items()},
+               "wall_s": walls, "host": host_cpu(), "report": str(report)}
+    atomic_write_json(Path(cfg.out) / "reproduce.json", summary)
+    return summary
+
+
+def main(argv: list[str] | None = None) -> dict:
+    d = ReproduceConfig()
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--out", default=None, help=f"default {d.out} (--quick: outputs/results_quick)")
+    ap.add_argument("--stages", nargs="+", default=list(STAGES), choices=STAGES)
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--samples", type=int, default=d.samples, help="SMPPI's K")
+    ap.add_argument("--planner", choices=("inline", "process"), default=d.planner)
+    ap.add_argument("--workers", type=int, default=d.workers)
+    ap.add_argument("--heldout", default=d.heldout)
+    ap.add_argument("--force", action="store_true")
+    a = ap.parse_args(argv)
+    cfg = ReproduceConfig(out=a.out or ("outputs/results_quick" if a.quick else d.out), stages=tuple(a.stages),
+                          quick=a.quick, samples=a.samples, planner=a.planner, workers=a.workers, heldout=a.heldout,
+                          force=a.force)
+    summary = reproduce(cfg, "python -m experiments.reproduce " + shlex.join(argv if argv is not None else sys.argv[1:]))
+    print(Path(summary["report"]).read_text())
+    return summary
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,77 @@
+"""``python -m experiments.reproduce --quick``: every stage of the paper's comparison on tiny
+worlds, with the real env, controller, networks and shipped policies; the tables come from the
+trials' own files and a second call reuses the trials."""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from experiments import reproduce as rep
+from offroad_env.metrics import STAT_NAMES
+
+
+def _recomputed_row(trial_dirs: list[Path]) -> list[float]:
+    """A table row recomputed from the trials' summary.json files: laps, trials, then per
+    statistic the mean of the trials' means and the max of their maxima."""
+    runs = [json.loads((d / "summary.json").read_text()) for d in trial_dirs]
+    vals = [float(sum(r["success"] for r in runs)), float(len(runs))]
+    for n in STAT_NAMES:
+        vals += [float(np.mean([r["motion"][f"{n}_mean"] for r in runs])), max(r["motion"][f"{n}_max"] for r in runs)]
+    return vals
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory):
+    out = tmp_path_factory.mktemp("results")
+    return out, rep.reproduce(rep.ReproduceConfig(out=str(out), quick=True))
+
+
+def test_table3_rows_come_from_the_trials(quick) -> None:
+    out, _ = quick
+    t3 = out / "table3"
+    csv = (t3 / "table.csv").read_text().splitlines()
+    assert [line.split(",")[0] for line in csv[1:]] == list(rep.TABLE3_ROWS)
+    assert all(len(line.split(",")) == 4 + 2 + 12 for line in csv)
+    for line in csv[1:]:
+        cells = line.split(",")
+        got = [float(cells[1]), float(cells[2])] + [float(v) for v in cells[6:]]
+        trial_dirs = sorted((t3 / cells[0].replace(":", "_")).iterdir())
+        assert len(trial_dirs) == 1 and (trial_dirs[0] / "trail.npz").exists()
+        assert got == pytest.approx(_recomputed_row(trial_dirs), rel=1e-5)
+        assert 1 <= json.loads((trial_dirs[0] / "summary.json").read_text())["steps"] <= 100
+    assert (t3 / "trajectories.png").stat().st_size > 10_000
+
+
+def test_table4_bump_types_come_from_the_scored_labels(quick) -> None:
+    out, _ = quick
+    summary = json.loads((out / "table4" / "adaptation.json").read_text())
+    assert set(summary["rows"]) == {"metaverse_static", "metaverse"}
+    from experiments.adaptation import BUMP_TYPES
+
+    for row, per_bump in summary["bump_types"].items():
+        tr = np.load(out / "table4" / row / "2000" / "trail.npz")
+        assert len(tr["scored"]) == sum(v["labels"] for v in per_bump.values()) > 0
+        sel = tr["scored_region"] % 3 == 0
+        if sel.any():
+            assert per_bump[BUMP_TYPES[0]]["measured_mean"] == pytest.approx(float(tr["scored"][sel, 3].mean()), rel=1e-5)
+    assert (out / "table4" / "vertical_acc.png").exists() and (out / "table4" / "rotation.png").exists()
+
+
+def test_table2_has_the_pointwise_row_and_the_report_every_table(quick) -> None:
+    out, summary = quick
+    table2 = (out / "table2" / "table2.md").read_text()
+    assert "| pointwise | no |" in table2 and "| METAVerse | yes" in table2
+    report = Path(summary["report"]).read_text()
+    for title in ("Table II", "Table III", "Table IV"):
+        assert f"## {title}" in report
+    assert "host: " in report and set(summary["wall_s"]) == set(rep.STAGES)
+
+
+def test_a_second_call_reuses_the_trials(quick, capsys) -> None:
+    out, _ = quick
+    capsys.readouterr()
+    rep.run_table3(rep.ReproduceConfig(out=str(out), quick=True))
+    assert f"{len(rep.TABLE3_ROWS)} reused" in capsys.readouterr().err
