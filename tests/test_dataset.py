@@ -9,9 +9,11 @@ import numpy as np
 import pytest
 
 from traversability.augment import AugmentConfig, Transform2D, sample_transform
-from traversability.dataset import (DatasetFormatError, Episode, EpisodeData, EpisodeMeta, EpisodeWriter,
-                                    FrameDataset, WindowConfig, WindowDataset, main, open_dataset,
-                                    split_episodes, torch_dataset, write_episode)
+from traversability.dataset import main
+from traversability.episode_format import DatasetFormatError, EpisodeMeta
+from traversability.episode_reader import Episode, open_dataset, split_episodes
+from traversability.episode_writer import EpisodeData, EpisodeWriter, write_episode
+from traversability.windows import FrameDataset, WindowConfig, WindowDataset, torch_dataset
 from traversability.grid import grid_preset
 from traversability.labels import cost_from_imu, rasterise_labels, world_to_vehicle
 

@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from offroad_env.collect import collect
-from traversability.dataset import open_dataset
+from traversability.episode_reader import open_dataset
 from traversability.diagnose import PREDICTORS, diagnose, main as diagnose_main
 from traversability.labels import CostConfig
 from traversability.model import MetaVerseNet, load_checkpoint, model_preset, save_checkpoint
@@ -119,7 +119,7 @@ def test_shipped_weights_beat_a_constant_on_a_held_out_collection(kind, tiny_col
     """The shipped cpu weights on a collection no training saw (the tiny world, seed 11): the
     squared error of their predictions on the labelled cells (normalised units) is below the labels'
     own variance, i.e. below the best constant that knows those labels' mean."""
-    from traversability.dataset import FrameDataset
+    from traversability.windows import FrameDataset
     from traversability.model import load_shipped
     from traversability.model.batch import frames_to_batch
 

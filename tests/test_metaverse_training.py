@@ -12,7 +12,8 @@ import pytest
 import torch
 
 from offroad_env.collect import collect
-from traversability.dataset import FOOTPRINT_ROLES, open_dataset
+from traversability.episode_format import FOOTPRINT_ROLES
+from traversability.episode_reader import open_dataset
 from traversability.evaluate import EvalConfig, evaluate
 from traversability.ground_truth import GROUND, RIM, role_grid
 from traversability.grid import BevGrid

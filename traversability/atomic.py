@@ -26,20 +26,28 @@ __all__ = ["atomic_path", "atomic_write_bytes", "atomic_write_text", "atomic_wri
 
 
 @contextmanager
-def atomic_path(path: str | os.PathLike, mode: int = 0o644) -> Iterator[Path]:
+def atomic_path(path: str | os.PathLike, mode: int | None = 0o644,
+                tmp: str | os.PathLike | None = None) -> Iterator[Path]:
     """Yield a temporary path beside ``path`` (same suffix); on a clean exit it is fsynced, given
     permissions ``mode`` and renamed onto ``path``; on an exception it is deleted. The parent
-    folder is created if missing."""
+    folder is created if missing.
+
+    ``tmp``: a temporary name of the caller's choosing instead of a fresh unique one (e.g. the
+    ``ep00042.h5.tmp`` that collectors and loaders recognise); the caller creates that file.
+    ``mode=None`` leaves the temporary file's permissions as they are."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(dir=path.parent, prefix=path.stem + ".", suffix=".tmp" + path.suffix)
-    os.close(fd)
-    tmp = Path(name)
+    if tmp is None:
+        fd, name = tempfile.mkstemp(dir=path.parent, prefix=path.stem + ".", suffix=".tmp" + path.suffix)
+        os.close(fd)
+        tmp = name
+    tmp = Path(tmp)
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
-        os.chmod(tmp, mode)  # mkstemp makes 0600; outputs (shipped weights too) are world-readable
+        if mode is not None:
+            os.chmod(tmp, mode)  # mkstemp makes 0600; outputs (shipped weights too) are world-readable
         os.replace(tmp, path)
     except BaseException:
         tmp.unlink(missing_ok=True)

@@ -37,7 +37,8 @@ from typing import Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .dataset import EVAL_CATEGORIES, FOOTPRINT_ROLES, Episode, open_dataset
+from .episode_format import EVAL_CATEGORIES, FOOTPRINT_ROLES
+from .episode_reader import Episode, open_dataset
 from .ground_truth import PRIORITY
 from .normalise import fit_normaliser
 from .atomic import atomic_write_text

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .dataset import FOOTPRINT_ROLES
+from .episode_format import FOOTPRINT_ROLES
 from .grid import BevGrid
 
 GROUND = -1  # cell value where no body stands

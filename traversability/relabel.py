@@ -6,9 +6,10 @@
 The labels are a function of what the vehicle felt (``imu``) and where it was (``trajectory``),
 both stored in every episode, so a change of the label definition (wavelet, rectification, axle
 attribution) needs no new driving. Each file is rewritten through a temporary copy that replaces
-it atomically (``os.replace``): an interrupted run leaves every episode either old or new, never
-half written; the ``cost_config`` / ``label_config`` attributes record which labels a file holds,
-and files that already hold the requested ones are skipped (so a rerun resumes).
+it atomically (:func:`~traversability.atomic.atomic_path`: fsync, ``os.replace``): an interrupted
+run leaves every episode either old or new, never half written; the ``cost_config`` /
+``label_config`` attributes record which labels a file holds, and files that already hold the
+requested ones are skipped (so a rerun resumes).
 """
 from __future__ import annotations
 
@@ -24,7 +25,8 @@ import h5py
 import numpy as np
 from tqdm import tqdm
 
-from .dataset import episode_labels
+from .atomic import atomic_path
+from .episode_writer import episode_labels
 from .labels import CostConfig
 from .projection import LabelConfig, VehicleGeometry
 
@@ -45,27 +47,20 @@ def relabel_episode(path: str | os.PathLike, cost: CostConfig, labels: LabelConf
             return False
     tmp = path.with_name(path.name + ".relabel.tmp")
     shutil.copyfile(path, tmp)
-    try:
-        with h5py.File(tmp, "r+") as f:
-            geometry = VehicleGeometry(**json.loads(f.attrs["geometry"]))
-            imu, frame_t = f["imu"][:], f["frames/t"][:]
-            traj_t = f["trajectory/t"][:] if "trajectory/t" in f else frame_t
-            traj_pose = f["trajectory/pose"][:] if "trajectory/pose" in f else f["frames/pose"][:]
-            cost_t, c, lab, lr = episode_labels(imu, traj_t, traj_pose, frame_t, cost, labels, geometry)
-            for name, value in (("cost/t", cost_t), ("cost/value", c.astype(np.float32)),
-                                ("labels/xy", lab.xy), ("labels/cost", lab.cost), ("labels/t", lab.t),
-                                ("labels/speed", lab.speed), ("frames/label_range", lr.astype(np.int64))):
-                del f[name]
-                f[name] = value
-            f.attrs["cost_config"] = json.dumps(want[0])
-            f.attrs["label_config"] = json.dumps(want[1])
-            f.flush()
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    with atomic_path(path, mode=None, tmp=tmp), h5py.File(tmp, "r+") as f:  # fsync + os.replace on success
+        geometry = VehicleGeometry(**json.loads(f.attrs["geometry"]))
+        imu, frame_t = f["imu"][:], f["frames/t"][:]
+        traj_t = f["trajectory/t"][:] if "trajectory/t" in f else frame_t
+        traj_pose = f["trajectory/pose"][:] if "trajectory/pose" in f else f["frames/pose"][:]
+        cost_t, c, lab, lr = episode_labels(imu, traj_t, traj_pose, frame_t, cost, labels, geometry)
+        for name, value in (("cost/t", cost_t), ("cost/value", c.astype(np.float32)),
+                            ("labels/xy", lab.xy), ("labels/cost", lab.cost), ("labels/t", lab.t),
+                            ("labels/speed", lab.speed), ("frames/label_range", lr.astype(np.int64))):
+            del f[name]
+            f[name] = value
+        f.attrs["cost_config"] = json.dumps(want[0])
+        f.attrs["label_config"] = json.dumps(want[1])
+        f.flush()
     return True
 
 

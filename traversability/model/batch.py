@@ -46,7 +46,7 @@ def make_batch(clouds: Sequence[np.ndarray], speed: np.ndarray, cost: np.ndarray
 
 
 def frames_to_batch(fs, cfg: ModelConfig, normaliser: "CostNormaliser | float") -> FrameBatch:
-    """A :class:`traversability.dataset.FrameSet` (clouds, speeds, rasterised labels) as a batch."""
+    """A :class:`traversability.windows.FrameSet` (clouds, speeds, rasterised labels) as a batch."""
     return make_batch(fs.points, fs.speed, fs.cost, fs.mask, cfg, normaliser)
 
 
