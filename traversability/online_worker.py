@@ -1,0 +1,304 @@
+"""The on-vehicle adaptation worker (metaverse.tex Sec. III-B, Algorithm 1's deployment phase).
+
+:class:`OnlineAdapter` feeds the self-labelling queues (:class:`~traversability.online_labels.SelfLabelQueues`)
+and every ``interval_s`` submits an update on the last ``window_s`` (M) seconds of settled labels;
+the inner loop :func:`traversability.adapt.adapt` then runs from the **meta-learned** weights on
+those frames (as at meta-test time: each update starts from theta*, not from the previous update),
+and the adapted weights are published.
+
+Publishing is atomic: a published version is an immutable dict of tensors, swapped under a lock;
+:meth:`OnlineAdapter.predict` copies a new version into its own module between two predictions,
+so inference never sees half an update and never waits for adaptation. The inner loop runs on a
+private copy of the network (``functional_call`` re-binds a module's parameters while it runs, so
+the two threads must not share one).
+
+Modes: ``"thread"`` (a background worker; the caller's step never waits) and ``"sync"``
+(adaptation inline in :meth:`OnlineAdapter.step`, reproducible for tests and benchmarks).
+An update whose loss is non-finite, whose parameter change exceeds ``max_update_norm``, or whose
+adapted loss on its own frames exceeds the unadapted one by ``max_loss_ratio`` is rejected (the
+last good weights stay) and counted; an exception inside the worker is counted and reported, and
+a worker thread that died is restarted at the next update.
+"""
+from __future__ import annotations
+
+import copy
+import math
+import os
+import threading
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import torch
+
+from .adapt import adapt, adapted_names, frame_loss
+from .labels import LabelPoints
+from .model.batch import FrameBatch
+from .model.loss import LossConfig
+from .model.network import MetaVerseNet, Prediction
+from .normalise import CostNormaliser, as_normaliser
+from .online_config import OnlineConfig
+from .online_labels import SelfLabelQueues, UpdateJob, build_update_batch
+
+
+@dataclass
+class AdaptationStats:
+    """Counters reported in the env's ``info["adaptation"]``."""
+
+    updates_applied: int = 0
+    updates_rejected: int = 0  # non-finite loss, too large a change or a worse adapted loss
+    updates_skipped: int = 0  # too few labelled cells in the window
+    worker_errors: int = 0  # exceptions inside an update (the last good weights stay)
+    worker_restarts: int = 0
+    last_error: str = ""
+    version: int = 0  # published weights version (0 = the meta-learned weights)
+    last_update_time: float = math.nan  # s (driving clock) of the newest label the published weights used
+    last_delay_s: float = math.nan  # s from that label to the moment the weights were published (driving clock)
+    last_compute_s: float = math.nan  # wall s of the last update's inner loop
+    last_loss_before: float = math.nan  # eq. 3 on the update's frames, meta-learned weights
+    last_loss_after: float = math.nan  # the same with the adapted weights
+    update_times: list = field(default_factory=list)  # driving-clock times at which weights were published
+
+    def as_info(self) -> dict[str, Any]:
+        """The counters as a plain dict; figures not measured yet are None (not NaN, so that two
+        equal runs give equal infos)."""
+        d = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in self.__dict__.items()}
+        d["update_times"] = list(self.update_times)
+        return d
+
+
+class OnlineAdapter:
+    """Self-labelling and the inner loop on the vehicle; see the module docstring.
+
+    ``model``: meta-learned :class:`MetaVerseNet`; ``normaliser``: its checkpoint's label
+    normalisation (:class:`~traversability.normalise.CostNormaliser`, or a number: a linear scale);
+    ``imu_rate``: Hz of the IMU rows passed to :meth:`push_motion`.
+    """
+
+    def __init__(self, model: MetaVerseNet, normaliser: "CostNormaliser | float", cfg: OnlineConfig = OnlineConfig(),
+                 imu_rate: float = 100.0, loss_cfg: LossConfig = LossConfig()) -> None:
+        normaliser = as_normaliser(normaliser)
+        if cfg.steps is None or cfg.lr is None or cfg.grad_clip is None or cfg.window_s is None:
+            cfg = cfg.resolved(None)
+        self.cfg, self.normaliser, self.imu_rate, self.loss_cfg = cfg, normaliser, float(imu_rate), loss_cfg
+        self.model = model.eval()  # inference copy (its parameters are overwritten on a swap)
+        self._worker_model = copy.deepcopy(model).eval()  # the inner loop's private copy
+        self.meta_params = {n: p.detach().clone() for n, p in model.named_parameters()}
+        self._names = adapted_names(model, cfg.scope)
+        self._lock = threading.Lock()
+        self._wake = threading.Condition(self._lock)
+        self._job: UpdateJob | None = None
+        self._running = False
+        self._closed = False
+        self._thread: threading.Thread | None = None
+        self._epoch = 0  # bumped by every reset that drops the weights: results of older jobs are dropped
+        self.reset(force=True)
+
+    # ------------------------------------------------------------------------- episode
+    def reset(self, force: bool = False) -> None:
+        """Forget the queues; return to the meta-learned weights (if ``reset_per_episode``)."""
+        with self._lock:
+            self._job = None
+            self.queues = SelfLabelQueues(self.cfg, self.imu_rate, self._lock)
+            self._last_submit = -math.inf
+            if force or self.cfg.reset_per_episode:
+                self._published = (0, self.meta_params)
+                self.stats = AdaptationStats()
+                self._epoch += 1
+        self._loaded_version = -1
+        self._sync_inference_weights()
+
+    # -------------------------------------------------------------------------- inputs
+    def push_motion(self, imu: np.ndarray, poses: np.ndarray) -> None:
+        """IMU rows ``(n, 7)`` [t, ax, ay, az, wx, wy, wz] (specific force m/s^2, rad/s) and poses
+        ``(m, 7)`` [t, x, y, z, roll, pitch, yaw] (world, m / rad) of one control period."""
+        self.queues.push_motion(imu, poses)
+
+    def push_frame(self, t: float, cloud: np.ndarray, pose: np.ndarray, speed: float) -> None:
+        """A LiDAR sweep ``cloud (N, 3)`` [m, vehicle frame] at time ``t`` [s], vehicle pose
+        ``[x, y, z, roll, pitch, yaw]`` and speed [m/s]; kept if ``frame_period_s`` has passed."""
+        self.queues.push_frame(t, cloud, pose, speed)
+
+    @property
+    def _now(self) -> float:
+        """Driving clock [s]: the newest pose time pushed this episode (0 before the first)."""
+        return self.queues.now
+
+    # ------------------------------------------------------------------------ labelling
+    def settled_labels(self, since: float = -math.inf) -> LabelPoints:
+        """Self-labelled world points of the buffer whose cost has settled (time > ``since`` [s])."""
+        return self.queues.settled_labels(since)
+
+    def build_batch(self, frames: list, labels: LabelPoints, label_end: float) -> FrameBatch | None:
+        """The update's batch: frames of ``(label_end - M, label_end]`` [s] labelled with the driving
+        of that span (the ``window`` labels of meta-training); None if too few cells are labelled."""
+        return build_update_batch(frames, labels, label_end, self.cfg, self.model.cfg, self.normaliser)
+
+    # ------------------------------------------------------------------------ the loop
+    def step(self, now: float | None = None) -> None:
+        """Call once a control period: submits an update every ``interval_s`` (sync: runs it)."""
+        now = self._now if now is None else float(now)
+        if now - self._last_submit < self.cfg.interval_s - 1e-9:
+            return
+        label_end = now - self.cfg.settle_s
+        if not self.queues.traj_t or label_end - self.queues.traj_t[0] < 0.5 * self.cfg.window_s:
+            return  # not yet half a window of settled driving
+        self._last_submit = now
+        labels = self.settled_labels(since=label_end - self.cfg.window_s)
+        with self._lock:
+            job = UpdateJob(now, label_end, list(self.queues.frames), labels)
+        if self.cfg.mode == "sync":
+            self._run(job, self._epoch)
+            return
+        with self._lock:
+            if self._closed:
+                return
+            self._job = job  # latest wins: a job not yet started is replaced
+            self._wake.notify()
+        self._ensure_worker()
+
+    def _ensure_worker(self) -> None:
+        """Start the worker thread if none is alive (a restart is counted)."""
+        if self._thread is not None and self._thread.is_alive():
+            return
+        if self._thread is not None:
+            self.stats.worker_restarts += 1
+        self._thread = threading.Thread(target=self._worker, name="metaverse-adapt", daemon=True)
+        self._thread.start()
+
+    def _worker(self) -> None:
+        """The worker thread: pinned and niced as configured, then :meth:`_serve` until closed."""
+        try:
+            if self.cfg.worker_cpus and hasattr(os, "sched_setaffinity"):
+                os.sched_setaffinity(threading.get_native_id(), self.cfg.worker_cpus)
+            if self.cfg.worker_nice and hasattr(os, "setpriority"):
+                tid = threading.get_native_id()  # on Linux a thread's id names it to setpriority
+                os.setpriority(os.PRIO_PROCESS, tid, os.getpriority(os.PRIO_PROCESS, tid) + self.cfg.worker_nice)
+            self._serve()
+        except BaseException as exc:  # reported in info; the next update restarts the thread
+            self.stats.last_error = f"worker died: {type(exc).__name__}: {exc}"
+            with self._lock:
+                self._running = False
+            raise
+
+    def _serve(self) -> None:
+        """Run the latest submitted job, one at a time, until :meth:`close`."""
+        while True:
+            with self._lock:
+                while self._job is None and not self._closed:
+                    self._wake.wait()
+                if self._closed:
+                    return
+                job, self._job, epoch = self._job, None, self._epoch
+                self._running = True
+            try:
+                self._run(job, epoch)
+            finally:
+                with self._lock:
+                    self._running = False
+
+    def _run(self, job: UpdateJob, epoch: int) -> None:
+        """One update; every failure keeps the last good weights and is counted."""
+        try:
+            batch = self.build_batch(job.frames, job.labels, job.label_end)
+            if batch is None:
+                self.stats.updates_skipped += 1
+                return
+            t0 = time.perf_counter()
+            new, before, after = self._adapt(batch)
+            compute = time.perf_counter() - t0
+        except Exception as exc:  # noqa: BLE001  the worker must survive any single update
+            self.stats.worker_errors += 1
+            self.stats.last_error = f"{type(exc).__name__}: {exc}"
+            return
+        with self._lock:
+            if epoch != self._epoch:
+                return  # the episode was reset while this update ran
+            s = self.stats
+            s.last_loss_before, s.last_loss_after, s.last_compute_s = before, after, compute
+            if new is None:
+                s.updates_rejected += 1
+                return
+            s.version += 1
+            self._published = (s.version, new)
+            s.updates_applied += 1
+            s.last_update_time = job.label_end
+            s.last_delay_s = max(self._now, job.now) - job.label_end
+            s.update_times.append(max(self._now, job.now))
+
+    def _adapt(self, batch: FrameBatch) -> tuple[dict | None, float, float]:
+        """Adapted weights (or None if rejected) and eq. 3 before / after on the batch."""
+        c, m = self.cfg, self._worker_model
+        params = self.meta_params
+        with torch.no_grad():
+            before = float(frame_loss(m, params, batch, self.loss_cfg, nontrav=False))
+        try:
+            new = adapt(m, params, batch, c.steps, c.lr, c.scope, self.loss_cfg, grad_clip=c.grad_clip)
+        except FloatingPointError:
+            return None, before, math.nan
+        with torch.no_grad():
+            after = float(frame_loss(m, new, batch, self.loss_cfg, nontrav=False))
+            delta = math.sqrt(sum(float(((new[n] - params[n]) ** 2).sum()) for n in self._names))
+        ok = (math.isfinite(after) and math.isfinite(delta) and delta <= c.max_update_norm
+              and after <= c.max_loss_ratio * max(before, 1e-6)
+              and all(bool(torch.isfinite(new[n]).all()) for n in self._names))
+        return ({n: new[n].detach().clone() for n in self._names} if ok else None), before, after
+
+    # ----------------------------------------------------------------------- inference
+    def _sync_inference_weights(self) -> None:
+        """Copy the newest published weights into the inference model (between two predictions)."""
+        with self._lock:
+            version, params = self._published
+        if version == self._loaded_version:
+            return
+        with torch.no_grad():
+            own = dict(self.model.named_parameters())
+            for n, p in params.items():
+                own[n].copy_(p)
+        self._loaded_version = version
+
+    @property
+    def loaded_version(self) -> int:
+        """The weights version the last :meth:`predict` used."""
+        return self._loaded_version
+
+    def predict(self, cloud: np.ndarray, speed: float, speeds: tuple[float, ...] = ()) -> Prediction:
+        """The network's maps for one sweep with the newest published weights (never a mix);
+        ``speeds`` [m/s]: the cost at each of them too (``Prediction.mu_at``)."""
+        self._sync_inference_weights()
+        return self.model.predict([cloud], [speed], speeds)
+
+    def wait_idle(self, timeout: float = 30.0) -> bool:
+        """Block until no update is pending or running (tests, benchmarks); True if idle."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            with self._lock:
+                if self._job is None and not self._running:
+                    return True
+            time.sleep(0.005)
+        return False
+
+    @property
+    def worker_alive(self) -> bool:
+        """Whether the worker thread runs."""
+        return self._thread is not None and self._thread.is_alive()
+
+    def close(self) -> None:
+        """Stop the worker thread (idempotent)."""
+        with self._lock:
+            self._closed = True
+            self._job = None
+            self._wake.notify_all()
+        if self._thread is not None:
+            self._thread.join(timeout=10.0)
+            self._thread = None
+
+    def __del__(self) -> None:  # a forgotten close() must not leave a thread waiting forever
+        try:
+            self.close()
+        except Exception:  # noqa: BLE001
+            pass
+
+
+__all__ = ["OnlineAdapter", "AdaptationStats"]
