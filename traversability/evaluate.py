@@ -23,11 +23,13 @@ episode of ``--data`` (a collection of another seed, which no checkpoint saw):
   0.9, to show the trade-off), obstacles under the rim rule of :mod:`.ground_truth`.
 * ``frame.png``: one frame's ground truth, predicted mean, sigma and non-traversability;
   ``training.png``: each run's validation curves against wall time (from its TensorBoard log).
+
+This module scores; the tables are formatted by :mod:`.evaluate_tables` and the figures drawn by
+:mod:`.evaluate_plots`.
 """
 from __future__ import annotations
 
 import argparse
-import csv
 import dataclasses
 import json
 import os
@@ -42,14 +44,19 @@ import torch
 from tqdm import tqdm
 
 from .adapt import adapt, parameters_of
-from .dataset import EVAL_CATEGORIES, FOOTPRINT_ROLES, Episode, WindowConfig, WindowDataset, open_dataset
+from .atomic import atomic_write_text
+from .episode_format import EVAL_CATEGORIES, FOOTPRINT_ROLES
+from .episode_reader import Episode, open_dataset
+from .evaluate_plots import plot_fig4a, plot_frame, plot_training
+from .evaluate_tables import mse, write_contrast_table, write_nontrav_table, write_table2
+from .grid import BevGrid
 from .ground_truth import GROUND, role_grid
 from .model.batch import FrameBatch, frames_to_batch
 from .model.checkpoint import load_checkpoint
 from .model.config import NONTRAV_THRESHOLD
 from .model.network import MetaVerseNet
 from .normalise import CostNormaliser
-from .atomic import atomic_path, atomic_write_text
+from .windows import WindowConfig, WindowDataset
 
 ROLES = ("obstacle", "vegetation", "bump", "puddle", "ground")
 
@@ -202,63 +209,19 @@ def nontrav_rates(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalCon
     return nontrav_sweep(model, episodes, cfg, [cfg.threshold])[cfg.threshold]
 
 
-def _mse(acc_row: np.ndarray) -> float:
-    return float(acc_row[0] / acc_row[1]) if acc_row[1] else float("nan")
-
-
-def write_table2(res: dict, n_steps: int, out: Path, extra: Sequence[str] = ()) -> list[list[str]]:
-    cats, acc, lab = res["categories"], res["acc"], res["labels"]
-    rows = [["Method", "Adaptation"] + cats + ["all"]]
-
-    def row(name: str, label: str, adapt_flag: str, step: int) -> None:
-        per = [_mse(acc[name][step, c]) for c in range(len(cats))]
-        tot = acc[name][step].sum(axis=0)
-        rows.append([label, adapt_flag] + [f"{v:.3f}" for v in per] + [f"{_mse(tot):.3f}"])
-
-    row("baseline", "Baseline", "no", 0)
-    row("metaverse", "METAVerse", "no", 0)
-    row("metaverse", "METAVerse", f"yes ({n_steps} steps)", n_steps)
-    for name in extra:
-        row(name, name, "no", 0)
-        row(name, name, f"yes ({n_steps} steps)", n_steps)
-    for (name, step), per in res.get("spearman", {}).items():
-        label = {"baseline": "Baseline", "metaverse": "METAVerse"}.get(name, name)
-        rows.append([f"(Spearman) {label}", "no" if step == 0 else f"yes ({step} steps)"]
-                    + [f"{per[c]:.3f}" for c in cats] + ["-"])
-    var = [(s2 / n - (s / n) ** 2) if n else float("nan") for n, s, s2 in lab]
-    n_all, s_all, s2_all = lab.sum(axis=0)
-    rows.append(["(label variance)", "-"] + [f"{v:.3f}" for v in var]
-                + [f"{(s2_all / n_all - (s_all / n_all) ** 2) if n_all else float('nan'):.3f}"])
-    rows.append(["(labelled cells)", "-"] + [str(int(n)) for n, _, _ in lab] + [str(int(n_all))])
-    _write_rows(rows, out / "table2")
-    return rows
-
-
-def _write_rows(rows: list[list[str]], stem: Path) -> None:
-    md = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
-    md += ["| " + " | ".join(r) + " |" for r in rows[1:]]
-    atomic_write_text(stem.with_suffix(".md"), "\n".join(md) + "\n")
-    with atomic_path(stem.with_suffix(".csv")) as tmp, open(tmp, "w", newline="") as fh:
-        csv.writer(fh).writerows(rows)
-
-
-def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 3.4))
-    for name, label in (("metaverse", "METAVerse"), ("baseline", "Baseline"), *((e, e) for e in extra)):
-        a = res["acc"][name].sum(axis=1)
-        ax.plot(np.arange(len(a)), [_mse(r) for r in a], marker="o", label=label)
-    ax.set_xlabel("adaptation steps on tau(t-M, t)")
-    ax.set_ylabel("MSE on tau(t, t+K) [normalised cost$^2$]")
-    ax.grid(alpha=0.3)
-    ax.legend()
-    fig.tight_layout()
-    with atomic_path(out / "fig4a.png") as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+def _showcase_frame(episodes: Sequence[Episode], grid: BevGrid) -> tuple[Episode, int]:
+    """(episode, frame) with obstacles and vegetation in view for the picture: of every tenth
+    frame of the episodes with footprints, the one with most cells of the rarer of the two."""
+    best, best_n = (episodes[0], 0), -1
+    for ep in episodes:
+        if not len(ep.footprints):
+            continue
+        for k in range(0, ep.n_frames, max(1, ep.n_frames // 10)):
+            r = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], grid)
+            n = min(int((r == FOOTPRINT_ROLES.index("obstacle")).sum()), int((r == FOOTPRINT_ROLES.index("vegetation")).sum()))
+            if n > best_n:
+                best, best_n = (ep, k), n
+    return best
 
 
 def _run_dir(ckpt: Path, payload: dict) -> Path:
@@ -267,96 +230,6 @@ def _run_dir(ckpt: Path, payload: dict) -> Path:
         return ckpt.parent
     run = payload["train_config"].get("nontrav", {}).get("run")
     return Path(run) if run else ckpt.parent
-
-
-def plot_training(runs: dict[str, Path], path: Path) -> bool:
-    """Validation loss and MSE against wall time from each run's TensorBoard log (``run/tb``);
-    False (no figure) if none has a log."""
-    try:
-        from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
-    except ImportError:
-        return False
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.4))
-    drawn = False
-    for label, run in runs.items():
-        if not (run / "tb").is_dir():
-            continue
-        ea = EventAccumulator(str(run / "tb"))
-        ea.Reload()
-        tags = ea.Tags().get("scalars", [])
-        first = [e.wall_time for t in tags for e in ea.Scalars(t)]
-        if not first:
-            continue
-        t0 = min(first)
-        for ax, tag in zip(axes, ("val/val_loss", "val/val_mse")):
-            if tag in tags:
-                ev = ea.Scalars(tag)
-                ax.plot([(e.wall_time - t0) / 60 for e in ev], [e.value for e in ev], marker=".", label=label)
-                drawn = True
-    for ax, name in zip(axes, ("validation loss (eq. 3 + PU)", "validation MSE [normalised cost$^2$]")):
-        ax.set_xlabel("training wall time [min]")
-        ax.set_title(name, fontsize=9)
-        ax.grid(alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(fontsize=8)
-    fig.tight_layout()
-    if drawn:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, dpi=110)
-    plt.close(fig)
-    return drawn
-
-
-def plot_frame(model: MetaVerseNet, ep: Episode, k: int, norm: CostNormaliser, path: Path) -> None:
-    """One frame, bird's-eye (x forward up, y left to the left): the world's bodies with the frame's
-    LiDAR heights and the cells the vehicle then drove; the dense predicted mean and std [label
-    units]; non-traversability on the observed cells."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.colors import ListedColormap
-
-    g = model.cfg.grid
-    pts = ep.points(k)
-    pred = model.predict([pts], [float(ep.speed[k])])
-    roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], g)
-    hmax = np.full(g.H * g.W, np.nan)
-    i, j, v = g.cell_index(pts)
-    np.fmax.at(hmax, (i * g.W + j)[v], pts[v, 2])
-    lab = ep.label_points(k)
-    obs = pred.occupied[0].numpy()
-    ext = (g.y_min, g.y_max, g.x_min, g.x_max)
-    fig, axes = plt.subplots(1, 4, figsize=(16, 4.4))
-    axes[0].imshow(hmax.reshape(g.shape), origin="lower", extent=ext, cmap="Greys", interpolation="nearest")
-    axes[0].imshow(np.where(roles == GROUND, np.nan, roles), origin="lower", extent=ext, interpolation="nearest",
-                   cmap=ListedColormap(["tab:blue", "tab:red", "tab:green", "gold"]), vmin=-0.5, vmax=3.5)
-    axes[0].plot(lab[:, 1], lab[:, 0], ",", color="black", alpha=0.3)
-    axes[0].set_title("truth: bump blue, vegetation red, obstacle green, puddle gold;\n"
-                      "grey: LiDAR height; black: driven (labels)", fontsize=8)
-    panels = [(norm.inverse(pred.mu[0].numpy()), "predicted mean cost [label units]", "viridis", None),
-              (pred.std[0].numpy(), "predicted std sqrt(sigma) [normalised]", "magma", None),
-              (np.where(obs, pred.nontrav_prob[0].numpy(), np.nan), "non-traversability (observed cells)",
-               "inferno", (0, 1))]
-    for ax, (img, title, cmap, lim) in zip(axes[1:], panels):
-        kw = {"vmin": lim[0], "vmax": lim[1]} if lim else {}
-        h = ax.imshow(img, origin="lower", extent=ext, cmap=cmap, interpolation="nearest", **kw)
-        ax.set_title(title, fontsize=9)
-        fig.colorbar(h, ax=ax, fraction=0.046)
-    for ax in axes:
-        ax.set_xlim(g.y_max, g.y_min)  # y (left) grows to the left
-        ax.set_ylim(g.x_min, g.x_max)
-        ax.set_xlabel("y [m] (left)")
-    axes[0].set_ylabel("x [m] (forward)")
-    fig.suptitle(f"{ep.path.name} frame {k}, {ep.class_names[ep.terrain_class[k]]}, speed {ep.speed[k]:.1f} m/s",
-                 fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
 
 
 def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | os.PathLike, out: str | os.PathLike,
@@ -401,36 +274,18 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     scored = {name: score_frames(models[name][0], test, cfg, ths, models[name][1]["normaliser"])
               for name in ("metaverse", "baseline", *labels)}
     nt = {name: sweep for name, (sweep, _) in scored.items()}
-    nt_rows = [["Model", "threshold"] + [f"{r} marked (cells)" for r in ROLES] + ["frames"]]
-    for name, sweep in nt.items():
-        for th, rates in sweep.items():
-            nt_rows.append([name, f"{th:.2f}"] + [f"{rates[r]['rate']:.3f} ({rates[r]['cells']})" for r in ROLES]
-                           + [str(rates["_frames"]["cells"])])
-    _write_rows(nt_rows, out / "nontrav")
-    # a frame with obstacles and vegetation in view for the picture
-    best, best_n = (test[0], 0), -1
-    for ep in test:
-        if not len(ep.footprints):
-            continue
-        for k in range(0, ep.n_frames, max(1, ep.n_frames // 10)):
-            r = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], m_model.cfg.grid)
-            n = min(int((r == FOOTPRINT_ROLES.index("obstacle")).sum()), int((r == FOOTPRINT_ROLES.index("vegetation")).sum()))
-            if n > best_n:
-                best, best_n = (ep, k), n
+    write_nontrav_table(nt, ROLES, out / "nontrav")
+    best = _showcase_frame(test, m_model.cfg.grid)
     plot_frame(m_model, best[0], best[1], m_pay["normaliser"], out / "frame.png")
     contrast = {name: scored[name][1] for name in ("metaverse", "baseline")}
-    c_rows = [["Model", "bump cells: mean predicted cost", "bare ground", "ratio", "cells (bump / ground)"]]
-    for name, c in contrast.items():
-        c_rows.append([name, f"{c['bump']:.3f}", f"{c['ground']:.3f}", f"{c['ratio']:.2f}",
-                       f"{c['cells']['bump']} / {c['cells']['ground']}"])
-    _write_rows(c_rows, out / "contrast")
+    write_contrast_table(contrast, out / "contrast")
     # a checkpoint's run folder holds its TensorBoard log (train.py's OUT/final.pt, OUT/tb); a
     # checkpoint elsewhere (e.g. after train_nontrav) names the run it came from
     runs = {"baseline (own val frames)": (baseline, b_pay), "METAVerse (own val windows)": (meta, m_pay),
             **{k: (v, models[k][1]) for k, v in (extra or {}).items()}}
     plot_training({k: _run_dir(Path(p), pay) for k, (p, pay) in runs.items()}, out / "training.png")
     summary = {"table2": rows, "nontrav": nt, "contrast": contrast, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
-               "curves": {n: [_mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
+               "curves": {n: [mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
                "wall_s": time.perf_counter() - t0, "config": cfg.__dict__}
     atomic_write_text(out / "eval.json", json.dumps(summary, indent=1))
     return summary

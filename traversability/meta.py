@@ -6,6 +6,10 @@ steps at ``alpha``) on the meta-train window, and the adapted parameters' loss o
 window is the task loss; the meta-gradient is the mean of the task losses' gradients with respect
 to the initial parameters, applied by Adam at ``beta`` (:class:`torch.optim.Adam` in the caller).
 
+Which function is which loop: the **outer loop** (meta-update) is :func:`meta_step` (one Adam step
+of the initial weights) with :func:`meta_gradient` (its gradient over the tasks); the **inner loop**
+(adaptation) is :func:`traversability.adapt.adapt`, which :func:`task_loss` runs per task.
+
 * **Second order** (default): the task loss is differentiated through the inner steps with
   ``torch.func.grad`` nested in ``torch.func.grad``.
 * **First order** (``first_order=True``): the gradient of the meta-eval loss at the adapted

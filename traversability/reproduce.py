@@ -47,7 +47,8 @@ def _run(cmd: list[str], log: Path | None = None) -> subprocess.Popen:
     return subprocess.Popen(cmd, env=env, stdout=out, stderr=subprocess.STDOUT if out else None)
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def _parser() -> argparse.ArgumentParser:
+    """The command line (times in s or min as named, counts of episodes / steps)."""
     ap = argparse.ArgumentParser(prog="python -m traversability.reproduce", description=__doc__.split("\n\n")[0])
     ap.add_argument("--out", default="outputs/metaverse")
     ap.add_argument("--data", default="data/sim")
@@ -65,12 +66,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--heldout", default="data/heldout", help="folder of the held-out collection")
     ap.add_argument("--heldout-episodes", type=int, default=16, help="0 skips the held-out collection")
     ap.add_argument("--heldout-seconds", type=float, default=60.0)
-    a = ap.parse_args(argv)
-    out = Path(a.out)
-    out.mkdir(parents=True, exist_ok=True)
-    py = sys.executable
-    stages: dict[str, float] = {}
-    t0 = time.perf_counter()
+    return ap
+
+
+def _collect_and_diagnose(a: argparse.Namespace, out: Path, py: str, stages: dict[str, float], t0: float) -> int:
+    """The collection (resumes: complete episodes are skipped) and the predictability report;
+    their wall times [s] go to ``stages``. Returns the first non-zero exit code, else 0."""
     rc = subprocess.call([py, "-m", "offroad_env.collect", "--out", a.data, "--episodes", str(a.episodes),
                           "--seconds", str(a.seconds), "--workers", "2", "--seed", "0", "--preset", a.collect_preset,
                           *a.collect_args.split()])
@@ -82,8 +83,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     rc = subprocess.call([py, "-m", "traversability.diagnose", a.data, "--out", str(out / "diagnose")],
                          stdout=subprocess.DEVNULL)
     stages["diagnose_s"] = time.perf_counter() - t_d
-    if rc != 0:
-        return rc
+    return rc
+
+
+def _train_both(a: argparse.Namespace, out: Path, py: str, stages: dict[str, float]) -> int:
+    """The baseline, then METAVerse from the baseline's weights (both resume from ``last.pt``);
+    logs in ``OUT/train_<mode>.log``. Returns 1 if either failed, else 0."""
     t1 = time.perf_counter()
     extra = a.train_args.split()
     codes = {}
@@ -99,9 +104,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     if any(codes.values()):
         print(f"training failed: {codes} (logs in {out})", file=sys.stderr)
         return 1
-    # the non-traversability branch: trained once, alone (it depends on no other weight), copied
+    return 0
+
+
+def _train_nontrav(a: argparse.Namespace, out: Path, py: str, stages: dict[str, float], base_nt: Path,
+                   meta_nt: Path) -> int:
+    """The non-traversability branch: trained once, alone, on the baseline's checkpoint (it depends
+    on no other weight) into ``base_nt``, copied into METAVerse's as ``meta_nt``."""
+    extra = a.train_args.split()
     t_nt = time.perf_counter()
-    base_nt, meta_nt = out / "baseline_nt.pt", out / "meta_nt.pt"
     rc = subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(out / "baseline" / "final.pt"),
                           "--data", a.data, "--out", str(base_nt), "--minutes", str(a.nontrav_minutes),
                           "--max-steps", str(a.nontrav_steps),
@@ -111,8 +122,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     rc = rc or subprocess.call([py, "-m", "traversability.train_nontrav", "--init", str(meta_ckpt),
                                 "--data", a.data, "--out", str(meta_nt), "--copy-branch-from", str(base_nt)])
     stages["nontrav_s"] = time.perf_counter() - t_nt
-    if rc != 0:
-        return rc
+    return rc
+
+
+def _evaluate_both(a: argparse.Namespace, out: Path, py: str, stages: dict[str, float], base_nt: Path,
+                   meta_nt: Path) -> int:
+    """Evaluation on the checkpoints' ``--eval-split``, then (unless ``--heldout-episodes 0``) on a
+    held-out collection of seed 4242 (``--split all``). Returns the first non-zero exit code, else 0."""
     t2 = time.perf_counter()
     rc = subprocess.call([py, "-m", "traversability.evaluate", "--data", a.data, "--baseline",
                           str(base_nt), "--meta", str(meta_nt),
@@ -132,6 +148,31 @@ def main(argv: Sequence[str] | None = None) -> int:
         stages["heldout_s"] = time.perf_counter() - t3
         if rc != 0:
             return rc
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Every stage in order (see the module docstring); stage wall times [s] to ``OUT/reproduce.json``.
+    Returns the first failing stage's exit code, else 0."""
+    a = _parser().parse_args(argv)
+    out = Path(a.out)
+    out.mkdir(parents=True, exist_ok=True)
+    py = sys.executable
+    stages: dict[str, float] = {}
+    t0 = time.perf_counter()
+    rc = _collect_and_diagnose(a, out, py, stages, t0)
+    if rc != 0:
+        return rc
+    rc = _train_both(a, out, py, stages)
+    if rc != 0:
+        return rc
+    base_nt, meta_nt = out / "baseline_nt.pt", out / "meta_nt.pt"
+    rc = _train_nontrav(a, out, py, stages, base_nt, meta_nt)
+    if rc != 0:
+        return rc
+    rc = _evaluate_both(a, out, py, stages, base_nt, meta_nt)
+    if rc != 0:
+        return rc
     stages["total_s"] = time.perf_counter() - t0
     if a.ship:
         for path in (base_nt, meta_nt):

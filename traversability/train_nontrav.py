@@ -23,11 +23,11 @@ import torch
 from tqdm import tqdm
 
 from .augment import AugmentConfig
-from .dataset import FrameDataset
+from .windows import FrameDataset
 from .model.batch import concat_batches
 from .model.checkpoint import load_checkpoint, save_checkpoint
 from .model.loss import nnpu_loss
-from .train import TaskSource, epoch_order, load_splits
+from .train_data import TaskSource, epoch_order, load_splits
 
 
 def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: float = 10.0, max_steps: int = 0,
