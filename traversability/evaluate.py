@@ -238,7 +238,7 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     """Write every output above to ``out``; returns the summary (also ``out/eval.json``).
     ``split``: which part of the checkpoints' split to score ("test"; "val" for tiny collections), or
     "all": every episode of ``data`` (meant for a collection the checkpoints never saw).
-    ``extra``: further METAVerse checkpoints by row label (e.g. a second-order run), scored alike."""
+    ``extra``: further checkpoints by row label (e.g. a second-order run, the point-wise network), scored alike."""
     t0 = time.perf_counter()
     if threads:
         torch.set_num_threads(threads)
@@ -262,7 +262,7 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
         cfg = dataclasses.replace(cfg, max_steps=n_steps)
     models = {"baseline": (b_model, b_pay), "metaverse": (m_model, m_pay)}
     for label, path in (extra or {}).items():
-        models[label] = load_checkpoint(path, kind="metaverse")
+        models[label] = load_checkpoint(path)  # any kind: a second METAVerse run, the point-wise network
     labels = list(extra or {})
     lr = cfg.adapt_lr if cfg.adapt_lr > 0 else adaptation_lr(m_pay["train_config"])
     res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, lr,
