@@ -8,7 +8,7 @@ VENV ?= .venv
 TORCH_SPEC ?= torch==2.13.0
 BIN := $(VENV)/bin
 
-.PHONY: demo test install venv metaverse
+.PHONY: demo test install venv metaverse results
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -33,3 +33,8 @@ test: install
 # preset, side by side), evaluate (Table II, Fig. 4a) into outputs/metaverse; resumable.
 metaverse: install
 	$(BIN)/python -m traversability.reproduce --out outputs/metaverse
+
+# Tables II-IV of docs/RESULTS.md from the shipped weights (resumable; see its --help for the stages
+# and the time it takes); `make results ARGS=--quick` for a smoke run of every stage.
+results: install
+	$(BIN)/python -m experiments.reproduce $(ARGS)
