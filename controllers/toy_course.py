@@ -1,8 +1,9 @@
 """A small synthetic course that produces observations in the docs/INTERFACES.md format.
 
-For tests and benchmarks of the controllers while the env (OffRoad-v0) does not exist: a
-world-frame centreline with a half-width, high-cost blobs (mean-cost channel), optional
-obstacle discs (unknown / maximal-uncertainty cells), and a kinematic-bicycle plant.
+A public test helper: it exercises a controller without the simulator (no pybullet, no LiDAR),
+and the package's controller tests and speed benchmarks use it. A world-frame centreline with a
+half-width, high-cost blobs (mean-cost channel), optional obstacle discs (unknown /
+maximal-uncertainty cells), and a kinematic-bicycle plant.
 """
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""Synthetic 10 Hz driving sequences for tests and benchmarks (numpy, seeded generator).
+"""Synthetic 10 Hz driving sequences (numpy, seeded generator): a public test helper for fitting
+and checking a dynamics model without the simulator's episodes (the package's tests use it).
 
 The "true" vehicle is a kinematic bicycle plus effects that the kinematic model lacks:
 speed-dependent understeer ``yaw_rate = v tan(delta) / (L (1 + k_us v^2))``, a lateral drift
