@@ -11,11 +11,12 @@ histogram2d).
 from __future__ import annotations
 
 import argparse
-import time
+import itertools
 
 import numpy as np
 from tqdm import tqdm
 
+from _timing import median_seconds
 from offroad_env.costmaps import CostMapSpec, make_provider
 
 
@@ -26,12 +27,9 @@ def sweep(rng: np.random.Generator, n: int) -> np.ndarray:
 
 
 def median_ms(fn, repeats: int) -> float:
-    ts = []
-    for k in range(repeats):
-        t0 = time.perf_counter()
-        fn(k)
-        ts.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(ts))
+    """Median wall time [ms] of ``fn(k)`` for k = 0, 1, ... (each call its own sweep and pose)."""
+    counter = itertools.count()
+    return 1e3 * median_seconds(lambda: fn(next(counter)), repeats=repeats, warmup=0)
 
 
 def main() -> None:

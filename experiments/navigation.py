@@ -40,7 +40,8 @@ import numpy as np
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval
 from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
-from .attempt import AttemptSpec, run_attempt
+from .attempt import AttemptSpec
+from .trials import run_trials
 
 # Constants of the rule-based maps, chosen by experiments/tune_rule_maps.py on tuning worlds
 # 500 and 501 on 2026-12-16 (docs/RESULTS.md, "Fair baselines"); each rule map had the same four candidates.
@@ -68,52 +69,9 @@ DEFAULT_SB3 = Path(__file__).resolve().parents[1] / "examples" / "policies" / "p
 EVAL_SEEDS = list(range(1000, 1015))
 
 
-def _die_with_parent() -> None:
-    """Pool initialiser: on Linux a worker gets SIGTERM when the benchmark dies, so a killed
-    benchmark leaves no trial running on (and writing into its output folder)."""
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
-
-
 def row_dir(row: str) -> str:
     """A row's folder name (``sb3:ppo_fast`` -> ``sb3_ppo_fast``)."""
     return row.replace(":", "_")
-
-
-def run_trial(task: dict) -> dict:
-    """One trial (a picklable task dict, so it runs in a pool worker); returns its summary."""
-    if task["kind"] == "sb3":
-        from .policy_attempt import policy_attempt
-
-        s = policy_attempt(task["model"], task["seed"], task["dir"], preset=task["preset"],
-                           max_steps=task["max_steps"], provider=task.get("provider", "fast"))
-    else:
-        s = run_attempt(task["spec"], out=task["dir"])
-    s["row"] = task["row"]
-    return s
-
-
-def run_trials(tasks: list[dict], workers: int) -> list[tuple[dict, dict]]:
-    """Run ``tasks`` (in ``workers`` spawned processes when more than one), with a progress bar;
-    ``(task, summary)`` pairs in the order they finished."""
-    from tqdm import tqdm
-
-    if workers <= 1 or len(tasks) <= 1:
-        return [(t, run_trial(t)) for t in tqdm(tasks, desc="trials")]
-    import concurrent.futures as cf
-    import multiprocessing as mp
-
-    done = []
-    with cf.ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn"), initializer=_die_with_parent) as pool:
-        futures = {pool.submit(run_trial, t): t for t in tasks}
-        for fut in tqdm(cf.as_completed(futures), total=len(futures), desc="trials"):
-            done.append((futures[fut], fut.result()))
-    return done
 
 
 def smppi_spec(args: argparse.Namespace, provider: str, options: dict, seed: int, controller_seed: int) -> AttemptSpec:
@@ -267,6 +225,7 @@ class NavigationRun:
     out: str = "outputs/navigation_eval"
     force: bool = False  # re-run trials whose summary.json exists
     quick: bool = False  # recorded in the results (a smoke run's settings)
+    ray: str | None = None  # a Ray cluster's address ("auto", "host:port", "local"): the trials run there
 
     def quick_form(self) -> "NavigationRun":
         """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 100 steps, K = 500."""
@@ -305,7 +264,7 @@ def run_navigation(run: NavigationRun) -> dict:
     print(f"{len(tasks)} trials, {len(tasks) - len(pending)} reused, {len(pending)} to run on {run.workers} workers",
           file=sys.stderr)
     t0 = time.perf_counter()
-    runs += [summary for _, summary in run_trials(pending, run.workers)]
+    runs += [summary for _, summary in run_trials(pending, run.workers, run.ray)]
     rows = {}
     for row in run.rows:
         mine = sorted((r for r in runs if r["row"] == row), key=lambda r: (r["seed"], r.get("controller_seed", 0)))
@@ -345,13 +304,15 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
     parser.add_argument("--force", action="store_true", help="re-run trials whose summary.json exists")
     parser.add_argument("--quick", action="store_true",
                         help="smoke run (<= 3 min on 2 cores): tiny evaluation world, one seed, 100 steps, K=500")
+    parser.add_argument("--ray", default=None, metavar="ADDRESS",
+                        help="run the trials on a Ray cluster (auto, host:port, or local); outputs come back here")
     a = parser.parse_args(argv)
     sb3 = [s.split("=", 1) for s in a.sb3] if a.sb3 is not None else (
         [("ppo_fast", str(DEFAULT_SB3))] if DEFAULT_SB3.exists() else [])
     run = NavigationRun(rows=tuple(a.rows), sb3=tuple((n, p) for n, p in sb3), seeds=tuple(a.seeds),
                         controller_seeds=tuple(a.controller_seeds), overlap=a.overlap, planner=a.planner,
                         map_speeds=a.map_speeds, preset=a.preset, samples=a.samples, dynamics=a.dynamics,
-                        max_steps=a.max_steps, workers=a.workers, out=a.out or d.out, force=a.force)
+                        max_steps=a.max_steps, workers=a.workers, out=a.out or d.out, force=a.force, ray=a.ray)
     if a.quick:
         run = replace(run.quick_form(), out=a.out or "outputs/navigation_quick")
     try:

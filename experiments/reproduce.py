@@ -52,6 +52,7 @@ class ReproduceConfig:
     workers: int = 1  # trials in parallel (1 with the process planner: it takes both cores)
     heldout: str = "data/heldout"  # Table II's held-out collection
     force: bool = False
+    ray: str | None = None  # a Ray cluster's address: Tables III and IV's trials run there
 
     def __post_init__(self) -> None:
         bad = [s for s in self.stages if s not in STAGES]
@@ -99,7 +100,8 @@ def run_table3(cfg: ReproduceConfig) -> dict:
     from .navigation import NavigationRun, run_navigation
 
     run = NavigationRun(rows=TABLE3_ROWS, sb3=POLICIES, seeds=cfg.nav_seeds, samples=cfg.samples,
-                        planner=cfg.planner, workers=cfg.workers, out=str(Path(cfg.out) / "table3"), force=cfg.force)
+                        planner=cfg.planner, workers=cfg.workers, out=str(Path(cfg.out) / "table3"), force=cfg.force,
+                        ray=cfg.ray)
     if cfg.quick:  # inline, two trials at a time: no deadline to meet on a busy machine
         run = replace(run.quick_form(), planner="inline", workers=2)
     return run_navigation(run)
@@ -110,7 +112,7 @@ def run_table4(cfg: ReproduceConfig) -> dict:
 
     planner, workers = ("inline", 2) if cfg.quick else (cfg.planner, cfg.workers)
     return run_adaptation(Path(cfg.out) / "table4", cfg.adapt_seeds, cfg.samples, workers, quick=cfg.quick,
-                          force=cfg.force, planner=planner)
+                          force=cfg.force, planner=planner, ray=cfg.ray)
 
 
 def host_cpu() -> str:
@@ -177,10 +179,11 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--workers", type=int, default=d.workers)
     ap.add_argument("--heldout", default=d.heldout)
     ap.add_argument("--force", action="store_true")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run the trials on a Ray cluster (auto, host:port, local)")
     a = ap.parse_args(argv)
     cfg = ReproduceConfig(out=a.out or ("outputs/results_quick" if a.quick else d.out), stages=tuple(a.stages),
                           quick=a.quick, samples=a.samples, planner=a.planner, workers=a.workers, heldout=a.heldout,
-                          force=a.force)
+                          force=a.force, ray=a.ray)
     summary = reproduce(cfg, "python -m experiments.reproduce " + shlex.join(argv if argv is not None else sys.argv[1:]))
     print(Path(summary["report"]).read_text())
     return summary

@@ -24,7 +24,7 @@ import numpy as np
 from traversability.atomic import atomic_write_json
 
 from .attempt import AttemptSpec
-from .navigation import run_trials
+from .trials import run_trials
 
 CANDIDATES: dict[str, list[dict]] = {
     "elevation": [{}, {"max_step": 0.5}, {"max_step": 0.5, "max_spread_std": 0.3},

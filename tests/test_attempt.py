@@ -65,3 +65,28 @@ def test_the_navigation_command_line_builds_its_run() -> None:
     assert run.rows == ("privileged", "pointwise") and run.sb3 == () and run.out == "outputs/navigation_quick"
     with pytest.raises(SystemExit):
         parse_run(["--rows", "no_such_row"])
+
+
+def _tiny_task(out) -> dict:
+    spec = AttemptSpec(preset="tiny", provider="slope", dynamics="bicycle", samples=100, max_steps=5, progress_every=0)
+    return {"kind": "smppi", "spec": spec, "row": "slope", "seed": 0, "dir": str(out)}
+
+
+def test_a_trial_on_another_node_sends_its_files_back(tmp_path) -> None:
+    """What a Ray worker runs: the trial in a temporary folder, its summary and files returned."""
+    from experiments.trials import trial_with_files
+
+    summary, files = trial_with_files(_tiny_task(tmp_path / "unused"))
+    assert {"summary.json", "trail.npz", "trajectory.png"} <= set(files) and summary["row"] == "slope"
+    assert json.loads(files["summary.json"])["trace_sha256"] == summary["trace_sha256"]
+    assert not (tmp_path / "unused").exists()  # nothing written where the task would have run here
+
+
+def test_trials_on_a_local_ray_cluster(tmp_path) -> None:
+    pytest.importorskip("ray")
+    from experiments.trials import run_trials
+
+    tasks = [_tiny_task(tmp_path / str(i)) for i in range(2)]
+    done = run_trials(tasks, workers=1, ray_address="local")
+    assert len(done) == 2 and all((tmp_path / str(i) / "summary.json").exists() for i in range(2))
+    assert done[0][1]["trace_sha256"] == done[1][1]["trace_sha256"]  # the same spec, the same drive
