@@ -79,10 +79,20 @@ def _run_on_ray(tasks: list[dict], address: str) -> list[tuple[dict, dict]]:
         import ray
     except ImportError as e:
         raise ImportError("a Ray cluster was given but ray is not installed: pip install 'offroad-metaverse[ray]'") from e
+
+    started_here = not ray.is_initialized()
+    if started_here:  # "local" starts a cluster on this machine; it stops again with the last trial
+        ray.init(address=None if address == "local" else address, ignore_reinit_error=True)
+    try:
+        return _collect_from_ray(ray, tasks)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _collect_from_ray(ray, tasks: list[dict]) -> list[tuple[dict, dict]]:
     from tqdm import tqdm
 
-    if not ray.is_initialized():
-        ray.init(address=None if address == "local" else address, ignore_reinit_error=True)
     remote = ray.remote(trial_with_files)
     pending = {}
     for t in tasks:

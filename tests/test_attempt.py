@@ -90,3 +90,6 @@ def test_trials_on_a_local_ray_cluster(tmp_path) -> None:
     done = run_trials(tasks, workers=1, ray_address="local")
     assert len(done) == 2 and all((tmp_path / str(i) / "summary.json").exists() for i in range(2))
     assert done[0][1]["trace_sha256"] == done[1][1]["trace_sha256"]  # the same spec, the same drive
+    import ray
+
+    assert not ray.is_initialized()  # the local cluster stopped with its last trial
