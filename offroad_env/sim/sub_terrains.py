@@ -112,17 +112,21 @@ def profiled_road_features(rng: np.random.Generator, course: Course, region: Reg
 
 def rough_features(rng: np.random.Generator, course: Course, region: Region, density: float) -> list[FeatureSpec]:
     """Randomly patterned rough ground (dense small mounds) and large irregular bumps."""
+    hw, length = course.half_width, region.arc_end - region.arc_start
+    mounds = scattered_caps(rng, course, region, int(density * length * 2 * hw / 3.0), (0.25, 0.6), (0.5, 1.0),
+                            (0.04, 0.12))
+    return mounds + scattered_caps(rng, course, region, int(density * length / 9), (1.2, 2.5), (0.5, 0.9), (0.2, 0.45))
+
+
+def scattered_caps(rng: np.random.Generator, course: Course, region: Region, count: int, radius: tuple[float, float],
+                   aspect: tuple[float, float], height: tuple[float, float]) -> list[FeatureSpec]:
+    """``count`` elliptic caps ("bump") at uniform places across the region's track: semi-axes
+    ``r`` ~ U(radius) [m] and ``r`` x U(aspect), height ~ U(height) [m], heading ~ U(0, pi)."""
     place, hw, out = course_placer(course), course.half_width, []
-    length = region.arc_end - region.arc_start
-    for _ in range(int(density * length * 2 * hw / 3.0)):
-        r = rng.uniform(0.25, 0.6)
+    for _ in range(count):
+        r = rng.uniform(*radius)
         out.append(make_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
-                                (r, r * rng.uniform(0.5, 1.0), rng.uniform(0.04, 0.12)), region.index, "bump",
-                                rng.uniform(0, np.pi)))
-    for _ in range(int(density * length / 9)):
-        r = rng.uniform(1.2, 2.5)
-        out.append(make_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
-                                (r, r * rng.uniform(0.5, 0.9), rng.uniform(0.2, 0.45)), region.index, "bump",
+                                (r, r * rng.uniform(*aspect), rng.uniform(*height)), region.index, "bump",
                                 rng.uniform(0, np.pi)))
     return out
 
@@ -131,14 +135,8 @@ def large_bump_features(rng: np.random.Generator, course: Course, region: Region
     """The evaluation scene's addition to every region: large, irregularly patterned bumps across
     the track (elongated caps of 1-3 m radius and 0.12-0.4 m height at random headings, about one
     every 5 m of course), where a map that only classifies the ground is not enough."""
-    place, hw, out = course_placer(course), course.half_width, []
     length = region.arc_end - region.arc_start
-    for _ in range(int(density * length / 5.0)):
-        r = rng.uniform(1.0, 3.0)
-        out.append(make_feature(place, "cap", rng.uniform(region.arc_start, region.arc_end), rng.uniform(-hw, hw),
-                                (r, r * rng.uniform(0.35, 0.9), rng.uniform(0.12, 0.4)), region.index, "bump",
-                                rng.uniform(0, np.pi)))
-    return out
+    return scattered_caps(rng, course, region, int(density * length / 5.0), (1.0, 3.0), (0.35, 0.9), (0.12, 0.4))
 
 
 SUB_TERRAINS: dict[str, Callable[..., list[FeatureSpec]]] = {
