@@ -23,6 +23,7 @@ time) and ``OUT/reproduce.json``; each stage's own outputs and figures under ``O
 from __future__ import annotations
 
 import argparse
+import json
 import platform
 import shlex
 import sys
@@ -70,15 +71,13 @@ def ensure_heldout(cfg: ReproduceConfig) -> Path:
     """The held-out collection (collected when absent: resumable, as the collector is)."""
     from offroad_env.collect.collector import main as collect
 
-    path = Path(cfg.heldout)
     if cfg.quick:  # two short tiny episodes beside the outputs
-        path = Path(cfg.out) / "table2" / "heldout_tiny"
-        argv = ["--out", str(path), "--episodes", "2", "--seconds", "12", "--preset", "tiny", "--workers", "1",
-                "--seed", "4242", "--no-progress"]
+        path, episodes, extra = Path(cfg.out) / "table2" / "heldout_tiny", 2, ["--seconds", "12", "--preset", "tiny",
+                                                                              "--workers", "1", "--no-progress"]
     else:
-        argv = ["--out", str(path), "--episodes", "16", "--seconds", "60", "--workers", "2", "--seed", "4242"]
-    if not (path / "collection.json").exists() or len(list(path.glob("ep*.h5"))) < int(argv[argv.index("--episodes") + 1]):
-        collect(argv)
+        path, episodes, extra = Path(cfg.heldout), 16, ["--seconds", "60", "--workers", "2"]
+    if not (path / "collection.json").exists() or len(list(path.glob("ep*.h5"))) < episodes:
+        collect(["--out", str(path), "--episodes", str(episodes), "--seed", "4242", *extra])
     return path
 
 
@@ -87,8 +86,6 @@ def run_table2(cfg: ReproduceConfig) -> dict:
 
     out = Path(cfg.out) / "table2"
     if (out / "eval.json").exists() and not cfg.force:
-        import json
-
         return json.loads((out / "eval.json").read_text())
     data = ensure_heldout(cfg)
     ecfg = EvalConfig(max_windows=4) if cfg.quick else EvalConfig()
