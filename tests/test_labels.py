@@ -16,6 +16,8 @@ from traversability.labels import (
     rasterise_labels,
     traversability_cost,
     wavelet_power,
+    wheel_costs_from_imu,
+    wheel_specific_force,
 )
 
 FS = 200.0
@@ -230,6 +232,81 @@ def test_axle_attribution_puts_an_impact_under_the_axle_that_met_it():
         assert along["axle_min"](ghost) < 0.5  # gone
     with pytest.raises(ValueError, match="attribution"):
         LabelConfig(attribution="front")
+
+
+def _imu(t: np.ndarray, fz: np.ndarray, wx: np.ndarray, wy: np.ndarray) -> np.ndarray:
+    z = np.zeros_like(t)
+    return np.stack([t, z, z, fz, wx, wy, z], axis=1)
+
+
+def test_wheel_specific_force_tells_roll_and_pitch_apart():
+    """Rigid-body transfer from the IMU to the points above the wheels: a pure 2 Hz roll rocking
+    (gyro x = A sin) moves the left corners against the right ones by alpha_x * track / 2, a pure
+    pitch the front against the rear, and a pure heave moves all four alike. A gyro bias changes
+    nothing."""
+    rate, f, amp = 100.0, 2.0, 0.05
+    t = _t(30.0, rate)
+    w = amp * np.sin(2 * np.pi * f * t)
+    alpha = amp * 2 * np.pi * f * np.cos(2 * np.pi * f * t)
+    zero = np.zeros_like(t)
+    wb, tr = 2.9, 1.65
+    roll = wheel_specific_force(_imu(t, G + zero, w + 0.01, zero), wb, tr)  # FL FR RL RR, biased gyro
+    tol = 5e-3 * amp * 2 * np.pi * f * wb / 2  # central differences at 100 Hz: -0.26 % at 2 Hz
+    np.testing.assert_allclose(_mid(roll[0] - G), _mid(alpha * tr / 2), atol=tol)
+    np.testing.assert_allclose(_mid(roll[1] - G), _mid(-alpha * tr / 2), atol=tol)
+    np.testing.assert_allclose(roll[0], roll[2]) and np.testing.assert_allclose(roll[1], roll[3])
+    pitch = wheel_specific_force(_imu(t, G + zero, zero, w), wb, tr)  # nose down: front z falls
+    np.testing.assert_allclose(_mid(pitch[0] - G), _mid(-alpha * wb / 2), atol=tol)
+    np.testing.assert_allclose(pitch[0], pitch[1]) and np.testing.assert_allclose(pitch[2], -pitch[0] + 2 * G)
+    heave = G + 0.5 * np.sin(2 * np.pi * f * t)
+    _, at_wheels = wheel_costs_from_imu(_imu(t, heave, zero, zero), wb, tr)
+    _, at_imu = cost_from_imu(_imu(t, heave, zero, zero))
+    assert at_wheels.shape == (4, t.size)
+    for k in range(4):
+        np.testing.assert_allclose(at_wheels[k], at_imu)
+    _, rocking = wheel_costs_from_imu(_imu(t, G + zero, w, zero), wb, tr)
+    _, centre = cost_from_imu(_imu(t, G + zero, w, zero))
+    assert np.median(_mid(centre)) < 1e-6 * np.median(_mid(rocking[0]))  # the IMU's own z feels nothing
+    np.testing.assert_allclose(_mid(rocking[0]), _mid(rocking[1]), rtol=1e-6)  # equal power, opposite phase
+    with pytest.raises(ValueError, match="imu"):
+        wheel_costs_from_imu(np.zeros((10, 6)), wb, tr)
+    with pytest.raises(ValueError, match="wheelbase"):
+        wheel_costs_from_imu(_imu(t, heave, zero, zero), 0.0, tr)
+
+
+def test_wheel_costs_land_on_the_wheel_that_met_the_bump():
+    """A straight drive at 5 m/s over a bump under the left wheels only (x = 20 m): the left front
+    corner feels it when the front axle is there, the left rear one a wheelbase later, the right
+    corners a fifth of it (the body's roll). Labels from the four corner costs put the impact on
+    the left track at the bump; the right track and the ghosts a wheelbase away stay low."""
+    grid = BevGrid(0.0, 51.2, -25.6, 25.6, 0.2)
+    veh = VehicleGeometry()
+    traj_t = np.arange(0, 12.0, 0.01)
+    pose = np.zeros((traj_t.size, 6))
+    pose[:, 0] = 5.0 * traj_t
+    cost_t = np.arange(0, 12.0, 1 / FS)
+    t_front, t_rear = (20.0 - veh.wheelbase / 2) / 5.0, (20.0 + veh.wheelbase / 2) / 5.0
+    pulse = lambda t0: 8.0 * np.exp(-((cost_t - t0) / 0.08) ** 2)  # noqa: E731
+    left = 0.05 + pulse(t_front) + 0.7 * pulse(t_rear)
+    right = 0.05 + 0.2 * (pulse(t_front) + 0.7 * pulse(t_rear))
+    corners = np.stack([left, right, left, right])  # FL FR RL RR
+    lab = make_label_points(traj_t, pose, cost_t, corners, veh, LabelConfig(cost_at="wheels"))
+    c, m = rasterise_labels(frame_label_points(lab, pose[0], 0.0, 12.0), grid)
+    xs = grid.x_min + (np.arange(grid.H) + 0.5) * grid.resolution
+
+    def peak(x0: float, y: float) -> float:
+        _, j, _ = grid.cell_index(np.array([[0.0, y]]))
+        sel = (np.abs(xs - x0) < 0.3) & m[:, j[0]]
+        return float(c[sel, j[0]].max())
+
+    assert peak(20.0, veh.track / 2) > 4.0
+    assert peak(20.0, -veh.track / 2) < 0.3 * peak(20.0, veh.track / 2)
+    for ghost in (20.0 - veh.wheelbase, 20.0 + veh.wheelbase):
+        assert peak(ghost, veh.track / 2) < 0.5
+    with pytest.raises(ValueError, match="shape"):
+        make_label_points(traj_t, pose, cost_t, corners[:3], veh)
+    with pytest.raises(ValueError, match="cost_at"):
+        LabelConfig(cost_at="chassis")
 
 
 def test_rasterise_mean_and_mask():

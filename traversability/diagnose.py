@@ -13,7 +13,10 @@ over all cells), in label units and in the normalised units a model is trained i
 
 * ``constant``; ``speed`` (1 m/s bins); ``class``; ``speed x class``;
 * ``speed x class x feature`` (privileged: the role of the body at the cell and its height in 5 cm
-  bins; no map can know more from geometry alone);
+  bins: what the cell's own geometry decides);
+* ``speed x class x feature x bump distance`` (privileged context: also the distance from the cell
+  to the nearest bump's edge in 1 m bins up to 6 m, which a network that sees the neighbourhood
+  can know: where impacts ring on past a bump);
 * ``episode-known oracle`` (class x episode, fitted on the even-numbered 2 s blocks of each scored
   episode and scored on the odd ones: what knowing the vehicle and the hidden properties of the
   episode would add; the ceiling of adaptation).
@@ -43,7 +46,8 @@ from .ground_truth import PRIORITY
 from .normalise import fit_normaliser
 from .atomic import atomic_write_text
 
-PREDICTORS = ("constant", "speed", "class", "speed x class", "speed x class x feature", "episode-known oracle")
+PREDICTORS = ("constant", "speed", "class", "speed x class", "speed x class x feature",
+              "speed x class x feature x bump distance", "episode-known oracle")
 _BUMP = FOOTPRINT_ROLES.index("bump")
 
 
@@ -109,6 +113,8 @@ def _keys(c: Cells, name: str) -> np.ndarray:
     return {"constant": np.zeros_like(sp), "speed": sp, "class": c.category,
             "speed x class": c.category * 100 + sp,
             "speed x class x feature": ((c.category * 100 + sp) * 10 + c.role + 1) * 100 + hb,
+            "speed x class x feature x bump distance": (((c.category * 100 + sp) * 10 + c.role + 1) * 100 + hb) * 10
+            + np.where(c.role == _BUMP, 0, 1 + np.clip(np.floor(c.bump_distance), 0, 6)).astype(np.int64),
             "episode-known oracle": c.episode * 10 + c.category}[name]
 
 

@@ -22,7 +22,8 @@ import numpy as np
 
 from .atomic import atomic_path
 from .episode_format import FOOTPRINT_ROLES, FORMAT_NAME, FORMAT_VERSION, EpisodeMeta
-from .labels import CostConfig, LabelConfig, LabelPoints, VehicleGeometry, cost_from_imu, make_label_points
+from .labels import (CostConfig, LabelConfig, LabelPoints, VehicleGeometry, cost_from_imu, make_label_points,
+                     wheel_costs_from_imu)
 
 
 def _finite(name: str, a: np.ndarray, shape: tuple) -> np.ndarray:
@@ -39,9 +40,13 @@ def episode_labels(imu: np.ndarray, traj_t: np.ndarray, traj_pose: np.ndarray, f
                    cost_cfg: CostConfig, label_cfg: LabelConfig, geometry: VehicleGeometry
                    ) -> tuple[np.ndarray, np.ndarray, LabelPoints, np.ndarray]:
     """An episode's eq. 1 cost ``(cost_t, cost)`` from its IMU, its labelled ground points and each
-    frame's default label span ``(F, 2)`` (index range into the points), as stored in a file."""
+    frame's default label span ``(F, 2)`` (index range into the points), as stored in a file. The
+    stored cost is the one at the IMU; the labels take the one above each wheel where
+    ``label_cfg.cost_at == "wheels"``."""
     cost_t, cost = cost_from_imu(imu, cost_cfg)
-    lab = make_label_points(traj_t, traj_pose, cost_t, cost, geometry, label_cfg)
+    at_wheels = (wheel_costs_from_imu(imu, geometry.wheelbase, geometry.track, cost_cfg)[1]
+                 if label_cfg.cost_at == "wheels" else cost)
+    lab = make_label_points(traj_t, traj_pose, cost_t, at_wheels, geometry, label_cfg)
     spans = np.stack([np.searchsorted(lab.t, frame_t - label_cfg.past_s, "left"),
                       np.searchsorted(lab.t, frame_t + label_cfg.future_s, "right")], axis=1)
     return cost_t, cost, lab, spans

@@ -181,6 +181,42 @@ def cost_from_imu(imu: np.ndarray, cfg: CostConfig = CostConfig()) -> tuple[np.n
     return imu[:, 0].copy(), traversability_cost(imu[:, 3], rate, cfg)
 
 
+def wheel_specific_force(imu: np.ndarray, wheelbase: float, track: float) -> np.ndarray:
+    """z specific force [m/s^2] at the chassis points above the four wheels, shape ``(4, T)`` in the
+    order front-left, front-right, rear-left, rear-right, from IMU rows ``(T, 7)``
+    ``[t, fx, fy, fz, wx, wy, wz]`` taken at the vehicle reference point (mid-wheelbase; body axes x
+    forward, y left, z up).
+
+    Rigid-body transfer: a point at ``r = (x, y, 0)`` feels ``f + alpha x r + omega x (omega x r)``,
+    whose z component is ``fz + alpha_x y - alpha_y x + omega_z (omega_x x + omega_y y)``, with the
+    angular acceleration ``alpha = d omega / dt`` differenced from the gyro (a constant gyro bias drops
+    out; its white noise lies mostly above the eq. 1 band). The IMU alone thus tells a left-wheel
+    impact (roll) and a front-wheel one (pitch) from the others."""
+    imu = np.asarray(imu, dtype=np.float64)
+    t, fz, w = imu[:, 0], imu[:, 3], imu[:, 4:7]
+    alpha = np.gradient(w, t, axis=0)
+    out = np.empty((4, t.size))
+    for k, (x, y) in enumerate([(sx * wheelbase / 2, sy * track / 2) for sx in (1, -1) for sy in (1, -1)]):
+        out[k] = fz + alpha[:, 0] * y - alpha[:, 1] * x + w[:, 2] * (w[:, 0] * x + w[:, 1] * y)
+    return out
+
+
+def wheel_costs_from_imu(imu: np.ndarray, wheelbase: float, track: float,
+                         cfg: CostConfig = CostConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Eq. 1 of the z specific force above each wheel (:func:`wheel_specific_force`): ``(t (T,),
+    c (4, T))``, rows front-left, front-right, rear-left, rear-right."""
+    imu = np.asarray(imu, dtype=np.float64)
+    if imu.ndim != 2 or imu.shape[1] != 7:
+        raise ValueError(f"imu must have shape (T, 7), got {imu.shape}")
+    if not np.all(np.isfinite(imu)):
+        raise ValueError("imu contains non-finite values")
+    if not (wheelbase > 0 and track > 0):
+        raise ValueError(f"wheelbase and track must be > 0, got {wheelbase}, {track}")
+    rate = imu_rate(imu[:, 0])
+    force = wheel_specific_force(imu, wheelbase, track)
+    return imu[:, 0].copy(), np.stack([traversability_cost(f, rate, cfg) for f in force])
+
+
 class OnlineCost:
     """Streaming cost for deployment: keeps the last ``buffer_s`` seconds of IMU rows.
 
@@ -205,14 +241,21 @@ class OnlineCost:
             raise ValueError("IMU times must be strictly increasing across pushes")
         self._rows.extend(rows)
 
-    def recent(self, window_s: float, settle_s: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    def recent(self, window_s: float, settle_s: float = 0.0,
+               wheels: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(t (n,), c)`` of the last ``window_s`` s ending ``settle_s`` s before the newest row;
+        ``c (n,)`` at the IMU, or ``(4, n)`` above the wheels when ``wheels = (wheelbase, track)`` [m]
+        (:func:`wheel_costs_from_imu`)."""
         if len(self._rows) < 2:
-            return np.empty(0), np.empty(0)
+            return np.empty(0), np.empty((0,) if wheels is None else (4, 0))
         buf = np.asarray(self._rows)
-        c = traversability_cost(buf[:, 3], self.rate_hz, self.cfg)
+        if wheels is None:
+            c = traversability_cost(buf[:, 3], self.rate_hz, self.cfg)
+        else:
+            c = np.stack([traversability_cost(f, self.rate_hz, self.cfg) for f in wheel_specific_force(buf, *wheels)])
         t_end = buf[-1, 0] - settle_s
         keep = (buf[:, 0] > t_end - window_s) & (buf[:, 0] <= t_end)
-        return buf[keep, 0], c[keep]
+        return buf[keep, 0], c[..., keep]
 
 
 # projection onto the ground, re-exported (it lives in traversability.projection)

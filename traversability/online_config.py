@@ -7,7 +7,7 @@ import math
 from dataclasses import dataclass, field
 
 from .adapt import SCOPES
-from .labels import VehicleGeometry
+from .labels import LabelConfig, VehicleGeometry
 
 MODES = ("thread", "sync")
 
@@ -37,6 +37,7 @@ class OnlineConfig:
     worker_cpus: tuple[int, ...] = ()
     worker_nice: int = 0  # niceness added to the worker thread (Linux; > 0: it yields to a planner on its CPU)
     geometry: VehicleGeometry = field(default_factory=VehicleGeometry)  # wheel layout for the labels
+    labels: LabelConfig = field(default_factory=LabelConfig)  # attribution and cost point, as the training data's
 
     def __post_init__(self) -> None:
         """Check every field; a ``ValueError`` names the one out of range."""

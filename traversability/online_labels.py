@@ -6,7 +6,8 @@
 * the IMU rows and the pose trajectory of the last ``buffer_s`` seconds,
 
 and gives the *settled* labels of that buffer: the eq. 1 wavelet cost of the IMU's z specific
-force (:class:`~traversability.labels.OnlineCost`), dropping the newest ``settle_s`` seconds that
+force (:class:`~traversability.labels.OnlineCost`; above each wheel where ``cfg.labels.cost_at`` is
+``"wheels"``, as in the offline dataset), dropping the newest ``settle_s`` seconds that
 still lie in the cone of influence of the buffer end, attached to the wheel contact patches along
 the trajectory (:func:`~traversability.labels.make_label_points`). :func:`build_update_batch`
 rasterises them into the BEV grids of the frames of one window (the same
@@ -94,14 +95,17 @@ class SelfLabelQueues:
         if self.settled is None or self.settled[0] != self.imu_pushes:
             # the wavelet transform of the whole buffer (~10 ms): once per IMU push, however
             # many callers (the update and the provider's online MSE) ask in one step
-            self.settled = (self.imu_pushes, *self.cost.recent(self.cfg.buffer_s, settle_s=self.cfg.settle_s))
+            g = self.cfg.geometry
+            wheels = (g.wheelbase, g.track) if self.cfg.labels.cost_at == "wheels" else None
+            self.settled = (self.imu_pushes, *self.cost.recent(self.cfg.buffer_s, self.cfg.settle_s, wheels))
         _, t, c = self.settled
         with self.lock:
             traj_t, traj_pose = np.asarray(self.traj_t), np.asarray(self.traj_pose)
         keep = t > since
         if keep.sum() < 2 or len(traj_t) < 2:
             return LabelPoints(np.empty((0, 2)), np.empty(0, np.float32), np.empty(0), np.empty(0, np.float32))
-        return make_label_points(traj_t, traj_pose.reshape(-1, 6), t[keep], c[keep], self.cfg.geometry)
+        return make_label_points(traj_t, traj_pose.reshape(-1, 6), t[keep], c[..., keep], self.cfg.geometry,
+                                 self.cfg.labels)
 
 
 def build_update_batch(frames: list, labels: LabelPoints, label_end: float, cfg: OnlineConfig,

@@ -16,8 +16,20 @@ the smaller of the two costs felt at those two moments (the front patch at time 
 cost when the reference point has travelled one wheelbase further, the rear patch with the cost one
 wheelbase earlier; arc length of the planar trajectory). A feature is felt at both passages, a ghost
 at only one, so the ghost takes the low cost. Where the pair lies outside the recorded trajectory
-the sample keeps its own cost. Left and right wheels cannot be told apart from z-acceleration alone
-and still share each sample.
+the sample keeps its own cost.
+
+**Where the cost is felt** (``LabelConfig.cost_at``). ``"wheels"``: eq. 1 of the z
+specific force at the chassis point above each wheel, transferred from the IMU by rigid-body
+kinematics (:func:`traversability.labels.wheel_specific_force`: the roll and pitch rates tell a
+left-wheel impact from a right-wheel one and a front one from a rear one), so each wheel's patches
+get their own corner's cost and the axle pairing runs per side (front-left with rear-left). ``"imu"``
+(default for now): one cost at the IMU shared by the four wheels (the IMU's z alone cannot tell left
+from right). On the default training collection (``python -m traversability.diagnose``, 100
+episodes, 0.5 m cells, within-category R^2 in normalised units, unpaved / grassland / profiled road
+/ rough) the privileged speed x class x body predictor reaches 0.13 / 0.04 / 0.13 / 0.15 with
+``"imu"`` and 0.24 / 0.05 / 0.19 / 0.22 with ``"wheels"``; with the distance to the nearest bump
+0.29 / 0.15 / 0.17 / 0.16 and 0.39 / 0.21 / 0.23 / 0.25; labels inside a bump / beside it 2.1x and
+2.9x.
 """
 from __future__ import annotations
 
@@ -29,6 +41,7 @@ import numpy as np
 from .grid import BevGrid
 
 ATTRIBUTIONS = ("axle_min", "all")
+COST_POINTS = ("wheels", "imu")
 
 
 @dataclass(frozen=True)
@@ -50,8 +63,8 @@ class VehicleGeometry:
                 raise ValueError(f"VehicleGeometry.{name} must be >= 0, got {getattr(self, name)}")
 
     def patch_offsets(self) -> np.ndarray:
-        """Vehicle-frame points ``(P, 2)`` [m] sampling the four contact patches, front axle first
-        (the first ``P / 2`` rows are the front wheels)."""
+        """Vehicle-frame points ``(P, 2)`` [m] sampling the four contact patches: ``P / 4`` rows per
+        wheel in the order front-left, front-right, rear-left, rear-right."""
 
         def axis(extent: float) -> np.ndarray:
             n = int(math.ceil(extent / self.patch_step)) + 1 if extent > 0 else 1
@@ -73,6 +86,7 @@ class LabelConfig:
     past_s: float = 2.0  # s, default per-frame label span before the frame time
     future_s: float = 12.0  # s, default per-frame label span after the frame time
     attribution: str = "axle_min"  # "axle_min" (see module docstring) or "all" (every patch, every sample)
+    cost_at: str = "imu"  # "wheels" (eq. 1 above each wheel, rigid body) or "imu" (one cost for all four)
 
     def __post_init__(self) -> None:
         if not self.label_rate_hz > 0:
@@ -82,6 +96,8 @@ class LabelConfig:
                 raise ValueError(f"LabelConfig.{name} must be >= 0, got {getattr(self, name)}")
         if self.attribution not in ATTRIBUTIONS:
             raise ValueError(f"LabelConfig.attribution must be one of {ATTRIBUTIONS}, got {self.attribution!r}")
+        if self.cost_at not in COST_POINTS:
+            raise ValueError(f"LabelConfig.cost_at must be one of {COST_POINTS}, got {self.cost_at!r}")
 
 
 @dataclass(frozen=True)
@@ -107,22 +123,24 @@ def interpolate_planar(traj_t: np.ndarray, traj_pose: np.ndarray, t: np.ndarray)
     )
 
 
-def axle_paired_costs(arc: np.ndarray, cost: np.ndarray, wheelbase: float) -> tuple[np.ndarray, np.ndarray]:
+def axle_paired_costs(arc: np.ndarray, cost: np.ndarray, wheelbase: float,
+                      rear_cost: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Per-axle labels of samples at travelled arc lengths ``arc (n,)`` [m, non-decreasing].
 
-    Returns ``(front (n,), rear (n,))``: ``front[i] = min(cost[i], cost at arc[i] + wheelbase)`` (when
-    the rear axle reaches the ground the front axle is on now) and ``rear[i] = min(cost[i], cost at
-    arc[i] - wheelbase)``; a pair outside ``[arc[0], arc[-1]]`` leaves the sample's own cost.
+    ``cost (n,)`` is felt at the front wheel, ``rear_cost (n,)`` (default: ``cost``) at the rear wheel
+    of the same side. Returns ``(front (n,), rear (n,))``: ``front[i] = min(cost[i], rear_cost at
+    arc[i] + wheelbase)`` (when the rear axle reaches the ground the front axle is on now) and
+    ``rear[i] = min(rear_cost[i], cost at arc[i] - wheelbase)``; a pair outside ``[arc[0], arc[-1]]``
+    leaves the sample's own cost.
     """
+    rear_cost = cost if rear_cost is None else rear_cost
     n = arc.size
     if n == 0:
-        return cost.copy(), cost.copy()
+        return cost.copy(), rear_cost.copy()
     a = arc + 1e-9 * np.arange(n)  # strictly increasing where the vehicle stood still
     ahead, behind = arc + wheelbase, arc - wheelbase
-    c_ahead = np.interp(ahead, a, cost)
-    c_behind = np.interp(behind, a, cost)
-    front = np.where(ahead <= a[-1], np.minimum(cost, c_ahead), cost)
-    rear = np.where(behind >= a[0], np.minimum(cost, c_behind), cost)
+    front = np.where(ahead <= a[-1], np.minimum(cost, np.interp(ahead, a, rear_cost)), cost)
+    rear = np.where(behind >= a[0], np.minimum(rear_cost, np.interp(behind, a, cost)), rear_cost)
     return front, rear
 
 
@@ -136,9 +154,11 @@ def make_label_points(
 ) -> LabelPoints:
     """Attach cost samples to the wheel contact patches along the trajectory (world frame).
 
-    ``traj_t (S,)`` s and ``traj_pose (S, 6)`` world poses; ``cost_t (T,)``, ``cost (T,)`` from
-    :func:`traversability.labels.cost_from_imu`. Samples outside the trajectory's time span are
-    dropped. ``cfg.attribution`` decides which cost each axle's patches get (module docstring).
+    ``traj_t (S,)`` s and ``traj_pose (S, 6)`` world poses; ``cost_t (T,)`` s and ``cost`` either
+    ``(T,)`` (one cost for the four wheels, :func:`traversability.labels.cost_from_imu`) or ``(4, T)``
+    (front-left, front-right, rear-left, rear-right: :func:`traversability.labels.wheel_costs_from_imu`).
+    Samples outside the trajectory's time span are dropped. ``cfg.attribution`` decides which cost
+    each patch gets (module docstring); ``cfg.cost_at`` is the caller's choice of ``cost``.
     """
     traj_t, traj_pose = np.asarray(traj_t, np.float64), np.asarray(traj_pose, np.float64)
     cost_t, cost = np.asarray(cost_t, np.float64), np.asarray(cost, np.float64)
@@ -147,15 +167,18 @@ def make_label_points(
             raise ValueError(f"{name} contains non-finite values")
     if traj_pose.shape != (traj_t.size, 6) or traj_t.size < 2 or np.any(np.diff(traj_t) <= 0):
         raise ValueError("trajectory needs >= 2 strictly increasing times and (S, 6) poses")
+    wheels = np.broadcast_to(cost, (4, cost.shape[-1])) if cost.ndim == 1 else cost
+    if wheels.shape != (4, cost_t.size):
+        raise ValueError(f"cost must have shape (T,) or (4, T) with T = {cost_t.size}, got {cost.shape}")
     keep = (cost_t >= traj_t[0]) & (cost_t <= traj_t[-1])
-    cost_t, cost = cost_t[keep], cost[keep]
+    cost_t, wheels = cost_t[keep], wheels[:, keep]
     if cost_t.size == 0:
         return LabelPoints(np.empty((0, 2)), np.empty(0, np.float32), np.empty(0), np.empty(0, np.float32))
     b = np.floor((cost_t - cost_t[0]) * cfg.label_rate_hz).astype(np.int64)
     n = np.bincount(b)
     nz = n > 0
     tb = (np.bincount(b, weights=cost_t)[nz] / n[nz])
-    cb = (np.bincount(b, weights=cost)[nz] / n[nz])
+    cb = np.stack([np.bincount(b, weights=w)[nz] / n[nz] for w in wheels])  # (4, n) per wheel
     pose = interpolate_planar(traj_t, traj_pose, tb)
     vxy = np.gradient(traj_pose[:, :2], traj_t, axis=0)
     speed = np.interp(tb, traj_t, np.hypot(vxy[:, 0], vxy[:, 1]))
@@ -164,10 +187,9 @@ def make_label_points(
     if cfg.attribution == "axle_min":
         step = np.hypot(*np.diff(traj_pose[:, :2], axis=0).T)
         arc = np.interp(tb, traj_t, np.concatenate([[0.0], np.cumsum(step)]))
-        front, rear = axle_paired_costs(arc, cb, vehicle.wheelbase)
-        per_point = np.concatenate([np.repeat(front[:, None], p // 2, 1), np.repeat(rear[:, None], p - p // 2, 1)], 1)
-    else:
-        per_point = np.repeat(cb[:, None], p, 1)
+        (fl, rl), (fr, rr) = (axle_paired_costs(arc, cb[side], vehicle.wheelbase, cb[side + 2]) for side in (0, 1))
+        cb = np.stack([fl, fr, rl, rr])
+    per_point = np.repeat(cb.T, p // 4, axis=1)  # patch_offsets: p / 4 points per wheel, FL FR RL RR
     c, s = np.cos(pose[:, 2]), np.sin(pose[:, 2])
     wx = pose[:, None, 0] + c[:, None] * off[None, :, 0] - s[:, None] * off[None, :, 1]
     wy = pose[:, None, 1] + s[:, None] * off[None, :, 0] + c[:, None] * off[None, :, 1]

@@ -1,7 +1,8 @@
 """Recompute an episode collection's eq. 1 costs and ground labels from its stored IMU and poses.
 
     python -m traversability.relabel data/sim                       # today's defaults
-    python -m traversability.relabel data/sim --wavelet morl --attribution all   # the earlier labels
+    python -m traversability.relabel data/sim --cost-at imu        # one cost for the four wheels
+    python -m traversability.relabel data/sim --wavelet morl --attribution all --cost-at imu  # the first labels
 
 The labels are a function of what the vehicle felt (``imu``) and where it was (``trajectory``),
 both stored in every episode, so a change of the label definition (wavelet, rectification, axle
@@ -28,7 +29,7 @@ from tqdm import tqdm
 from .atomic import atomic_path
 from .episode_writer import episode_labels
 from .labels import CostConfig
-from .projection import LabelConfig, VehicleGeometry
+from .projection import ATTRIBUTIONS, COST_POINTS, LabelConfig, VehicleGeometry
 
 
 def _configs_of(f: h5py.File) -> tuple[dict, dict]:
@@ -85,13 +86,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     d_cost, d_lab = CostConfig(), LabelConfig()
     ap.add_argument("--wavelet", default=d_cost.wavelet)
     ap.add_argument("--rectification", default=d_cost.rectification, choices=["scale", "frequency"])
-    ap.add_argument("--attribution", default=d_lab.attribution, choices=["axle_min", "all"])
+    ap.add_argument("--attribution", default=d_lab.attribution, choices=list(ATTRIBUTIONS))
+    ap.add_argument("--cost-at", default=d_lab.cost_at, choices=list(COST_POINTS))
     ap.add_argument("--no-progress", action="store_true")
     a = ap.parse_args(argv)
     cost = dataclasses.replace(d_cost, wavelet=a.wavelet, rectification=a.rectification)
-    labels = dataclasses.replace(d_lab, attribution=a.attribution)
+    labels = dataclasses.replace(d_lab, attribution=a.attribution, cost_at=a.cost_at)
     done, skipped = relabel(a.data, cost, labels, progress=not a.no_progress)
-    print(f"{done} relabelled, {skipped} already current ({cost.wavelet}, {cost.rectification}, {labels.attribution})")
+    print(f"{done} relabelled, {skipped} already current ({cost.wavelet}, {cost.rectification}, {labels.attribution}, "
+          f"cost at the {labels.cost_at})")
     return 0
 
 
