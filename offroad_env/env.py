@@ -140,7 +140,7 @@ class OffRoadEnv(gym.Env):
         start = float((options or {}).get("start_arc", 0.0))
         world.place_vehicle(start)
         self._sensor_rng = np.random.default_rng(int(self.np_random.integers(2**31 - 1)))
-        self.provider.bind_world(world)  # a no-op but for the privileged maps
+        self.provider.bind_world(world)  # the privileged maps' terrain; the learned map's wheel layout
         self.provider.reset(np.random.default_rng(int(self.np_random.integers(2**31 - 1))))
         s = world.vehicle_state()
         self.ekf = PlanarEkf(gnss_noise=self._sim_cfg.gnss.position_noise,

@@ -73,6 +73,13 @@ def test_metaverse_is_the_default_of_offroad_v0_and_registered():
     assert obs["cost_map"][2].mean() > 0.05  # the network observed part of the map
     assert info["cost_map_info"]["adaptation"]["version"] == 0
     env.close()
+    # the self-labels take the wheel layout of the vehicle driving (the evaluation vehicle's 3.3 m)
+    env = gym.make("OffRoad-evaluation-v0", config=env_preset("tiny-evaluation"))
+    env.reset(seed=0)
+    veh = env.unwrapped.sim_config.vehicle
+    queues = env.unwrapped.provider.adapter.queues
+    assert (queues.cfg.geometry.wheelbase, queues.cfg.geometry.track) == (veh.wheelbase, veh.track) != (2.9, 1.65)
+    env.close()
 
 
 def test_gymnasium_and_sb3_checkers_pass_on_metaverse(tiny_weights):

@@ -22,6 +22,7 @@ a worker thread that died is restarted at the next update.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import math
 import os
 import threading
@@ -33,7 +34,7 @@ import numpy as np
 import torch
 
 from .adapt import adapt, adapted_names, frame_loss
-from .labels import LabelPoints
+from .labels import LabelPoints, VehicleGeometry
 from .model.batch import FrameBatch
 from .model.loss import LossConfig
 from .model.network import MetaVerseNet, Prediction
@@ -94,6 +95,12 @@ class OnlineAdapter:
         self._thread: threading.Thread | None = None
         self._epoch = 0  # bumped by every reset that drops the weights: results of older jobs are dropped
         self.reset(force=True)
+
+    def set_geometry(self, geometry: VehicleGeometry) -> None:
+        """The vehicle's wheel layout for the self-labels, from the next :meth:`reset` on."""
+        if not isinstance(geometry, VehicleGeometry):
+            raise TypeError(f"set_geometry needs a VehicleGeometry, got {type(geometry).__name__}")
+        self.cfg = dataclasses.replace(self.cfg, geometry=geometry)
 
     # ------------------------------------------------------------------------- episode
     def reset(self, force: bool = False) -> None:

@@ -233,8 +233,9 @@ class CostMapProvider:
         raise NotImplementedError
 
     def bind_world(self, world: Any) -> None:
-        """Called at every reset with the episode's simulated world (before :meth:`reset`); only
-        a privileged map reads it."""
+        """Called at every reset with the episode's simulated world (before :meth:`reset`). A
+        privileged map reads its terrain; a learned map only the vehicle's own wheel layout (which
+        a real robot knows too), never the terrain."""
 
     def observe_motion(self, imu: np.ndarray) -> None:
         """The IMU samples of the last control period (a learned map labels itself with them)."""

@@ -106,6 +106,13 @@ class MetaverseProvider(CostMapProvider):
         self.reset(np.random.default_rng(0))
 
     # ----------------------------------------------------------------------- episode
+    def bind_world(self, world: Any) -> None:
+        """The self-labels use this vehicle's wheelbase and track (``world.config.vehicle``; m)."""
+        from traversability.labels import VehicleGeometry
+
+        v = world.config.vehicle
+        self.adapter.set_geometry(VehicleGeometry(wheelbase=float(v.wheelbase), track=float(v.track)))
+
     def reset(self, rng: np.random.Generator) -> None:
         """Forget the map and the queues; back to the meta-learned weights (per episode)."""
         self._rng = rng
