@@ -24,6 +24,7 @@ import numpy as np
 from traversability.atomic import atomic_write_json
 
 from .attempt import AttemptSpec
+from .navigation import reusable
 from .trials import run_trials
 
 CANDIDATES: dict[str, list[dict]] = {
@@ -54,12 +55,14 @@ def main(argv: list[str] | None = None) -> dict:
                                    preset=args.preset, threads=1, progress_every=0)
                 tasks.append({"kind": "smppi", "row": f"{provider}_{i}", "seed": seed, "spec": spec, "dir": str(run_dir),
                               "candidate": cand, "provider": provider})
-    done, pending = [], []
-    for t in tasks:
-        f = Path(t["dir"]) / "summary.json"
-        (done if f.exists() else pending).append(t)
-    results = {t["dir"]: json.loads((Path(t["dir"]) / "summary.json").read_text()) for t in done}
-    print(f"{len(tasks)} trials, {len(done)} reused", file=sys.stderr)
+    results, pending = {}, []
+    for t in tasks:  # the navigation benchmark's rule: reused only if run with the same spec
+        saved = reusable(t, argparse.Namespace(force=False, preset=args.preset))
+        if saved is None:
+            pending.append(t)
+        else:
+            results[t["dir"]] = saved
+    print(f"{len(tasks)} trials, {len(results)} reused", file=sys.stderr)
     for task, summary in run_trials(pending, args.workers):
         results[task["dir"]] = summary
     ranking: dict[str, list[dict]] = {}
