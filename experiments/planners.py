@@ -84,9 +84,13 @@ class ProcessPlanner:
         self._cpus = list(cpus)
         if len(cpus) >= 2:
             spec = replace(spec, cpus=tuple(cpus[1:]))
-            os.sched_setaffinity(0, cpus[:1])
-        self.remote = PlannerProcess(spec, observation_layout(env.observation_space),
-                                     deadline_s=1.0 / env.unwrapped.config.control_rate, latency_steps=1)
+            os.sched_setaffinity(0, cpus[:1])  # restored by close(), or here if the start fails
+        try:
+            self.remote = PlannerProcess(spec, observation_layout(env.observation_space),
+                                         deadline_s=1.0 / env.unwrapped.config.control_rate, latency_steps=1)
+        except BaseException:
+            self._restore_affinity()
+            raise
 
     def reset(self) -> None:
         self.remote.reset()
@@ -120,7 +124,12 @@ class ProcessPlanner:
                 "restarts": st.restarts, "errors": st.errors[:5],
                 "act_ms_p99": float(np.percentile(act_ms, 99)) if act_ms else None}
 
-    def close(self) -> None:
-        self.remote.close()
+    def _restore_affinity(self) -> None:
         if len(self._cpus) >= 2:
             os.sched_setaffinity(0, self._cpus)
+
+    def close(self) -> None:
+        try:
+            self.remote.close()
+        finally:
+            self._restore_affinity()

@@ -93,3 +93,27 @@ def test_trials_on_a_local_ray_cluster(tmp_path) -> None:
     import ray
 
     assert not ray.is_initialized()  # the local cluster stopped with its last trial
+
+
+def test_a_planner_that_fails_to_start_gives_the_cores_back(monkeypatch):
+    """The process planner pins this process to the first core while it runs; when the planner
+    process cannot start, the affinity is restored before the error goes up."""
+    import os
+    from types import SimpleNamespace
+
+    import experiments.planners as planners
+    from controllers.planner_process import PlannerSpec
+
+    before = os.sched_getaffinity(0)
+    if len(before) < 2:
+        pytest.skip("needs two cores")
+
+    def no_planner(*args, **kwargs):
+        raise RuntimeError("planner did not start")
+
+    monkeypatch.setattr(planners, "PlannerProcess", no_planner)
+    monkeypatch.setattr(planners, "observation_layout", lambda space: None)
+    env = SimpleNamespace(observation_space=None, unwrapped=SimpleNamespace(config=SimpleNamespace(control_rate=10.0)))
+    with pytest.raises(RuntimeError, match="did not start"):
+        planners.ProcessPlanner(PlannerSpec(), env, sorted(before))
+    assert os.sched_getaffinity(0) == before
