@@ -209,6 +209,37 @@ def _drive(env: gym.Env, spec: AttemptSpec, planner: InlinePlanner | ProcessPlan
     return summarise(env, spec, info, recorder, planner, wall, trace.hexdigest()), recorder
 
 
+def file_digests(paths: list[str] | tuple[str, ...]) -> dict[str, str]:
+    """``{path: sha256 of its bytes}`` of the weight files an attempt read."""
+    out = {}
+    for p in paths:
+        h = hashlib.sha256()
+        with open(p, "rb") as f:
+            for block in iter(lambda: f.read(1 << 20), b""):
+                h.update(block)
+        out[str(p)] = h.hexdigest()
+    return out
+
+
+def digests_hold(recorded: dict[str, str] | None) -> bool:
+    """Whether every file of a summary's ``weights`` record still has the recorded digest (False
+    for a summary without the record, or when a file is gone)."""
+    if not isinstance(recorded, dict):
+        return False
+    try:
+        return file_digests(tuple(recorded)) == recorded
+    except OSError:
+        return False
+
+
+def attempt_weights(env: gym.Env, spec: AttemptSpec) -> dict[str, str]:
+    """Digests of the cost map's and the dynamics' weight files this attempt used."""
+    files = list(env.unwrapped.provider.weights_files)
+    if spec.dynamics == "ensemble" and ENSEMBLE_WEIGHTS.exists():
+        files.append(str(ENSEMBLE_WEIGHTS))
+    return file_digests(tuple(files))
+
+
 def summarise(env: gym.Env, spec: AttemptSpec, info: dict, recorder: AttemptRecorder,
               planner: InlinePlanner | ProcessPlanner, wall: float, trace: str) -> dict:
     """The attempt's JSON summary from the last step's ``info``."""
@@ -224,6 +255,7 @@ def summarise(env: gym.Env, spec: AttemptSpec, info: dict, recorder: AttemptReco
         "simulated_s": recorder.steps / cfg.control_rate, "overlap": bool(spec.overlap or spec.planner == "process"),
         "map_speeds": list(spec.map_speeds), "lidar_rate_hz": cfg.sim.lidar.rate, "trace_sha256": trace,
         "spec": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(spec).items()},
+        "weights": attempt_weights(env, spec),
     }
     map_info = info.get("cost_map_info")
     if map_info:

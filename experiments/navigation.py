@@ -16,8 +16,9 @@ row drives a Stable-Baselines3 policy (``--sb3 NAME=path.zip``; by default the s
 ``examples/policies/ppo_fast.zip``) on the map it was trained on.
 
 A trial succeeds on a full lap without leaving the course, colliding or rolling over (30 s with
-< 1 m of progress ends it as stalled). Trials whose ``summary.json`` exists are reused, so a
-killed run resumes; ``--workers`` runs them in parallel (one torch thread each). Outputs in
+< 1 m of progress ends it as stalled). A trial whose ``summary.json`` holds the same spec and
+whose weight files (cost map, dynamics, policy) still have the sha256 it recorded is reused, so a
+killed run resumes and new weights rerun the rows that read them; ``--workers`` runs them in parallel (one torch thread each). Outputs in
 ``--out``: ``<row>/<seed>/`` per trial (summary.json, trail.npz, trajectory.png),
 ``results.json``, ``table.md`` and ``table.csv`` (success with a 95 % Wilson interval, then the
 mean and max of the six motion statistics in the paper's column order: mean of the trials' means,
@@ -40,7 +41,7 @@ import numpy as np
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval
 from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
-from .attempt import AttemptSpec
+from .attempt import AttemptSpec, digests_hold
 from .trials import run_trials
 
 # Constants of the rule-based maps, chosen by experiments/tune_rule_maps.py on tuning worlds
@@ -105,7 +106,8 @@ def spec_record(spec: AttemptSpec) -> dict:
 
 
 def reusable(task: dict, args: argparse.Namespace) -> dict | None:
-    """The trial's saved summary if it was run with the same settings."""
+    """The trial's saved summary if it was run with the same settings and the same weight files
+    (their sha256 as recorded in the summary)."""
     f = Path(task["dir"]) / "summary.json"
     if args.force or not f.exists():
         return None
@@ -115,8 +117,8 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
                 and s.get("controller") == f"sb3:{Path(task['model']).name}")
     else:
         same = s.get("spec") == spec_record(task["spec"])
-    if not same or not (Path(task["dir"]) / "trail.npz").exists():
-        return None
+    if not same or not (Path(task["dir"]) / "trail.npz").exists() or not digests_hold(s.get("weights")):
+        return None  # other settings, a missing trail, or weights that changed since (or unrecorded)
     s["row"] = task["row"]
     return s
 
@@ -228,8 +230,8 @@ class NavigationRun:
     ray: str | None = None  # a Ray cluster's address ("auto", "host:port", "local"): the trials run there
 
     def quick_form(self) -> "NavigationRun":
-        """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 100 steps, K = 500."""
-        return replace(self, preset="tiny-evaluation", seeds=self.seeds[:1], max_steps=100, samples=500, quick=True)
+        """The smoke run (<= 2 min on 2 cores): the tiny evaluation world, one seed, 50 steps, K = 500."""
+        return replace(self, preset="tiny-evaluation", seeds=self.seeds[:1], max_steps=50, samples=500, quick=True)
 
     def with_default_rows(self) -> "NavigationRun":
         if self.rows:

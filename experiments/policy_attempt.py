@@ -14,6 +14,8 @@ import numpy as np
 import offroad_env
 from traversability.atomic import atomic_path, atomic_write_json
 
+from .attempt import file_digests
+
 
 def load_policy(path: str | Path):
     """A saved PPO or SAC policy (told apart by the file name), on the CPU."""
@@ -60,7 +62,8 @@ def policy_attempt(model_path: str | Path, seed: int, out: str | Path, preset: s
                    "ended_by": info["ended_by"], "motion": info["motion_episode"], "provider": provider,
                    "controller": f"sb3:{Path(model_path).name}", "seed": seed, "controller_seed": seed,
                    "preset": preset, "world_seed": env.unwrapped.world.seed,
-                   "simulated_s": len(trail) / config.control_rate}
+                   "simulated_s": len(trail) / config.control_rate,
+                   "weights": file_digests((str(model_path), *env.unwrapped.provider.weights_files))}
     finally:
         env.close()
     with atomic_path(out / "trail.npz") as tmp:

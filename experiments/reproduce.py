@@ -4,7 +4,9 @@
     python -m experiments.reproduce --quick          # a smoke run of every stage (tiny worlds, minutes)
     python -m experiments.reproduce --stages table3  # one stage; the others' outputs are kept
 
-Stages, each resumable (a trial or an evaluation whose outputs exist is reused; ``--force`` redoes):
+Stages, each resumable (a trial or an evaluation whose outputs exist is reused while the weight
+files it read keep the sha256 it recorded: new shipped weights rerun what reads them; ``--force``
+redoes everything):
 
 * ``table2`` -- Table II: the cost maps' MSE before and after adaptation on a held-out collection
   the weights never saw (collected first if ``--heldout`` is missing: 16 episodes of 60 s, seed
@@ -84,13 +86,23 @@ def ensure_heldout(cfg: ReproduceConfig) -> Path:
 def run_table2(cfg: ReproduceConfig) -> dict:
     from traversability.evaluate import EvalConfig, evaluate
 
+    from .attempt import file_digests
+
     out = Path(cfg.out) / "table2"
-    if (out / "eval.json").exists() and not cfg.force:
-        return json.loads((out / "eval.json").read_text())
+    weights = file_digests(tuple(_shipped(k) for k in ("baseline", "metaverse", "pointwise")))
+    record = out / "weights.json"  # the weights the saved table was scored with
+    if (out / "eval.json").exists() and record.exists() and not cfg.force:
+        if json.loads(record.read_text()) == weights:  # else the shipped weights changed: score again
+            return json.loads((out / "eval.json").read_text())
     data = ensure_heldout(cfg)
-    ecfg = EvalConfig(max_windows=4) if cfg.quick else EvalConfig()
-    return evaluate(data, _shipped("baseline"), _shipped("metaverse"), out, ecfg, threads=2, split="all",
-                    extra={"pointwise": _shipped("pointwise")})
+    # quick: the Fig. 4a curve up to the checkpoint's N_A only (evaluate raises max_steps to it), a
+    # tenth of the frames for the frame scores, one torch thread (two on a shared 2-core host cost
+    # several times the time of one)
+    ecfg = EvalConfig(max_windows=4, max_steps=0, nontrav_frames=8) if cfg.quick else EvalConfig()
+    result = evaluate(data, _shipped("baseline"), _shipped("metaverse"), out, ecfg, threads=1 if cfg.quick else 2,
+                      split="all", extra={"pointwise": _shipped("pointwise")})
+    atomic_write_json(record, weights)
+    return result
 
 
 def run_table3(cfg: ReproduceConfig) -> dict:

@@ -75,3 +75,39 @@ def test_a_second_call_reuses_the_trials(quick, capsys) -> None:
     capsys.readouterr()
     rep.run_table3(rep.ReproduceConfig(out=str(out), quick=True))
     assert f"{len(rep.TABLE3_ROWS)} reused" in capsys.readouterr().err
+
+
+def test_a_trial_whose_weights_changed_is_run_again(quick, capsys) -> None:
+    """A saved trial records the sha256 of the weight files it read; one whose record no longer
+    matches the file (new shipped weights) is not reused."""
+    out, _ = quick
+    learned = [json.loads(p.read_text()) | {"path": p} for p in sorted((out / "table3").glob("*/*/summary.json"))]
+    learned = [s for s in learned if any(k.endswith("_cpu.pt") for k in s.get("weights", {}))]
+    assert learned, "no learned-map trial recorded its weights"
+    s = learned[0]
+    path = s.pop("path")
+    s["weights"] = {k: "0" * 64 for k in s["weights"]}
+    path.write_text(json.dumps(s))
+    capsys.readouterr()
+    rep.run_table3(rep.ReproduceConfig(out=str(out), quick=True))
+    assert f"{len(rep.TABLE3_ROWS) - 1} reused" in capsys.readouterr().err
+    assert json.loads(path.read_text())["weights"] != s["weights"]  # run again, digests recorded anew
+
+
+def test_table2_is_scored_again_when_the_shipped_weights_change(tmp_path, monkeypatch) -> None:
+    """Table II is reused only while ``table2/weights.json`` holds the shipped files' digests (the
+    evaluation itself is replaced by a recorder here: what is tested is the decision)."""
+    import traversability.evaluate as ev
+
+    calls = []
+    monkeypatch.setattr(ev, "evaluate", lambda *a, **k: calls.append(a) or {"scored": len(calls)})
+    monkeypatch.setattr(rep, "ensure_heldout", lambda cfg: tmp_path)
+    cfg = rep.ReproduceConfig(out=str(tmp_path), quick=True)
+    (tmp_path / "table2").mkdir()
+    (tmp_path / "table2" / "eval.json").write_text('{"scored": 0}')  # a table without a weights record
+    assert rep.run_table2(cfg) == {"scored": 1}
+    (tmp_path / "table2" / "eval.json").write_text('{"scored": 1}')
+    assert rep.run_table2(cfg) == {"scored": 1} and len(calls) == 1  # same weights: reused
+    record = tmp_path / "table2" / "weights.json"
+    record.write_text(json.dumps({k: "0" * 64 for k in json.loads(record.read_text())}))
+    assert rep.run_table2(cfg) == {"scored": 2}  # other weights: scored again

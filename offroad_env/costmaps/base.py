@@ -248,6 +248,12 @@ class CostMapProvider:
         """Release workers and files."""
 
     @property
+    def weights_files(self) -> tuple[str, ...]:
+        """Files of learned weights the maps are computed from (none for a rule-based map); an
+        experiment records their digests so that a changed file is never taken for the same run."""
+        return ()
+
+    @property
     def contract(self) -> CostMapContract:
         flag = self.saturated_mean_is_obstacle
         if not isinstance(flag, (bool, np.bool_)):

@@ -130,6 +130,10 @@ class MetaverseProvider(CostMapProvider):
         self._scored: list[np.ndarray] = []  # (n, 4) blocks: x [m], y [m], predicted, measured (label units)
 
     @property
+    def weights_files(self) -> tuple[str, ...]:
+        return (self.weights_path,)
+
+    @property
     def speeds(self) -> tuple[float, ...]:  # m/s of the maps' speed_means
         return self.config.speeds
 
