@@ -119,8 +119,8 @@ def run_adaptation(out: str | Path, seeds: tuple[int, ...] = (2000, 2001, 2002, 
                    workers: int = 2, quick: bool = False, force: bool = False, planner: str = "inline",
                    ray: str | None = None) -> dict:
     """Both settings on the adaptation worlds ``seeds`` (``quick``: the tiny scene, the first seed,
-    150 steps, K = 500), the per-bump-type table and the Fig. 6 plots; the summary."""
-    preset, max_steps = ("tiny-adaptation", 150) if quick else ("adaptation", 1500)
+    100 steps, K = 500), the per-bump-type table and the Fig. 6 plots; the summary."""
+    preset, max_steps = ("tiny-adaptation", 100) if quick else ("adaptation", 1500)
     seeds, samples = (tuple(seeds[:1]), 500) if quick else (tuple(seeds), samples)
     result = run_navigation(NavigationRun(rows=tuple(SETTINGS), preset=preset, seeds=seeds, samples=samples,
                                           max_steps=max_steps, workers=workers, out=str(out), force=force,
@@ -142,7 +142,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--planner", choices=("inline", "process"), default="inline",
                         help="process: the real-time loop (takes both cores: --workers 1)")
     parser.add_argument("--out", default=None, help="default outputs/adaptation_eval (--quick: outputs/adaptation_quick)")
-    parser.add_argument("--quick", action="store_true", help="smoke run: tiny scene, one seed, 150 steps, K=500")
+    parser.add_argument("--quick", action="store_true", help="smoke run: tiny scene, one seed, 100 steps, K=500")
     parser.add_argument("--force", action="store_true")
     a = parser.parse_args(argv)
     out = a.out or ("outputs/adaptation_quick" if a.quick else "outputs/adaptation_eval")

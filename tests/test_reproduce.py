@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from experiments import reproduce as rep
+from experiments.navigation import NavigationRun
 from offroad_env.metrics import STAT_NAMES
 
 
@@ -41,7 +42,7 @@ def test_table3_rows_come_from_the_trials(quick) -> None:
         trial_dirs = sorted((t3 / cells[0].replace(":", "_")).iterdir())
         assert len(trial_dirs) == 1 and (trial_dirs[0] / "trail.npz").exists()
         assert got == pytest.approx(_recomputed_row(trial_dirs), rel=1e-5)
-        assert 1 <= json.loads((trial_dirs[0] / "summary.json").read_text())["steps"] <= 100
+        assert 1 <= json.loads((trial_dirs[0] / "summary.json").read_text())["steps"] <= NavigationRun().quick_form().max_steps
     assert (t3 / "trajectories.png").stat().st_size > 10_000
 
 
@@ -55,8 +56,10 @@ def test_table4_bump_types_come_from_the_scored_labels(quick) -> None:
         tr = np.load(out / "table4" / row / "2000" / "trail.npz")
         assert len(tr["scored"]) == sum(v["labels"] for v in per_bump.values()) > 0
         sel = tr["scored_region"] % 3 == 0
-        if sel.any():
-            assert per_bump[BUMP_TYPES[0]]["measured_mean"] == pytest.approx(float(tr["scored"][sel, 3].mean()), rel=1e-5)
+        assert sel.any()  # the quick drive reaches bump #1 (~10,800 of ~11,900 labels at 100 steps)
+        assert per_bump[BUMP_TYPES[0]]["measured_mean"] == pytest.approx(float(tr["scored"][sel, 3].mean()), rel=1e-5)
+        # adaptation swapped weights in at least once (first at step ~42, then every 2 s), the static map never
+        assert (len(tr["updates"]) >= 1) == (row == "metaverse")
     assert (out / "table4" / "vertical_acc.png").exists() and (out / "table4" / "rotation.png").exists()
 
 
