@@ -99,7 +99,6 @@ def test_ts_inf_and_ts1_propagation():
 
 @pytest.fixture(scope="module")
 def trained():
-    torch.set_num_threads(2)
     seqs = synthetic_sequences(30, 100, np.random.default_rng(0))
     cfg = TrainConfig(ensemble=EnsembleConfig(hidden=32), epochs=25, batch_size=128, progress=False)
     return train_ensemble(seqs, cfg, torch.Generator().manual_seed(0))

@@ -10,7 +10,6 @@ from controllers.smppi import MPPI, SMPPI, SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from controllers.toy_course import ToyCourse, run_closed_loop
 
-torch.set_num_threads(2)
 SMALL_MAP = dict(map_shape=(100, 100), map_resolution=0.8)
 
 
