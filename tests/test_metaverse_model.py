@@ -125,9 +125,13 @@ def _speed_fit_r2(speed_scale: float, fourier_std: float) -> float:
     f = lambda v: 0.2 + 0.6 / (1 + np.exp(-(v - 7.0) / 1.5))  # noqa: E731
     opt = torch.optim.Adam(net.parameters(), lr=1e-2)
     mask = np.ones((16,) + cfg.grid.shape, bool)
+    # the 16 frames are the one cloud at every step: pillarised once, only the speeds and costs change
+    pillars = make_batch([cloud] * 16, np.zeros(16), np.zeros(mask.shape), mask, cfg, 1.0).pillars
     for _ in range(250):
         v = rng.uniform(0, 15, 16)
-        b = make_batch([cloud] * 16, v, np.broadcast_to(f(v)[:, None, None], mask.shape), mask, cfg, 1.0)
+        b = FrameBatch(pillars, torch.as_tensor(v, dtype=torch.float32),
+                       torch.from_numpy(np.broadcast_to(f(v).astype(np.float32)[:, None, None], mask.shape).copy()),
+                       torch.from_numpy(mask))
         mu, _, _ = net(b.pillars, b.speed, with_nontrav=False)
         loss = ((mu - b.cost) ** 2).mean()
         opt.zero_grad()
