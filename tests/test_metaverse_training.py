@@ -143,12 +143,14 @@ def test_evaluate_writes_tables_and_figures(tiny_data, tmp_path):
 
 @pytest.mark.timeout(450)
 def test_reproduce_runs_every_stage_from_nothing(tmp_path):
-    """The one command (tiny sizes): collect, both trainings side by side, evaluation, stage times."""
+    """The one command (tiny sizes): collect, both trainings side by side, evaluation, stage times.
+    The trainings and evaluations get one torch thread (the later ``--threads 1`` wins over the
+    command's own 2): beside a busy core, two threads took 44 s / 32 s of train / evaluate, one 8 s / 4.5 s."""
     out, data = tmp_path / "out", tmp_path / "data"
     cmd = [sys.executable, "-m", "traversability.reproduce", "--out", str(out), "--data", str(data),
            "--preset", "tiny", "--episodes", "2", "--seconds", "20", "--collect-preset", "tiny",
-           "--collect-args=--no-progress --lead-in 1 --lead-out 1", "--train-args=--no-progress",
-           "--eval-split", "val", "--eval-args=--max-windows 2 --nontrav-frames 2 --no-progress",
+           "--collect-args=--no-progress --lead-in 1 --lead-out 1", "--train-args=--no-progress --threads 1",
+           "--eval-split", "val", "--eval-args=--max-windows 2 --nontrav-frames 2 --no-progress --threads 1",
            "--nontrav-minutes", "0.05", "--heldout", str(tmp_path / "heldout"), "--heldout-episodes", "2",
            "--heldout-seconds", "10"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
