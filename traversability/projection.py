@@ -18,12 +18,12 @@ wheelbase earlier; arc length of the planar trajectory). A feature is felt at bo
 at only one, so the ghost takes the low cost. Where the pair lies outside the recorded trajectory
 the sample keeps its own cost.
 
-**Where the cost is felt** (``LabelConfig.cost_at``). ``"wheels"``: eq. 1 of the z
+**Where the cost is felt** (``LabelConfig.cost_at``). ``"wheels"`` (default): eq. 1 of the z
 specific force at the chassis point above each wheel, transferred from the IMU by rigid-body
 kinematics (:func:`traversability.labels.wheel_specific_force`: the roll and pitch rates tell a
 left-wheel impact from a right-wheel one and a front one from a rear one), so each wheel's patches
 get their own corner's cost and the axle pairing runs per side (front-left with rear-left). ``"imu"``
-(default for now): one cost at the IMU shared by the four wheels (the IMU's z alone cannot tell left
+(the earlier labels): one cost at the IMU shared by the four wheels (the IMU's z alone cannot tell left
 from right). On the default training collection (``python -m traversability.diagnose``, 100
 episodes, 0.5 m cells, within-category R^2 in normalised units, unpaved / grassland / profiled road
 / rough) the privileged speed x class x body predictor reaches 0.13 / 0.04 / 0.13 / 0.15 with
@@ -86,7 +86,7 @@ class LabelConfig:
     past_s: float = 2.0  # s, default per-frame label span before the frame time
     future_s: float = 12.0  # s, default per-frame label span after the frame time
     attribution: str = "axle_min"  # "axle_min" (see module docstring) or "all" (every patch, every sample)
-    cost_at: str = "imu"  # "wheels" (eq. 1 above each wheel, rigid body) or "imu" (one cost for all four)
+    cost_at: str = "wheels"  # "wheels" (eq. 1 above each wheel, rigid body) or "imu" (one cost for all four)
 
     def __post_init__(self) -> None:
         if not self.label_rate_hz > 0:
