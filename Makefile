@@ -21,8 +21,8 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 
 install: $(VENV)/.installed
 
-# OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (5 of 10 laps on
-# the current worlds; 17 of 20 on the earlier worlds and weights: docs/PERFORMANCE.md).
+# OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (lap figures by
+# world and weights: docs/RESULTS.md, sections 0a and 4).
 demo: install
 	$(BIN)/python examples/smppi_offroad.py --planner process
 

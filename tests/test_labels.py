@@ -204,11 +204,9 @@ def test_projection_onto_wheel_patches():
     np.testing.assert_allclose(v, [[3.0, 0.0]], atol=1e-12)
 
 
-def test_axle_attribution_puts_an_impact_under_the_axle_that_met_it():
-    """A straight drive at 5 m/s over one bump at x = 20 m: the IMU feels the front axle meet it
-    (reference point at 20 - L/2) and, L / v later, the rear axle (reference at 20 + L/2). With
-    "all" each impact is also put one wheelbase away (ghosts at 20 -+ L); "axle_min" keeps the cost
-    at the bump only."""
+def _straight_drive_over_a_bump():
+    """A 12 s drive along +x at 5 m/s; the reference point's times when the front and the rear
+    axle meet a feature at x = 20 m."""
     grid = BevGrid(0.0, 51.2, -25.6, 25.6, 0.2)
     veh = VehicleGeometry()
     traj_t = np.arange(0, 12.0, 0.01)
@@ -216,6 +214,15 @@ def test_axle_attribution_puts_an_impact_under_the_axle_that_met_it():
     pose[:, 0] = 5.0 * traj_t
     cost_t = np.arange(0, 12.0, 1 / FS)
     t_front, t_rear = (20.0 - veh.wheelbase / 2) / 5.0, (20.0 + veh.wheelbase / 2) / 5.0
+    return grid, veh, traj_t, pose, cost_t, t_front, t_rear
+
+
+def test_axle_attribution_puts_an_impact_under_the_axle_that_met_it():
+    """A straight drive at 5 m/s over one bump at x = 20 m: the IMU feels the front axle meet it
+    (reference point at 20 - L/2) and, L / v later, the rear axle (reference at 20 + L/2). With
+    "all" each impact is also put one wheelbase away (ghosts at 20 -+ L); "axle_min" keeps the cost
+    at the bump only."""
+    grid, veh, traj_t, pose, cost_t, t_front, t_rear = _straight_drive_over_a_bump()
     cost = 0.05 + 8.0 * (np.exp(-((cost_t - t_front) / 0.08) ** 2) + 0.7 * np.exp(-((cost_t - t_rear) / 0.08) ** 2))
     along = {}
     for mode in ("all", "axle_min"):
@@ -279,13 +286,7 @@ def test_wheel_costs_land_on_the_wheel_that_met_the_bump():
     corner feels it when the front axle is there, the left rear one a wheelbase later, the right
     corners a fifth of it (the body's roll). Labels from the four corner costs put the impact on
     the left track at the bump; the right track and the ghosts a wheelbase away stay low."""
-    grid = BevGrid(0.0, 51.2, -25.6, 25.6, 0.2)
-    veh = VehicleGeometry()
-    traj_t = np.arange(0, 12.0, 0.01)
-    pose = np.zeros((traj_t.size, 6))
-    pose[:, 0] = 5.0 * traj_t
-    cost_t = np.arange(0, 12.0, 1 / FS)
-    t_front, t_rear = (20.0 - veh.wheelbase / 2) / 5.0, (20.0 + veh.wheelbase / 2) / 5.0
+    grid, veh, traj_t, pose, cost_t, t_front, t_rear = _straight_drive_over_a_bump()
     pulse = lambda t0: 8.0 * np.exp(-((cost_t - t0) / 0.08) ** 2)  # noqa: E731
     left = 0.05 + pulse(t_front) + 0.7 * pulse(t_rear)
     right = 0.05 + 0.2 * (pulse(t_front) + 0.7 * pulse(t_rear))
