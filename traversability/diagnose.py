@@ -110,11 +110,12 @@ def episode_cells(ep: Episode, index: int, cell: float = 0.5) -> Cells:
 def _keys(c: Cells, name: str) -> np.ndarray:
     sp = np.clip(np.floor(c.speed), 0, 20).astype(np.int64)
     hb = np.clip(np.round(c.height / 0.05), 0, 40).astype(np.int64)
+    feature = ((c.category * 100 + sp) * 10 + c.role + 1) * 100 + hb
+    distance = np.where(c.role == _BUMP, 0, 1 + np.clip(np.floor(c.bump_distance), 0, 6)).astype(np.int64)
     return {"constant": np.zeros_like(sp), "speed": sp, "class": c.category,
             "speed x class": c.category * 100 + sp,
-            "speed x class x feature": ((c.category * 100 + sp) * 10 + c.role + 1) * 100 + hb,
-            "speed x class x feature x bump distance": (((c.category * 100 + sp) * 10 + c.role + 1) * 100 + hb) * 10
-            + np.where(c.role == _BUMP, 0, 1 + np.clip(np.floor(c.bump_distance), 0, 6)).astype(np.int64),
+            "speed x class x feature": feature,
+            "speed x class x feature x bump distance": feature * 10 + distance,
             "episode-known oracle": c.episode * 10 + c.category}[name]
 
 

@@ -172,11 +172,7 @@ def imu_rate(t: np.ndarray, tol: float = 0.01) -> float:
 
 def cost_from_imu(imu: np.ndarray, cfg: CostConfig = CostConfig()) -> tuple[np.ndarray, np.ndarray]:
     """Cost of an IMU stream ``(T, 7)`` rows ``[t, fx, fy, fz, wx, wy, wz]`` -> ``(t (T,), c (T,))``."""
-    imu = np.asarray(imu, dtype=np.float64)
-    if imu.ndim != 2 or imu.shape[1] != 7:
-        raise ValueError(f"imu must have shape (T, 7), got {imu.shape}")
-    if not np.all(np.isfinite(imu)):
-        raise ValueError("imu contains non-finite values")
+    imu = _checked_imu(imu)
     rate = imu_rate(imu[:, 0])
     return imu[:, 0].copy(), traversability_cost(imu[:, 3], rate, cfg)
 
@@ -205,16 +201,25 @@ def wheel_costs_from_imu(imu: np.ndarray, wheelbase: float, track: float,
                          cfg: CostConfig = CostConfig()) -> tuple[np.ndarray, np.ndarray]:
     """Eq. 1 of the z specific force above each wheel (:func:`wheel_specific_force`): ``(t (T,),
     c (4, T))``, rows front-left, front-right, rear-left, rear-right."""
+    imu = _checked_imu(imu)
+    if not (wheelbase > 0 and track > 0):
+        raise ValueError(f"wheelbase and track must be > 0, got {wheelbase}, {track}")
+    return imu[:, 0].copy(), _wheel_costs(imu, imu_rate(imu[:, 0]), wheelbase, track, cfg)
+
+
+def _wheel_costs(imu: np.ndarray, rate_hz: float, wheelbase: float, track: float, cfg: CostConfig) -> np.ndarray:
+    """``(4, T)`` eq. 1 costs of the z specific force above the four wheels."""
+    return np.stack([traversability_cost(f, rate_hz, cfg) for f in wheel_specific_force(imu, wheelbase, track)])
+
+
+def _checked_imu(imu: np.ndarray) -> np.ndarray:
+    """IMU rows as float64 ``(T, 7)``; ValueError on another shape or non-finite values."""
     imu = np.asarray(imu, dtype=np.float64)
     if imu.ndim != 2 or imu.shape[1] != 7:
         raise ValueError(f"imu must have shape (T, 7), got {imu.shape}")
     if not np.all(np.isfinite(imu)):
         raise ValueError("imu contains non-finite values")
-    if not (wheelbase > 0 and track > 0):
-        raise ValueError(f"wheelbase and track must be > 0, got {wheelbase}, {track}")
-    rate = imu_rate(imu[:, 0])
-    force = wheel_specific_force(imu, wheelbase, track)
-    return imu[:, 0].copy(), np.stack([traversability_cost(f, rate, cfg) for f in force])
+    return imu
 
 
 class OnlineCost:
@@ -252,7 +257,7 @@ class OnlineCost:
         if wheels is None:
             c = traversability_cost(buf[:, 3], self.rate_hz, self.cfg)
         else:
-            c = np.stack([traversability_cost(f, self.rate_hz, self.cfg) for f in wheel_specific_force(buf, *wheels)])
+            c = _wheel_costs(buf, self.rate_hz, *wheels, self.cfg)
         t_end = buf[-1, 0] - settle_s
         keep = (buf[:, 0] > t_end - window_s) & (buf[:, 0] <= t_end)
         return buf[keep, 0], c[..., keep]
