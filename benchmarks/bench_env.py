@@ -19,25 +19,18 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 
-from _timing import median_seconds
+from _timing import drive_step_seconds, median_seconds
 
-import offroad_env,F401
+import offroad_env  # noqa: F401
 from offroad_env.sim.vehicle import VehicleCommand
 
 
 def steps_per_second(env: gym.Env, steps: int, rng: np.random.Generator) -> float:
-    rates = []
-    for _ in range(3):
-        env.reset()
-        t0 = time.perf_counter()
-        n = 0
-        for _ in range(steps):
-            _, _, term, trunc, _ = env.step(np.array([rng.uniform(-0.2, 0.2), 0.0], np.float32))
-            n += 1
-            if term or trunc:
-                env.reset()
-        rates.append(n / (time.perf_counter() - t0))
-    return statistics.median(rates)
+    """Median over 3 drives of ``steps`` random-steering steps of steps / (sum of step times)."""
+    def action(_obs) -> np.ndarray:
+        return np.array([rng.uniform(-0.2, 0.2), 0.0], np.float32)
+
+    return statistics.median(steps / sum(drive_step_seconds(env, action, steps).times) for _ in range(3))
 
 
 def main() -> None:

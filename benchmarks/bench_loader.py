@@ -9,13 +9,14 @@ reads the frames' clouds and label points (no augmentation, no rasterisation).
 from __future__ import annotations
 
 import argparse
-import statistics
 import tempfile
 import time
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
+
+from _timing import median_seconds
 
 from traversability.dataset import EpisodeData, EpisodeMeta, WindowConfig, WindowDataset, open_dataset, write_episode
 from traversability.grid import grid_preset
@@ -69,15 +70,14 @@ def main() -> None:
 
         res = {}
         for name, fn in (("raw read", raw), ("read+augment+rasterise", full)):
-            times = []
-            for r in range(a.runs):
-                g = np.random.default_rng(r)
-                idx = g.integers(0, len(wd), a.windows)
-                t0 = time.perf_counter()
-                for i in idx:
+            seeds = iter(range(a.runs))
+
+            def one_run(fn=fn, seeds=seeds) -> None:  # a.windows random windows, run r drawn with seed r
+                g = np.random.default_rng(next(seeds))
+                for i in g.integers(0, len(wd), a.windows):
                     fn(int(i), g)
-                times.append(time.perf_counter() - t0)
-            res[name] = a.windows * per_window / statistics.median(times)
+
+            res[name] = a.windows * per_window / median_seconds(one_run, repeats=a.runs, warmup=0)
         n_frames = sum(e.n_frames for e in eps)
         print(f"dataset: {a.episodes} episodes x {a.duration:.0f} s, {n_frames} frames, {a.points} pts/frame, "
               f"grid {a.grid} {wd.grid.shape}, {len(wd)} windows of {per_window} frames; write {write_s:.1f} s")

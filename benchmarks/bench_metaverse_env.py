@@ -15,11 +15,12 @@ publication) and the online MSE against the static map's on the same drive.
 from __future__ import annotations
 
 import argparse
-import time
 
 import gymnasium as gym
 import numpy as np
 import torch
+
+from _timing import drive_step_seconds
 
 import offroad_env  # noqa: F401
 from controllers.pure_pursuit import pure_pursuit_action
@@ -31,14 +32,7 @@ def run(spec: str, steps: int, warmup: int, seed: int) -> dict:
     opts = {"online": {"mode": mode}} if mode else {}
     env = gym.make("OffRoad-v0", config=env_preset("default").with_overrides(provider=name, provider_options=opts))
     obs, _ = env.reset(seed=seed)
-    times, info, sim_s = [], {}, 0.0
-    for k in range(steps):
-        t0 = time.perf_counter()
-        obs, _, term, trunc, info = env.step(pure_pursuit_action(obs))
-        times.append(time.perf_counter() - t0)
-        sim_s += 0.1
-        if term or trunc:
-            break
+    times, _, info = drive_step_seconds(env, pure_pursuit_action, steps, obs=obs, on_end="stop")
     env.close()
     t = np.asarray(times[warmup:]) * 1e3
     out = {"provider": spec, "steps": len(times), "median_ms": float(np.median(t)), "mean_ms": float(t.mean()),

@@ -28,6 +28,8 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from _timing import drive_step_seconds
+
 import offroad_env  # noqa: F401
 from controllers.pure_pursuit import pure_pursuit_action
 from offroad_env import env_preset
@@ -68,16 +70,9 @@ def run(row: str, steps: int, warmup: int, seed: int) -> dict:
     timed(u.provider.adapter, "predict", acc, "map network (pillars, U-Net, heads)")
     timed(u.provider, "_fuse", acc, "fusion into the raster")
     timed(u, "_experienced_cost", acc, "reward cost (wavelet / rms)")
-    times = []
-    for k in range(steps):
-        if k == warmup:
-            acc.clear()
-        t0 = time.perf_counter()
-        obs, _, term, trunc, _ = env.step(pure_pursuit_action(obs))
-        if k >= warmup:
-            times.append(time.perf_counter() - t0)
-        if term or trunc:
-            obs, _ = env.reset()
+    obs = drive_step_seconds(env, pure_pursuit_action, warmup, obs=obs).obs
+    acc.clear()
+    times = drive_step_seconds(env, pure_pursuit_action, steps - warmup, obs=obs).times
     env.close()
     n = len(times)
     t = np.asarray(times) * 1e3

@@ -22,6 +22,7 @@ from controllers.costs import CostConfig, RunningCost
 from controllers.dynamics.base import PastContext, RolloutDynamics
 from controllers.scratch import ScratchBuffers
 from controllers.smppi import MPPI, SMPPI, SMPPIConfig
+from traversability.pure_pursuit import pure_pursuit_steer
 
 STATE_LEN = 10  # docs/INTERFACES.md observation "state"
 
@@ -143,7 +144,7 @@ class SMPPIController:
                     goal += 1
                 gx, gy = pts[goal][0] - x, pts[goal][1] - y
                 alpha = math.atan2(gy, gx) - yaw
-                delta = math.atan2(2.0 * L * math.sin(alpha), max(math.hypot(gx, gy), 1e-3))
+                delta = pure_pursuit_steer(alpha, math.hypot(gx, gy), L)
                 steer = min(max(delta / bc.delta_max, -1.0), 1.0)
                 plan.append((steer, lon))
                 dv = min(max((v_cmd - v) / bc.speed_time_constant, -bc.brake_max), bc.accel_max) * dt

@@ -45,6 +45,7 @@ import numpy as np
 
 from offroad_env.sim.vehicle import VehicleCommand
 from offroad_env.sim.world import StepRecord, VehicleState, World
+from traversability.pure_pursuit import pure_pursuit_steer
 
 
 @dataclass(frozen=True)
@@ -255,8 +256,7 @@ class CollectionDriver:
         ry = state.position[1] - math.sin(h) * vc.wheelbase / 2
         dx, dy = tx - rx, ty - ry
         alpha = math.atan2(dy, dx) - h
-        dist = max(math.hypot(dx, dy), 1e-3)
-        steer = math.atan2(2.0 * vc.wheelbase * math.sin(alpha), dist)
+        steer = pure_pursuit_steer(alpha, math.hypot(dx, dy), vc.wheelbase)
         if exciting:
             steer += self._excite(dt, q, v, recovering) * vc.max_steer
         steer = min(max(steer, -vc.max_steer), vc.max_steer)
