@@ -26,8 +26,11 @@ install: $(VENV)/.installed
 demo: install
 	$(BIN)/python examples/smppi_offroad.py --planner process
 
+# The suite in TEST_WORKERS processes (pytest-xdist), each test file in one of them (its module
+# fixtures built once); `make test TEST_WORKERS=0` runs it in this process alone.
+TEST_WORKERS ?= 2
 test: install
-	$(BIN)/python -m pytest
+	$(BIN)/python -m pytest -n $(TEST_WORKERS) --dist loadfile
 
 # The METAVerse network from nothing: collect data/sim, train the baseline and METAVerse (cpu
 # preset, side by side), evaluate (Table II, Fig. 4a) into outputs/metaverse; resumable.

@@ -1,7 +1,7 @@
 """The navigation benchmark, the analogue of Table III (metaverse.tex Sec. IV-B2).
 
     python -m experiments.navigation                    # every row x 15 evaluation worlds
-    python -m experiments.navigation --quick            # <= 3 min: the tiny scene, 5 s a row
+    python -m experiments.navigation --quick            # <= 3 min: the tiny scene, 3 s a row
     python -m experiments.navigation --rows privileged elevation --seeds 1000 1001
 
 Each row drives the same vehicle on the same worlds: the ``evaluation`` preset
@@ -230,8 +230,8 @@ class NavigationRun:
     ray: str | None = None  # a Ray cluster's address ("auto", "host:port", "local"): the trials run there
 
     def quick_form(self) -> "NavigationRun":
-        """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 50 steps, K = 500."""
-        return replace(self, preset="tiny-evaluation", seeds=self.seeds[:1], max_steps=50, samples=500, quick=True)
+        """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 30 steps, K = 500."""
+        return replace(self, preset="tiny-evaluation", seeds=self.seeds[:1], max_steps=30, samples=500, quick=True)
 
     def with_default_rows(self) -> "NavigationRun":
         if self.rows:
@@ -305,7 +305,7 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
     parser.add_argument("--out", default=None, help=f"output folder (default {d.out}; --quick: outputs/navigation_quick)")
     parser.add_argument("--force", action="store_true", help="re-run trials whose summary.json exists")
     parser.add_argument("--quick", action="store_true",
-                        help="smoke run (<= 3 min on 2 cores): tiny evaluation world, one seed, 50 steps, K=500")
+                        help="smoke run (<= 3 min on 2 cores): tiny evaluation world, one seed, 30 steps, K=500")
     parser.add_argument("--ray", default=None, metavar="ADDRESS",
                         help="run the trials on a Ray cluster (auto, host:port, or local); outputs come back here")
     a = parser.parse_args(argv)

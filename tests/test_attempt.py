@@ -61,7 +61,7 @@ def test_the_navigation_command_line_builds_its_run() -> None:
     from experiments.navigation import parse_run
 
     run = parse_run(["--quick", "--rows", "privileged", "pointwise", "--sb3", "--seeds", "7", "8"])
-    assert (run.preset, run.seeds, run.max_steps, run.samples, run.quick) == ("tiny-evaluation", (7,), 50, 500, True)
+    assert (run.preset, run.seeds, run.max_steps, run.samples, run.quick) == ("tiny-evaluation", (7,), 30, 500, True)
     assert run.rows == ("privileged", "pointwise") and run.sb3 == () and run.out == "outputs/navigation_quick"
     with pytest.raises(SystemExit):
         parse_run(["--rows", "no_such_row"])

@@ -114,8 +114,9 @@ def test_fourier_features_are_fixed_by_the_seed_and_follow_eq2():
 
 
 def _speed_fit_r2(speed_scale: float, fourier_std: float) -> float:
-    """Train the tiny network's head on one ground cloud whose every cell costs f(v) (a smooth
-    sigmoid of speed over 0-15 m/s); held-out R^2 of the predicted cost against f."""
+    """Train the tiny network's head (on its random U-Net's features) on one ground cloud whose
+    every cell costs f(v) (a smooth sigmoid of speed over 0-15 m/s); held-out R^2 of the predicted
+    cost against f."""
     cfg = ModelConfig(**{**TINY.to_dict(), "unet_widths": TINY.unet_widths, "speed_scale": speed_scale,
                          "fourier_std": fourier_std})
     torch.manual_seed(0)
@@ -127,12 +128,15 @@ def _speed_fit_r2(speed_scale: float, fourier_std: float) -> float:
     mask = np.ones((16,) + cfg.grid.shape, bool)
     # the 16 frames are the one cloud at every step: pillarised once, only the speeds and costs change
     pillars = make_batch([cloud] * 16, np.zeros(16), np.zeros(mask.shape), mask, cfg, 1.0).pillars
+    # and so are the U-Net's features: computed once, the head alone (where the speed enters) learns
+    with torch.no_grad():
+        dense = net.dense_features(pillars)
     for _ in range(250):
         v = rng.uniform(0, 15, 16)
         b = FrameBatch(pillars, torch.as_tensor(v, dtype=torch.float32),
                        torch.from_numpy(np.broadcast_to(f(v).astype(np.float32)[:, None, None], mask.shape).copy()),
                        torch.from_numpy(mask))
-        mu, _, _ = net(b.pillars, b.speed, with_nontrav=False)
+        mu, _, _ = net(b.pillars, b.speed, dense=dense, with_nontrav=False)
         loss = ((mu - b.cost) ** 2).mean()
         opt.zero_grad()
         loss.backward()

@@ -151,8 +151,8 @@ def test_reproduce_runs_every_stage_from_nothing(tmp_path):
            "--preset", "tiny", "--episodes", "2", "--seconds", "20", "--collect-preset", "tiny",
            "--collect-args=--no-progress --lead-in 1 --lead-out 1", "--train-args=--no-progress --threads 1",
            "--eval-split", "val", "--eval-args=--max-windows 2 --nontrav-frames 2 --no-progress --threads 1",
-           "--nontrav-minutes", "0.05", "--heldout", str(tmp_path / "heldout"), "--heldout-episodes", "2",
-           "--heldout-seconds", "10"]
+           "--nontrav-minutes", "0.05", "--nontrav-steps", "3", "--heldout", str(tmp_path / "heldout"),
+           "--heldout-episodes", "2", "--heldout-seconds", "10"]
     run = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=400)
     assert run.returncode == 0, (run.stdout[-2000:], run.stderr[-3000:])
     stages = json.loads((out / "reproduce.json").read_text())["stages"]

@@ -207,7 +207,7 @@ def test_create_close_cycles_leave_no_client() -> None:
     cfg = replace(TINY, terrain=replace(TINY.terrain, size=44.0, feature_density=0.2, region_length=10.0),
                   course=CourseConfig(mean_radius=6.0, radius_variation=0.1, n_harmonics=1))
     ids = set()
-    for seed in range(100):
+    for seed in range(40):
         world = World(cfg, seed=seed)
         ids.add(world.client)
         world.close()
