@@ -13,8 +13,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch

@@ -9,8 +9,6 @@ physics. Figures go into docs/PERFORMANCE.md.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 import pybullet as pb

@@ -15,8 +15,6 @@ number of saturated known cells in the whole map.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch

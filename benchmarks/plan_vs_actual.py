@@ -14,8 +14,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np

@@ -13,8 +13,6 @@ allocator's page faults cost (docs/PERFORMANCE.md, "Controller").
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import numpy as np
 import torch

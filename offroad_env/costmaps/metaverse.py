@@ -37,7 +37,7 @@ from traversability.model.config import NONTRAV_THRESHOLD
 from traversability.speeds import validated_speeds
 
 from .base import CostMap, CostMapProvider, CostMapSpec, cell_centres, register_provider
-from .elevation_grid import centred_origin, raster_cell, shifted, validate_cloud
+from .raster import centred_origin, raster_cell, shifted, validate_cloud
 
 __all__ = ["MetaverseMapConfig", "MetaverseProvider"]
 
