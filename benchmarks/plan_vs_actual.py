@@ -2,6 +2,7 @@
 
     .venv/bin/python benchmarks/plan_vs_actual.py --provider privileged --seed 9 --controller-seed 100
                                                   [--steps 70] [--lookahead 5] [--print-from 0]
+                                                  [--preset evaluation] [--samples 5000]
 
 Replays one lap attempt of ``examples/smppi_offroad.py`` (same controller, same seeds, so the
 same trajectory) and, for every step k, compares the softmax-weighted mean of the sampled
@@ -30,6 +31,8 @@ def true_pose(env: gym.Env) -> np.ndarray:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--provider", default="privileged")
+    ap.add_argument("--preset", default=None, help="env preset (e.g. evaluation: the navigation table's scene)")
+    ap.add_argument("--samples", type=int, default=5000, help="SMPPI samples K")
     ap.add_argument("--dynamics", choices=("ensemble", "bicycle"), default="ensemble")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--controller-seed", type=int, default=None, help="default: --seed (as the example)")
@@ -38,7 +41,8 @@ def main() -> None:
     ap.add_argument("--print-from", type=int, default=0, help="first step whose row is printed")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    attempt = AttemptSpec(provider=args.provider, seed=args.seed, controller_seed=args.controller_seed, dynamics=args.dynamics)
+    attempt = AttemptSpec(preset=args.preset, provider=args.provider, seed=args.seed,
+                          controller_seed=args.controller_seed, dynamics=args.dynamics, samples=args.samples)
     env = make_env(attempt)
     ctl = controller_for(env, attempt)
     obs, info = env.reset(seed=args.seed)

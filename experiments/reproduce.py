@@ -136,6 +136,41 @@ def host_cpu() -> str:
     return platform.processor() or platform.machine()
 
 
+def stale_reason(out: Path, stage: str) -> str | None:
+    """Why the saved outputs of ``stage`` under ``out`` no longer describe the shipped weights
+    (None when they do): Table II scored with other weight files, or trials of Tables III / IV that
+    read weight files whose sha256 changed since."""
+    from .attempt import file_digests
+
+    if stage == "table2":
+        record = out / "table2" / "weights.json"
+        now = file_digests(tuple(_shipped(k) for k in ("baseline", "metaverse", "pointwise")))
+        if not record.exists() or json.loads(record.read_text()) != now:
+            return "scored with weight files other than the shipped ones"
+        return None
+    results = out / ("table3" if stage == "table3" else "table4") / "results.json"
+    if not results.exists():
+        return None
+    current: dict[str, str | None] = {}
+
+    def holds(recorded) -> bool:
+        if not isinstance(recorded, dict):
+            return False
+        for path, digest in recorded.items():
+            if path not in current:
+                try:
+                    current[path] = file_digests((path,))[path]
+                except OSError:
+                    current[path] = None
+            if current[path] != digest:
+                return False
+        return True
+
+    runs = [r for row in json.loads(results.read_text())["rows"].values() for r in row["runs"]]
+    stale = sum(not holds(r.get("weights")) for r in runs)
+    return f"{stale} of {len(runs)} trials read weight files that changed since" if stale else None
+
+
 def write_report(cfg: ReproduceConfig, walls: dict[str, float], command: str) -> Path:
     """``OUT/results.md``: when, where, how and how long, then each stage's tables."""
     out = Path(cfg.out)
@@ -152,6 +187,12 @@ def write_report(cfg: ReproduceConfig, walls: dict[str, float], command: str) ->
         if not present:
             continue
         lines += [f"## {title}", ""]
+        if stage not in cfg.stages:
+            reason = stale_reason(out, stage)
+            if reason:  # a stale table is not reported as a result
+                lines += [f"_Not rerun by this call, and stale: {reason}; rerun with `--stages {stage}`._", ""]
+                continue
+            lines += ["_Saved by an earlier call, not rerun by this one; its trials' weight files are unchanged._", ""]
         for f in present:
             lines += [(out / f).read_text().rstrip(), ""]
     path = out / "results.md"

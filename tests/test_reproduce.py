@@ -114,3 +114,24 @@ def test_table2_is_scored_again_when_the_shipped_weights_change(tmp_path, monkey
     record = tmp_path / "table2" / "weights.json"
     record.write_text(json.dumps({k: "0" * 64 for k in json.loads(record.read_text())}))
     assert rep.run_table2(cfg) == {"scored": 2}  # other weights: scored again
+
+
+def test_the_report_marks_a_stage_it_did_not_rerun_and_drops_a_stale_one(quick) -> None:
+    """``results.md`` of a call that ran only Table III: Table II's saved table is reported (its
+    weights unchanged) and flagged as not rerun; once its weights record or a Table IV trial's
+    digests no longer match the files, that stage's table is replaced by a stale notice."""
+    out, _ = quick
+    cfg = rep.ReproduceConfig(out=str(out), quick=True, stages=("table3",))
+    text = rep.write_report(cfg, {"table3": 1.0}, "cmd").read_text()
+    assert "Saved by an earlier call" in text and "| Method | Adaptation |" in text and "stale" not in text
+    record = out / "table2" / "weights.json"
+    record.write_text(json.dumps({k: "0" * 64 for k in json.loads(record.read_text())}))
+    results = out / "table4" / "results.json"
+    r = json.loads(results.read_text())
+    run = next(iter(r["rows"].values()))["runs"][0]
+    run["weights"] = {k: "0" * 64 for k in run["weights"]}
+    results.write_text(json.dumps(r))
+    text = rep.write_report(cfg, {"table3": 1.0}, "cmd").read_text()
+    assert "| Method | Adaptation |" not in text and "stale: scored with weight files" in text
+    assert "stale: 1 of 2 trials read weight files that changed since" in text
+    assert "## Table III" in text and "| Elevation Based |" in text  # the stage this call ran
