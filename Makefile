@@ -22,7 +22,7 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 install: $(VENV)/.installed
 
 # OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (lap figures by
-# world and weights: docs/RESULTS.md, sections 0a and 4).
+# world and weights: docs/RESULTS.md, sections 2 and 7).
 demo: install
 	$(BIN)/python examples/smppi_offroad.py --planner process
 

@@ -45,7 +45,7 @@ from .attempt import AttemptSpec, digests_hold
 from .trials import run_trials
 
 # Constants of the rule-based maps, chosen by experiments/tune_rule_maps.py on tuning worlds
-# 500 and 501 on 2026-12-16 (docs/RESULTS.md, "Fair baselines"); each rule map had the same four candidates.
+# 500 and 501 on 2026-12-16 (docs/RESULTS.md, section 4); each rule map had the same four candidates.
 TUNED_OPTIONS: dict[str, dict] = {
     "elevation": {"config": {"max_step": 0.5}},  # 2/2 laps, 2.07 m/s^2 (shipped constants: 0/2)
     "slope": {"config": {"max_roughness": 0.25}},  # 2/2 laps, 1.91 m/s^2 (shipped constants: 0/2)
