@@ -5,7 +5,9 @@
 be applied (only when ``overlaps``); ``next(obs, done)`` gives the action to apply after a step.
 
 * :class:`InlinePlanner` -- the controller in this process: plans on the step's observation, or,
-  with ``overlap``, in a thread while the simulator steps (one control period of latency).
+  with ``overlap``, in a thread while the simulator steps (one control period of latency, taken up
+  as the real-time loop does: the plan's action for the period after the applied one), so that
+  with the same seeds it drives the real-time loop's trajectory as long as no plan is late.
 * :class:`ProcessPlanner` -- the real-time loop: the controller in its own process on the other
   core(s) (:class:`controllers.planner_process.PlannerProcess`), a deadline of one control period,
   a late plan replaced by the previous plan's next action.
@@ -47,8 +49,16 @@ class InlinePlanner:
     def first(self, obs: Mapping[str, Any]) -> np.ndarray:
         return self._act(obs)
 
+    def _act_ahead(self, obs_ahead: Mapping[str, Any]) -> np.ndarray:
+        """The plan's action for the period after the one being applied: ``obs_ahead`` carries the
+        applied action as its previous one, and the plan's first action is for the period that
+        action already fills, so its second (the nominal's head once ``act`` has shifted it) is
+        the one to apply; as the real-time loop does (``PlannerProcess(latency_steps=1)``)."""
+        self._act(obs_ahead)
+        return self.controller.optimizer.A[0].detach().cpu().numpy().astype(np.float32)
+
     def request(self, obs_ahead: Mapping[str, Any]) -> None:
-        self._planned = self._pool.submit(self._act, obs_ahead)
+        self._planned = self._pool.submit(self._act_ahead, obs_ahead)
 
     def next(self, obs: Mapping[str, Any], done: bool) -> np.ndarray | None:
         if self._planned is not None:

@@ -48,6 +48,34 @@ def test_the_planner_answers_as_the_in_process_controller(planner):
         planner.latency_steps = 0
 
 
+def test_the_in_process_overlap_loop_applies_what_the_real_time_loop_applies():
+    """``InlinePlanner(overlap=True)`` takes up its period of latency as the real-time loop does
+    (the plan's action for the period after the applied one), so with the same seeds both give
+    the same actions, step for step (a fresh planner process, whose sampler stream starts where
+    the local one's does; never late: a 5 s deadline)."""
+    from experiments.planners import InlinePlanner
+
+    inline, plain = InlinePlanner(build_controller(SPEC), overlap=True), build_controller(SPEC)
+    obs = observations(5)
+    planner = PlannerProcess(SPEC, observation_layout(obs[0]), deadline_s=5.0)
+    try:
+        a_inline, a_remote = inline.first(obs[0]), planner.act(obs[0])
+        plain.act(obs[0])
+        differs = False
+        planner.latency_steps = 1
+        for o in obs[1:]:
+            ahead = dict(o, state=o["state"].copy())
+            ahead["state"][6:8] = a_inline
+            inline.request(ahead)
+            a_inline, a_remote = inline.next(o, False), planner.act(ahead)
+            np.testing.assert_allclose(a_inline, a_remote, atol=1e-6)
+            differs |= not np.allclose(plain.act(ahead), a_inline, atol=1e-4)  # the plan's first action
+        assert differs, "the first and second actions of the plans never differed: the test shows nothing"
+    finally:
+        planner.close()
+        inline.close()
+
+
 def test_a_late_planner_yields_the_previous_plans_next_action(planner):
     planner.reset()
     obs = observations(2)
