@@ -7,10 +7,11 @@ the car and the share of lethal cells, per cost-map provider, side by side.
 Each provider drives the same world with the same pure-pursuit driver on the observed path (the
 map does not steer it). For every step after ``--skip``, on the observed cells of the half of the
 map ahead of the car, with the controller's own reading of the observation (uint8 / 255 and the
-map's contract, ``CostConfig.for_map``): the mean of the Stable field (mean cost / cost_scale, in
-[0, 1]; eq. 4's Stable term before its weight), the share of cells lethal by uncertainty (std >=
-``uncertainty_threshold``) and by cost (mean >= ``obstacle_threshold``, which the learned maps
-use for non-traversable cells). Printed as a markdown table, means over the steps.
+map's contract, ``CostConfig.for_map``, and the running cost's own rule,
+``controllers.costs.stable_and_lethal``): the mean of the Stable field (mean cost / cost_scale, in
+[0, 1]; eq. 4's Stable term before its weight) and the share of lethal cells before inflation
+(uncertain, or costly enough to be an obstacle, as the learned maps mark non-traversable cells).
+Printed as a markdown table, means over the steps.
 """
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ import numpy as np
 import torch
 
 import offroad_env  # noqa: F401
-from controllers.costs import CostConfig
+from controllers.costs import CostConfig, stable_and_lethal
 from controllers.pure_pursuit import pure_pursuit_action
 from offroad_env import env_preset
 
@@ -38,16 +39,18 @@ def fields(provider: str, preset: str, seed: int, steps: int, skip: int) -> dict
             break
         if k < skip:
             continue
-        cm = obs["cost_map"].astype(np.float32) / (255.0 if obs["cost_map"].dtype == np.uint8 else 1.0)
-        mean, std, known = cm[0], cm[1] * cc.std_scale, cm[2] > 0.5
-        ahead = np.zeros_like(known)
-        ahead[: mean.shape[0] // 2] = True  # rows ahead of the car (docs/INTERFACES.md)
-        sel = known & ahead
-        rows.append((mean[sel].mean(), (std[sel] >= cc.uncertainty_threshold).mean(),
-                     (mean[sel] * cc.cost_scale >= cc.obstacle_threshold - 1e-6).mean()))
+        cm = torch.from_numpy(obs["cost_map"]).float()  # as the controller reads it: uint8 / 255
+        if obs["cost_map"].dtype == np.uint8:
+            cm.div_(255.0)
+        stable, lethal, known = stable_and_lethal(cc, cm)
+        sel = torch.zeros_like(lethal)
+        sel[: cm.shape[1] // 2] = True  # rows ahead of the car (docs/INTERFACES.md)
+        if known is not None:
+            sel &= known
+        rows.append((float(stable[sel].mean()), float(lethal[sel].float().mean())))
     env.close()
     r = np.asarray(rows, np.float64).mean(axis=0)
-    return {"stable": float(r[0]), "lethal_std": float(r[1]), "lethal_cost": float(r[2]), "steps": len(rows)}
+    return {"stable": float(r[0]), "lethal": float(r[1]), "steps": len(rows)}
 
 
 def main() -> None:
@@ -59,10 +62,10 @@ def main() -> None:
     ap.add_argument("--providers", nargs="+", default=["metaverse_static", "baseline", "pointwise"])
     a = ap.parse_args()
     torch.set_num_threads(1)
-    print("| provider | steps | Stable field ahead (mean) | lethal by std | lethal by cost |\n|---|---|---|---|---|")
+    print("| provider | steps | Stable field ahead (mean) | lethal cells ahead |\n|---|---|---|---|")
     for p in a.providers:
         f = fields(p, a.preset, a.seed, a.steps, a.skip)
-        print(f"| {p} | {f['steps']} | {f['stable']:.3f} | {f['lethal_std']:.3f} | {f['lethal_cost']:.3f} |")
+        print(f"| {p} | {f['steps']} | {f['stable']:.3f} | {f['lethal']:.4f} |")
 
 
 if __name__ == "__main__":

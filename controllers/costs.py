@@ -128,6 +128,25 @@ def dilate(mask: torch.Tensor, radius_cells: int) -> torch.Tensor:
     return out.bool()
 
 
+def stable_and_lethal(c: CostConfig, cost_map: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+    """The Stable field, the lethal cells (before inflation) and the known mask (None when the map
+    has no known channel or ``unknown_is_track``) of ``cost_map`` (C >= 2, H, W) in [0, 1].
+
+    Lethal: std (channel 1 x ``std_scale``) >= ``uncertainty_threshold``, or mean (channel 0 x
+    ``cost_scale``) >= ``obstacle_threshold``. Unobserved cells (known mask 0: the LiDAR's blind
+    zone, occlusions) are not lethal: they cost ``unknown_cost`` so that observed low-cost ground
+    is preferred."""
+    mean = cost_map[0]  # already / cost_scale, in [0, 1]
+    std = cost_map[1] * c.std_scale
+    lethal = (std >= c.uncertainty_threshold) | (mean * c.cost_scale >= c.obstacle_threshold - 1e-6)
+    known = None
+    if cost_map.shape[0] >= 3 and not c.unknown_is_track:
+        known = cost_map[2] > 0.5
+        lethal = lethal & known
+        mean = torch.where(known, mean, torch.full_like(mean, c.unknown_cost))
+    return mean, lethal, known
+
+
 class RunningCost:
     """Cost bound to one observation; call on states (..., 4) -> per-state cost q (...).
 
@@ -153,15 +172,7 @@ class RunningCost:
         dev, dt = cost_map.device, cost_map.dtype
         _, H, W = cost_map.shape
         self.half_x, self.half_y = 0.5 * H * c.map_resolution, 0.5 * W * c.map_resolution
-        mean = cost_map[0]  # already / cost_scale, in [0, 1]
-        std = cost_map[1] * c.std_scale
-        lethal = (std >= c.uncertainty_threshold) | (mean * c.cost_scale >= c.obstacle_threshold - 1e-6)
-        if cost_map.shape[0] >= 3 and not c.unknown_is_track:
-            # Unobserved cells (known mask 0: the LiDAR's blind zone, occlusions) are not
-            # lethal: they cost ``unknown_cost`` so that observed low-cost ground is preferred.
-            known = cost_map[2] > 0.5
-            lethal = lethal & known
-            mean = torch.where(known, mean, torch.full_like(mean, c.unknown_cost))
+        mean, lethal, known = stable_and_lethal(c, cost_map)
         self.speed_volume = None
         if c.map_speeds:
             S = len(c.map_speeds)
@@ -169,7 +180,7 @@ class RunningCost:
                 got = None if speed_maps is None else tuple(speed_maps.shape)
                 raise ValueError(f"speed_maps must be ({S}, {H}, {W}) for CostConfig.map_speeds {c.map_speeds}, got {got}")
             layers = speed_maps.to(dev, dt)
-            if cost_map.shape[0] >= 3 and not c.unknown_is_track:
+            if known is not None:
                 layers = torch.where(known, layers, torch.full_like(layers, c.unknown_cost))
             # (1, 1, S, W, H): grid_sample's z runs over the speeds, x over the map's rows
             self.speed_volume = layers.transpose(1, 2).contiguous()[None, None]

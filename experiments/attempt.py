@@ -221,15 +221,23 @@ def file_digests(paths: list[str] | tuple[str, ...]) -> dict[str, str]:
     return out
 
 
-def digests_hold(recorded: dict[str, str] | None) -> bool:
+def digests_hold(recorded: dict[str, str] | None, known: dict[str, str | None] | None = None) -> bool:
     """Whether every file of a summary's ``weights`` record still has the recorded digest (False
-    for a summary without the record, or when a file is gone)."""
+    for a summary without the record, or when a file is gone). ``known``: the digests already
+    taken (path -> digest, None for a missing file), filled as files are read, for callers that
+    check many summaries over the same few files."""
     if not isinstance(recorded, dict):
         return False
-    try:
-        return file_digests(tuple(recorded)) == recorded
-    except OSError:
-        return False
+    known = {} if known is None else known
+    for path, digest in recorded.items():
+        if path not in known:
+            try:
+                known[path] = file_digests((path,))[path]
+            except OSError:
+                known[path] = None
+        if known[path] != digest:
+            return False
+    return True
 
 
 def attempt_weights(env: gym.Env, spec: AttemptSpec) -> dict[str, str]:

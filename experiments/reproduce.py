@@ -86,14 +86,11 @@ def ensure_heldout(cfg: ReproduceConfig) -> Path:
 def run_table2(cfg: ReproduceConfig) -> dict:
     from traversability.evaluate import EvalConfig, evaluate
 
-    from .attempt import file_digests
-
     out = Path(cfg.out) / "table2"
-    weights = file_digests(tuple(_shipped(k) for k in ("baseline", "metaverse", "pointwise")))
-    record = out / "weights.json"  # the weights the saved table was scored with
-    if (out / "eval.json").exists() and record.exists() and not cfg.force:
-        if json.loads(record.read_text()) == weights:  # else the shipped weights changed: score again
-            return json.loads((out / "eval.json").read_text())
+    weights = _shipped_digests()
+    # the saved table is reused while it was scored with the shipped weights; else scored again
+    if (out / "eval.json").exists() and not cfg.force and _table2_weights_hold(Path(cfg.out), weights):
+        return json.loads((out / "eval.json").read_text())
     data = ensure_heldout(cfg)
     # quick: the Fig. 4a curve up to the checkpoint's N_A only (evaluate raises max_steps to it), a
     # tenth of the frames for the frame scores, one torch thread (two on a shared 2-core host cost
@@ -101,7 +98,7 @@ def run_table2(cfg: ReproduceConfig) -> dict:
     ecfg = EvalConfig(max_windows=4, max_steps=0, nontrav_frames=8) if cfg.quick else EvalConfig()
     result = evaluate(data, _shipped("baseline"), _shipped("metaverse"), out, ecfg, threads=1 if cfg.quick else 2,
                       split="all", extra={"pointwise": _shipped("pointwise")})
-    atomic_write_json(record, weights)
+    atomic_write_json(out / "weights.json", weights)  # the weights this table was scored with
     return result
 
 
@@ -136,38 +133,34 @@ def host_cpu() -> str:
     return platform.processor() or platform.machine()
 
 
+def _shipped_digests() -> dict[str, str]:
+    """sha256 of the shipped weight files Table II scores."""
+    from .attempt import file_digests
+
+    return file_digests(tuple(_shipped(k) for k in ("baseline", "metaverse", "pointwise")))
+
+
+def _table2_weights_hold(out: Path, now: dict[str, str] | None = None) -> bool:
+    """Whether ``out/table2`` was scored with the shipped weight files (its ``weights.json``
+    against ``now``, default :func:`_shipped_digests`)."""
+    record = out / "table2" / "weights.json"
+    return record.exists() and json.loads(record.read_text()) == (_shipped_digests() if now is None else now)
+
+
 def stale_reason(out: Path, stage: str) -> str | None:
     """Why the saved outputs of ``stage`` under ``out`` no longer describe the shipped weights
     (None when they do): Table II scored with other weight files, or trials of Tables III / IV that
     read weight files whose sha256 changed since."""
-    from .attempt import file_digests
+    from .attempt import digests_hold
 
     if stage == "table2":
-        record = out / "table2" / "weights.json"
-        now = file_digests(tuple(_shipped(k) for k in ("baseline", "metaverse", "pointwise")))
-        if not record.exists() or json.loads(record.read_text()) != now:
-            return "scored with weight files other than the shipped ones"
-        return None
-    results = out / ("table3" if stage == "table3" else "table4") / "results.json"
+        return None if _table2_weights_hold(out) else "scored with weight files other than the shipped ones"
+    results = out / stage / "results.json"
     if not results.exists():
         return None
-    current: dict[str, str | None] = {}
-
-    def holds(recorded) -> bool:
-        if not isinstance(recorded, dict):
-            return False
-        for path, digest in recorded.items():
-            if path not in current:
-                try:
-                    current[path] = file_digests((path,))[path]
-                except OSError:
-                    current[path] = None
-            if current[path] != digest:
-                return False
-        return True
-
+    known: dict[str, str | None] = {}  # each weight file hashed once for all the trials
     runs = [r for row in json.loads(results.read_text())["rows"].values() for r in row["runs"]]
-    stale = sum(not holds(r.get("weights")) for r in runs)
+    stale = sum(not digests_hold(r.get("weights"), known) for r in runs)
     return f"{stale} of {len(runs)} trials read weight files that changed since" if stale else None
 
 
