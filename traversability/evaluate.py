@@ -50,7 +50,7 @@ from .episode_reader import Episode, open_dataset
 from .evaluate_plots import plot_fig4a, plot_frame, plot_training
 from .evaluate_tables import mse, write_contrast_table, write_nontrav_table, write_table2
 from .grid import BevGrid
-from .ground_truth import GROUND, role_grid
+from .ground_truth import GROUND, RIM, role_grid
 from .model.batch import FrameBatch, frames_to_batch
 from .model.checkpoint import load_checkpoint
 from .model.config import NONTRAV_THRESHOLD
@@ -160,11 +160,16 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
     marked = {th: {r: 0 for r in ROLES} for th in thresholds}
     total = {r: 0 for r in ROLES}
     sums = {"bump": [0.0, 0], "ground": [0.0, 0]}
+    bodies = [0, {th: 0 for th in thresholds}]  # obstacle bodies in view, and of them flagged per threshold
     for e, k in picked:
         ep = episodes[e]
         pred = model.predict([ep.points(k)], [float(ep.speed[k])])
         prob, obs = pred.nontrav_prob[0].numpy(), pred.occupied[0].numpy()
         roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], model.cfg.grid)
+        for seen, flagged in _obstacle_bodies(ep, k, model.cfg.grid, obs, prob, thresholds):
+            bodies[0] += seen
+            for th, f in zip(thresholds, flagged):
+                bodies[1][th] += f
         for r in ROLES:
             sel = obs & (roles == (GROUND if r == "ground" else FOOTPRINT_ROLES.index(r)))
             total[r] += int(sel.sum())
@@ -178,7 +183,10 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
                 sums[r][1] += int(sel.sum())
     sweep = {th: {r: {"cells": total[r], "marked": marked[th][r],
                       "rate": marked[th][r] / total[r] if total[r] else float("nan")} for r in ROLES}
-             | {"_frames": {"cells": len(picked), "marked": 0, "rate": float("nan")}} for th in thresholds}
+             | {"_frames": {"cells": len(picked), "marked": 0, "rate": float("nan")},
+                "obstacle_bodies": {"cells": bodies[0], "marked": bodies[1][th],
+                                    "rate": bodies[1][th] / bodies[0] if bodies[0] else float("nan")}}
+             for th in thresholds}
     if norm is None:
         return sweep, None
     contrast = {r: (s / n if n else float("nan")) for r, (s, n) in sums.items()}
@@ -186,6 +194,20 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
     contrast["cells"] = {r: n for r, (_, n) in sums.items()}
     contrast["frames"] = len(picked)
     return sweep, contrast
+
+
+def _obstacle_bodies(ep: Episode, k: int, grid: BevGrid, observed: np.ndarray, prob: np.ndarray,
+                     thresholds: Sequence[float]):
+    """For each obstacle body with at least one observed cell under the rim rule in frame ``k``:
+    ``(1, [flagged at threshold th])``, flagged = any cell of its footprint (rim included) at or
+    above ``th``. What a controller needs is every obstacle flagged somewhere, not every cell."""
+    oid = FOOTPRINT_ROLES.index("obstacle")
+    for b in np.flatnonzero(ep.footprint_role == oid):
+        cells = role_grid(ep.footprints[b:b + 1], ep.footprint_role[b:b + 1], ep.pose[k], grid)
+        if not (observed & (cells == oid)).any():
+            continue
+        peak = float(prob[(cells == oid) | (cells == RIM)].max())
+        yield 1, [int(peak >= th) for th in thresholds]
 
 
 def _predict(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:

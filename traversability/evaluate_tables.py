@@ -61,11 +61,13 @@ def write_rows(rows: list[list[str]], stem: Path) -> None:
 def write_nontrav_table(nt: dict, roles: Sequence[str], stem: Path) -> None:
     """The non-traversability sweep (per model, threshold and role: the share of observed cells
     marked, and the cell count) as ``stem.md`` / ``stem.csv``."""
-    nt_rows = [["Model", "threshold"] + [f"{r} marked (cells)" for r in roles] + ["frames"]]
+    nt_rows = [["Model", "threshold"] + [f"{r} marked (cells)" for r in roles]
+               + ["obstacle bodies flagged somewhere (bodies in view)", "frames"]]
     for name, sweep in nt.items():
         for th, rates in sweep.items():
+            b = rates.get("obstacle_bodies", {"rate": float("nan"), "cells": 0})
             nt_rows.append([name, f"{th:.2f}"] + [f"{rates[r]['rate']:.3f} ({rates[r]['cells']})" for r in roles]
-                           + [str(rates["_frames"]["cells"])])
+                           + [f"{b['rate']:.3f} ({b['cells']})", str(rates["_frames"]["cells"])])
     write_rows(nt_rows, stem)
 
 

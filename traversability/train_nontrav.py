@@ -4,8 +4,8 @@
         --out outputs/metaverse/meta_nt.pt --minutes 10
 
 The branch (``nontrav_*`` parameters: its own pillar net, 3x3 convolution and linear layer) shares
-no parameter with the cost branch, so training it by its own objective -- the PU loss of
-:func:`traversability.model.loss.nnpu_loss` on plain frames of the checkpoint's training split,
+no parameter with the cost branch, so training it by its own objective -- the stratified PU loss
+of :func:`traversability.model.loss.stratified_nnpu_loss` on plain frames of the checkpoint's training split,
 every other weight frozen -- leaves the cost maps exactly as they were. Used when the branch's
 inputs change, or to train it apart from MAML (docs/METAVERSE.md). The result is written
 atomically as a checkpoint of the same kind and preset, with a ``nontrav`` record in its
@@ -26,13 +26,22 @@ from .augment import AugmentConfig
 from .windows import FrameDataset
 from .model.batch import concat_batches
 from .model.checkpoint import load_checkpoint, save_checkpoint
-from .model.loss import nnpu_loss
+from .model.loss import nnpu_loss, stratified_nnpu_loss
+from .model.pillars import cell_step
 from .train_data import TaskSource, epoch_order, load_splits
 
 
 def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: float = 10.0, max_steps: int = 0,
                   frames_per_step: int = 16, lr: float = 1e-3, prior: float = 0.9, seed: int = 0,
-                  progress: bool = True) -> Path:
+                  progress: bool = True, step_height: float = 0.3, prior_tall: float = 0.4,
+                  prior_flat: float = 0.995) -> Path:
+    """Train the branch for ``minutes`` (or ``max_steps`` steps of ``frames_per_step`` frames).
+
+    ``step_height`` [m] > 0: the stratified PU loss (:func:`stratified_nnpu_loss`), the cells
+    standing at least that high above their local ground at class prior ``prior_tall``, the
+    others at ``prior_flat`` (docs/METAVERSE.md); 0: one PU risk over every observed cell at
+    ``prior`` (the branch shipped before the stratified loss).
+    """
     model, payload = load_checkpoint(init)
     split = payload["train_config"].get("split", {})
     splits = load_splits(data, int(payload["train_config"].get("config", {}).get("split_seed", 0)))
@@ -58,7 +67,12 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
         idx = order[(step * frames_per_step) % len(order):][:frames_per_step]
         b = concat_batches([src[int(i)] for i in idx], model.cfg)
         opt.zero_grad(set_to_none=True)
-        loss = nnpu_loss(model.nontrav_logits(b.pillars), b.mask, b.pillars.occupied, prior)
+        logit = model.nontrav_logits(b.pillars)
+        if step_height > 0:
+            loss = stratified_nnpu_loss(logit, b.mask, b.pillars.occupied, cell_step(b.pillars, model.cfg.grid.shape),
+                                        step_height, prior_tall, prior_flat)
+        else:
+            loss = nnpu_loss(logit, b.mask, b.pillars.occupied, prior)
         if not torch.isfinite(loss):
             raise FloatingPointError("train_nontrav: non-finite loss")
         loss.backward()
@@ -73,6 +87,7 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
     tc = dict(payload["train_config"])
     tc["nontrav"] = {"init": str(init), "run": str(Path(init).parent), "steps": step, "minutes": (time.perf_counter() - t0) / 60,
                      "frames_per_step": frames_per_step, "lr": lr, "prior": prior, "seed": seed,
+                     "step_height": step_height, "prior_tall": prior_tall, "prior_flat": prior_flat,
                      "final_loss": float(np.mean(losses[-20:])) if losses else None}
     return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
                            normaliser=payload["normaliser"], train_config=tc,
@@ -106,7 +121,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=0)
     ap.add_argument("--frames-per-step", type=int, default=16)
     ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--prior", type=float, default=0.9)
+    ap.add_argument("--step-height", type=float, default=0.3, metavar="M",
+                    help="stratified PU: cells standing this high [m] above their local ground apart; 0: one PU risk")
+    ap.add_argument("--prior-tall", type=float, default=0.4, help="PU class prior of the tall cells")
+    ap.add_argument("--prior-flat", type=float, default=0.995, help="PU class prior of the flat cells")
+    ap.add_argument("--prior", type=float, default=0.9, help="PU class prior of every cell (--step-height 0)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--no-progress", action="store_true")
@@ -119,7 +138,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     print(train_nontrav(a.init, a.data, a.out, a.minutes, a.max_steps, a.frames_per_step, a.lr, a.prior, a.seed,
-                        not a.no_progress))
+                        not a.no_progress, a.step_height, a.prior_tall, a.prior_flat))
     return 0
 
 

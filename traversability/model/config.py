@@ -48,6 +48,9 @@ class ModelConfig:
     dense_channels: int = 64  # D
     head_hidden: int = 64  # hidden width of the per-cell MLP head
     nontrav_channels: int = 16  # width of the non-traversability branch (our addition, after ScaTE)
+    # m; predict() calls a cell traversable outright when its highest point stands lower than this above
+    # the local ground (the ground truth's rim-rule height, about a wheel's radius); 0 = the branch alone
+    nontrav_min_step: float = 0.3
     context: str = "unet"  # "unet" (dense context, the paper's network) or "pointwise" (per pillar, no neighbours)
     norm: str = "group"  # "group" (GroupNorm), "layer" (GroupNorm with one group), "none"
     norm_groups: int = 8  # GroupNorm groups (clipped to the channel count)
@@ -61,7 +64,7 @@ class ModelConfig:
 
     def __post_init__(self) -> None:
         for name in ("x_min", "x_max", "y_min", "y_max", "z_min", "z_max", "resolution", "fourier_std",
-                     "sigma_floor"):
+                     "sigma_floor", "nontrav_min_step"):
             if not math.isfinite(getattr(self, name)):
                 raise ValueError(f"ModelConfig.{name} must be finite, got {getattr(self, name)!r}")
         if self.z_max <= self.z_min:
@@ -77,6 +80,8 @@ class ModelConfig:
             raise ValueError(f"ModelConfig.context must be one of {CONTEXTS}, got {self.context!r}")
         if self.norm not in NORMS:
             raise ValueError(f"ModelConfig.norm must be one of {NORMS}, got {self.norm!r}")
+        if self.nontrav_min_step < 0:
+            raise ValueError(f"ModelConfig.nontrav_min_step must be >= 0, got {self.nontrav_min_step}")
         if not self.sigma_floor > 0 or not self.fourier_std > 0:
             raise ValueError("ModelConfig.sigma_floor and fourier_std must be > 0")
         if not (math.isfinite(self.speed_scale) and self.speed_scale >= 0):

@@ -10,6 +10,15 @@ behind ScaTE (Seo et al., 2023): cells the vehicle drove are *positive* (travers
 LiDAR observed but the vehicle never drove are *unlabelled*, a mix of traversable ground (prior
 ``prior``) and non-traversable bodies. The network's ``nontrav`` output is the logit of the
 negative class.
+
+``stratified_nnpu_loss`` splits the observed cells by a geometric prior before the PU risk
+(after LeSTA's use of step height, Seo et al. 2024): a cell whose highest point stands less than
+``step_height`` above the local ground (:func:`traversability.model.pillars.cell_step`) can hardly
+hold a rock or a trunk, one above it may be either an obstacle or vegetation the vehicle drives
+through. Each stratum gets its own nnPU risk with its own class prior, and the two are added, so
+the few tall cells (about 1 % of the observed ones) weigh as much as the many flat ones and the
+decision between stems and rocks is learned from the tall cells the vehicle drove (vegetation)
+against the tall ones it never drove.
 """
 from __future__ import annotations
 
@@ -66,3 +75,19 @@ def nnpu_loss(nontrav_logit: torch.Tensor, positive: torch.Tensor, observed: tor
     # e.g. scoring unlabelled ground just below driven ground), descend on -r_neg instead, which
     # pushes the unlabelled scores back down; a plain clamp would leave that solution flat.
     return torch.where(r_neg >= 0, prior * r_p_pos + r_neg, -r_neg)
+
+
+def stratified_nnpu_loss(nontrav_logit: torch.Tensor, positive: torch.Tensor, observed: torch.Tensor,
+                         step: torch.Tensor, step_height: float, prior_tall: float,
+                         prior_flat: float) -> torch.Tensor:
+    """:func:`nnpu_loss` per geometric stratum, summed: cells with ``step >= step_height`` [m]
+    (``step``: ``(B, H, W)`` highest point above the local ground, :func:`cell_step`) at class
+    prior ``prior_tall``, the other observed cells at ``prior_flat``. A stratum without positive
+    or unlabelled cells adds zero."""
+    for name, v in (("prior_tall", prior_tall), ("prior_flat", prior_flat)):
+        if not 0.0 < v < 1.0:
+            raise ValueError(f"stratified_nnpu_loss: {name} must be in (0, 1), got {v}")
+    tall = step >= step_height
+    obs = observed.to(torch.bool)
+    return (nnpu_loss(nontrav_logit, positive & tall, obs & tall, prior_tall)
+            + nnpu_loss(nontrav_logit, positive & ~tall, obs & ~tall, prior_flat))

@@ -30,7 +30,9 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
-from .pillars import PillarFeatureNet, PillarInput, pillarize
+from .pillars import PillarFeatureNet, PillarInput, cell_step, pillarize
+
+FLAT_LOGIT = -30.0  # non-traversability logit predict() gives a cell too low to hold an obstacle
 from .unet import PointwiseContext, UNet
 
 
@@ -59,7 +61,7 @@ def fourier_features(speed: torch.Tensor, b: torch.Tensor, speed_scale: float = 
 class Prediction:
     mu: torch.Tensor  # (B, H, W) normalised cost
     sigma: torch.Tensor  # (B, H, W) eq. 3 sigma (variance, normalised cost^2)
-    nontrav: torch.Tensor  # (B, H, W) logit of non-traversability
+    nontrav: torch.Tensor  # (B, H, W) logit of non-traversability (FLAT_LOGIT on cells below ModelConfig.nontrav_min_step)
     occupied: torch.Tensor  # (B, H, W) bool, cells observed by the LiDAR this frame
     mu_at: torch.Tensor | None = None  # (B, S, H, W) normalised cost at each of ``predict``'s ``speeds``
 
@@ -129,7 +131,11 @@ class MetaVerseNet(nn.Module):
 
         ``speeds`` (S,) [m/s], optional: the cost is also predicted at each of these speeds
         (``Prediction.mu_at``): the pillar net and the U-Net run once, the head once per speed
-        (eq. 2's features of that speed), for a controller that reads each sample at its own speed."""
+        (eq. 2's features of that speed), for a controller that reads each sample at its own speed.
+
+        Non-traversability: a cell whose highest point stands less than ``cfg.nontrav_min_step``
+        above its local ground (:func:`cell_step`) gets :data:`FLAT_LOGIT` (traversable) whatever
+        the branch says; the branch judges the cells where something stands (docs/METAVERSE.md)."""
         was = self.training
         self.eval()
         try:
@@ -142,6 +148,9 @@ class MetaVerseNet(nn.Module):
                 raise ValueError("speed and speeds must be finite")
             dense = self.dense_features(p)
             mu, sigma, nt = self(p, sp, dense=dense)
+            if self.cfg.nontrav_min_step > 0:  # nothing lower than a wheel's radius is an obstacle
+                flat = cell_step(p, self.cfg.grid.shape) < self.cfg.nontrav_min_step
+                nt = nt.masked_fill(flat, FLAT_LOGIT)
             mu_at = None
             if levels.numel():
                 S, (B, _, H, W) = levels.numel(), dense.shape

@@ -109,6 +109,16 @@ def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> 
     return PillarInput(feats, local, flat, occupied.view(B, H, W), B, n_bad)
 
 
+def cell_step(inp: PillarInput, shape: tuple[int, int]) -> torch.Tensor:
+    """``(B, H, W)`` float32: each observed cell's highest kept point above its local ground (the
+    lowest point of the 3 x 3 pillars around) [m]; 0 on unobserved cells. ``shape`` = (H, W)."""
+    H, W = shape
+    out = torch.zeros(inp.batch_size * H * W)
+    if inp.local.shape[0]:
+        out = out.scatter_reduce(0, inp.index, inp.local[:, 3], "amax", include_self=True)
+    return out.view(inp.batch_size, H, W)
+
+
 class PillarFeatureNet(nn.Module):
     """Simplified PointNet: Linear(4, C) -> BatchNorm (batch statistics) -> ReLU -> max per pillar.
     ``local=True`` reads the position-free features instead of (dx, dy, dz, d)."""
