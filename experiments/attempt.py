@@ -23,7 +23,7 @@ import sys
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import gymnasium as gym
 import numpy as np
@@ -156,12 +156,17 @@ def _placed_options(spec: AttemptSpec, cpus: list[int]) -> dict:
     return opts
 
 
-def run_attempt(spec: AttemptSpec, out: str | os.PathLike | None = None) -> dict:
+def run_attempt(spec: AttemptSpec, out: str | os.PathLike | None = None,
+                wrap: Callable[[gym.Env], gym.Env] | None = None) -> dict:
     """Drive one attempt; return its summary (see the module docstring) and, with ``out``, write
-    ``summary.json``, ``trail.npz``, ``trajectory.png`` (and ``lap.mp4`` with ``spec.video``) there."""
+    ``summary.json``, ``trail.npz``, ``trajectory.png`` (and ``lap.mp4`` with ``spec.video``) there.
+    ``wrap``: applied to the env before the drive (e.g. a ``gymnasium.Wrapper`` that records what
+    the map held at each step); it must not change what the env returns, or the trial is another."""
     torch.set_num_threads(spec.threads)
     cpus = _cores()
     env = make_env(spec, _placed_options(spec, cpus))
+    if wrap is not None:
+        env = wrap(env)
     try:
         planner_spec = controller_spec(env, spec)
         if spec.planner == "process":  # the planner on the other core(s), the env on this one

@@ -24,6 +24,15 @@ def test_one_attempt_in_a_few_lines(tmp_path) -> None:
     assert again["trace_sha256"] == summary["trace_sha256"]  # one spec, one behaviour
     other = run_attempt(AttemptSpec(**{**spec.__dict__, "controller_seed": 99}))
     assert other["trace_sha256"] != summary["trace_sha256"]
+    seen: list[int] = []
+
+    class Counting(gym.Wrapper):
+        def step(self, action):
+            seen.append(1)
+            return self.env.step(action)
+
+    watched = run_attempt(spec, wrap=Counting)  # a recording wrapper sees every step, changes nothing
+    assert len(seen) == 15 and watched["trace_sha256"] == summary["trace_sha256"]
 
 
 def test_the_controller_reads_the_maps_contract() -> None:
