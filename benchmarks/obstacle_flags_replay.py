@@ -2,6 +2,7 @@
 layer held over the obstacles near the car, step by step.
 
     .venv/bin/python benchmarks/obstacle_flags_replay.py --provider metaverse_static --seed 1010 [--steps 140]
+                                                         [--provider-options '{"nontrav_hold": 0.9}']
 
 The trial is the Table III one (evaluation preset, K = 5000, the shipped ensemble) driven with
 ``--overlap --planner inline``, which applies what the real-time loop applies when no plan is late,
@@ -14,6 +15,7 @@ with ``--all``).
 from __future__ import annotations
 
 import argparse
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -60,6 +62,7 @@ def main() -> None:
     ap.add_argument("--radius", type=float, default=30.0, help="m, obstacles followed around the car")
     ap.add_argument("--every", type=int, default=5)
     ap.add_argument("--all", action="store_true", help="every obstacle followed, not only the nearest at the end")
+    ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
     a = ap.parse_args()
     probe: list[ObstacleFlags] = []
 
@@ -67,7 +70,7 @@ def main() -> None:
         probe.append(ObstacleFlags(env, a.radius))
         return probe[0]
 
-    spec = AttemptSpec(preset="evaluation", provider=a.provider, seed=a.seed, samples=a.samples, overlap=True,
+    spec = AttemptSpec(preset="evaluation", provider=a.provider, provider_options=a.provider_options, seed=a.seed, samples=a.samples, overlap=True,
                        planner="inline", max_steps=a.steps, progress_every=0)
     s = run_attempt(spec, wrap=wrap)
     print(f"ended by {s['ended_by']} at {s['progress_m']:.1f} m after {s['steps']} steps; trace {s['trace_sha256']}")
