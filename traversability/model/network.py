@@ -31,9 +31,9 @@ from torch import nn
 
 from .config import ModelConfig
 from .pillars import PillarFeatureNet, PillarInput, cell_step, pillarize
+from .unet import PointwiseContext, UNet
 
 FLAT_LOGIT = -30.0  # non-traversability logit predict() gives a cell too low to hold an obstacle
-from .unet import PointwiseContext, UNet
 
 
 def fourier_frequencies(cfg: ModelConfig) -> torch.Tensor:
