@@ -170,7 +170,7 @@ def write_report(cfg: ReproduceConfig, walls: dict[str, float], command: str) ->
     lines = [f"# Results ({'quick smoke run' if cfg.quick else 'full protocol'})", "",
              f"- date: {time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())}", f"- host: {host_cpu()}",
              f"- command: `{command}`",
-             f"- wall time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items()), ""]
+             "- wall time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items()), ""]
     sources = {"table2": ("Table II (MSE of the normalised cost, before / after adaptation)", ["table2/table2.md"]),
                "table3": ("Table III (navigation)", ["table3/table.md"]),
                "table4": ("Table IV (adaptation)", ["table4/table.md", "table4/bump_types.md"])}

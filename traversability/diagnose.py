@@ -253,7 +253,7 @@ def report_markdown(r: dict) -> str:
                      + f" | {res['variance']['all']:.4g} |")
         lines.append("")
     c, b = r["cost"], r["bump_contrast"]
-    lines += [f"Cost autocorrelation time (min / median / max over episodes): "
+    lines += ["Cost autocorrelation time (min / median / max over episodes): "
               + " / ".join(f"{v:.2f}" for v in c["autocorrelation_s"]) + " s",
               "Variance share of the top 5 % of samples: " + " / ".join(f"{v:.2f}" for v in c["top5_variance_share"]),
               f"Labels inside / beside (<= 3 m) / away from bumps: mean {b['inside']['mean']:.3f} / "
