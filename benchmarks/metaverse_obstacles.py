@@ -22,29 +22,25 @@ import offroad_env  # noqa: F401
 from controllers.pure_pursuit import pure_pursuit_action
 from offroad_env import env_preset
 
-
-def footprint_radius(f, margin: float) -> float:
-    return max(f.dims[0], f.dims[1] if f.kind == "cap" else f.dims[0]) + margin
+from _fused_raster import footprint_peak, footprint_radius, raster_cell_centres
 
 
 def survey(seed: int, steps: int, provider: str) -> dict:
     env = gym.make("OffRoad-v0", config=env_preset("default").with_overrides(provider=provider))
     obs, _ = env.reset(seed=seed)
     prov, world = env.unwrapped.provider, env.unwrapped.world
-    course, res = world.course, prov.spec.resolution
+    course = world.course
     obst = [f for f in world.plan.features if f.role == "obstacle"]
     best, seen, veg_vals, ground_vals = np.zeros(len(obst)), np.zeros(len(obst), bool), [], []
     for k in range(steps):
         obs, _, term, trunc, _ = env.step(pure_pursuit_action(obs))
         if k % 10 == 0:
-            g = prov._g
-            a, b = np.meshgrid(np.arange(g), np.arange(g), indexing="ij")
-            wx, wy = (prov.origin[0] + a + 0.5) * res, (prov.origin[1] + b + 0.5) * res
+            wx, wy = centres = raster_cell_centres(prov)
             kn = prov.known
             for i, f in enumerate(obst):
-                m = ((wx - f.x) ** 2 + (wy - f.y) ** 2 <= footprint_radius(f, 0.3) ** 2) & kn
-                if m.any():
-                    seen[i], best[i] = True, max(best[i], float(prov.nontrav[m].max()))
+                peak = footprint_peak(prov, f, 0.3, centres)
+                if peak is not None:
+                    seen[i], best[i] = True, max(best[i], peak)
             xy = np.stack([wx[kn], wy[kn]], 1)
             free = course.distance_to_centreline(xy) <= course.half_width
             for f in obst:

@@ -8,7 +8,8 @@ The trial is the Table III one (evaluation preset, K = 5000, the shipped ensembl
 ``--overlap --planner inline``, which applies what the real-time loop applies when no plan is late,
 so its trace digest equals the real-time trial's then (printed). After every step, for each obstacle
 within ``--radius`` m of the car: its distance and the highest fused non-traversability probability
-over the known raster cells inside its footprint (``None``: no cell of it known yet). Printed every
+over the known raster cells whose centre lies within its footprint + 0.3 m (``-``: no cell of it
+known yet; the reading of ``benchmarks/metaverse_obstacles.py``). Printed every
 ``--every`` steps and for the last ten, for the obstacle nearest the car at the end (or all of them
 with ``--all``).
 """
@@ -22,6 +23,10 @@ import numpy as np
 
 from experiments.attempt import AttemptSpec, run_attempt
 
+from _fused_raster import footprint_peak, raster_cell_centres
+
+MARGIN = 0.3  # m around the footprint, as benchmarks/metaverse_obstacles.py (the privileged raster's margin)
+
 
 class ObstacleFlags(gym.Wrapper):
     """Records, after each step, (car x, y, [(kind, x, y, distance, fused max probability)])."""
@@ -30,23 +35,12 @@ class ObstacleFlags(gym.Wrapper):
         super().__init__(env)
         self.radius, self.log = radius, []
 
-    def _footprint_peak(self, f) -> float | None:
-        prov = self.env.unwrapped.provider
-        r = max(f.dims[0], f.dims[1]) if f.kind == "cap" else f.dims[0]
-        g = np.linspace(-r, r, 9)
-        X, Y = np.meshgrid(f.x + g, f.y + g)
-        pts = np.stack([X.ravel(), Y.ravel()], 1)
-        pts = pts[np.hypot(pts[:, 0] - f.x, pts[:, 1] - f.y) <= r]
-        idx, ok = prov._index(pts)
-        ok &= prov.known.reshape(-1)[idx]
-        vals = prov.nontrav.reshape(-1)[idx][ok]
-        return float(vals.max()) if vals.size else None
-
     def step(self, action):
         out = self.env.step(action)
         u = self.env.unwrapped
         p = np.asarray(u.world.vehicle_state().position)[:2]
-        rows = [(f.kind, f.x, f.y, float(np.hypot(f.x - p[0], f.y - p[1])), self._footprint_peak(f))
+        centres = raster_cell_centres(u.provider)
+        rows = [(f.kind, f.x, f.y, float(np.hypot(f.x - p[0], f.y - p[1])), footprint_peak(u.provider, f, MARGIN, centres))
                 for f in u.world.plan.features
                 if f.role == "obstacle" and np.hypot(f.x - p[0], f.y - p[1]) <= self.radius]
         self.log.append((float(p[0]), float(p[1]), rows))

@@ -33,16 +33,18 @@ from .train_data import TaskSource, epoch_order, load_splits
 
 def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: float = 10.0, max_steps: int = 0,
                   frames_per_step: int = 16, lr: float = 1e-3, prior: float = 0.9, seed: int = 0,
-                  progress: bool = True, step_height: float = 0.3, prior_tall: float = 0.4,
+                  progress: bool = True, step_height: float | None = None, prior_tall: float = 0.4,
                   prior_flat: float = 0.995) -> Path:
     """Train the branch for ``minutes`` (or ``max_steps`` steps of ``frames_per_step`` frames).
 
     ``step_height`` [m] > 0: the stratified PU loss (:func:`stratified_nnpu_loss`), the cells
     standing at least that high above their local ground at class prior ``prior_tall``, the
-    others at ``prior_flat`` (docs/METAVERSE.md); 0: one PU risk over every observed cell at
-    ``prior`` (the branch shipped before the stratified loss).
+    others at ``prior_flat`` (docs/METAVERSE.md); None: the model's ``nontrav_min_step``, the
+    height below which its predict() calls a cell traversable; 0: one PU risk over every observed
+    cell at ``prior`` (the branch shipped before the stratified loss).
     """
     model, payload = load_checkpoint(init)
+    step_height = model.cfg.nontrav_min_step if step_height is None else step_height
     split = payload["train_config"].get("split", {})
     splits = load_splits(data, int(payload["train_config"].get("config", {}).get("split_seed", 0)))
     if split and split.get("train") != splits.names["train"]:
@@ -121,8 +123,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--max-steps", type=int, default=0)
     ap.add_argument("--frames-per-step", type=int, default=16)
     ap.add_argument("--lr", type=float, default=1e-3)
-    ap.add_argument("--step-height", type=float, default=0.3, metavar="M",
-                    help="stratified PU: cells standing this high [m] above their local ground apart; 0: one PU risk")
+    ap.add_argument("--step-height", type=float, default=None, metavar="M",
+                    help="stratified PU: cells standing this high [m] above their local ground apart "
+                         "(default: the model's nontrav_min_step); 0: one PU risk")
     ap.add_argument("--prior-tall", type=float, default=0.4, help="PU class prior of the tall cells")
     ap.add_argument("--prior-flat", type=float, default=0.995, help="PU class prior of the flat cells")
     ap.add_argument("--prior", type=float, default=0.9, help="PU class prior of every cell (--step-height 0)")

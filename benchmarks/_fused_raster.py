@@ -1,0 +1,28 @@
+"""Shared helper of the benchmark scripts: what the learned map's fused world raster holds over a
+world body (the provider's rolling raster, read from outside the env)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def footprint_radius(f, margin: float = 0.0) -> float:
+    """Radius [m] of a circle over a feature's footprint (a cap's longer half-axis, a cylinder's
+    radius) plus ``margin``."""
+    return max(f.dims[0], f.dims[1] if f.kind == "cap" else f.dims[0]) + margin
+
+
+def raster_cell_centres(provider) -> tuple[np.ndarray, np.ndarray]:
+    """World x, y [m] of every cell centre of a ``metaverse`` provider's raster, ``(g, g)`` each."""
+    g, res = provider._g, provider.spec.resolution
+    a, b = np.meshgrid(np.arange(g), np.arange(g), indexing="ij")
+    return (provider.origin[0] + a + 0.5) * res, (provider.origin[1] + b + 0.5) * res
+
+
+def footprint_peak(provider, f, margin: float = 0.0, centres=None) -> float | None:
+    """Highest fused non-traversability probability over the known raster cells whose centre lies
+    within :func:`footprint_radius` of the feature (``None``: none of them known yet).
+    ``centres``: :func:`raster_cell_centres` of this raster state, if already computed."""
+    wx, wy = raster_cell_centres(provider) if centres is None else centres
+    m = ((wx - f.x) ** 2 + (wy - f.y) ** 2 <= footprint_radius(f, margin) ** 2) & provider.known
+    return float(provider.nontrav[m].max()) if m.any() else None
