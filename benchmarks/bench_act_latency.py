@@ -1,7 +1,8 @@
 """``SMPPIController.act()`` latency with the shipped ensemble: median and p99, K = 5000 and 2000,
-the weights as loaded (subnormals flushed) against the same weights as stored in the file.
+the weights as loaded (subnormals flushed) against the same weights as stored in the file, and the
+cost's three footprint points (``CostConfig.footprint_offsets``, the default) against one.
 
-    .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N]
+    .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N] [--tables weights footprint]
 
 The observation is the toy course's (controllers/toy_course.py), the cost configuration the
 example's defaults; each configuration runs ``--repeats`` calls after 5 warm-up calls, all in one
@@ -38,10 +39,13 @@ def unflushed(path: Path) -> ProbabilisticEnsemble:
     return model.eval()
 
 
-def latency(model, samples: int, repeats: int) -> tuple[float, float]:
+def latency(model, samples: int, repeats: int, footprint: tuple[float, ...] | None = None) -> tuple[float, float]:
     course = ToyCourse.straight_with_blob()
     obs = course.observe(np.zeros(3), 8.0, 0.0, np.zeros(2))
-    cfg = ControllerConfig(smppi=SMPPIConfig(num_samples=samples), cost=CostConfig(map_resolution=course.map_resolution))
+    cost = CostConfig(map_resolution=course.map_resolution)
+    if footprint is not None:
+        cost = CostConfig(map_resolution=course.map_resolution, footprint_offsets=footprint)
+    cfg = ControllerConfig(smppi=SMPPIConfig(num_samples=samples), cost=cost)
     ctl = SMPPIController(cfg, model, generator=torch.Generator().manual_seed(0))
     t = np.asarray(sample_seconds(lambda: ctl.act(obs), repeats=repeats, warmup=5)) * 1e3
     return float(np.median(t)), float(np.percentile(t, 99))
@@ -53,17 +57,26 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
     ap.add_argument("--weights", type=Path, default=SHIPPED)
+    ap.add_argument("--tables", nargs="+", choices=("weights", "footprint"), default=["weights", "footprint"])
     args = ap.parse_args()
     if args.cpu is not None:
         os.sched_setaffinity(0, [args.cpu])
     torch.set_num_threads(args.threads)
-    models = {"loaded (subnormals flushed)": load_ensemble(args.weights), "as stored in the file": unflushed(args.weights)}
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {args.repeats} calls each")
-    print("| ensemble weights | K | act() median ms | act() p99 ms |\n|---|---|---|---|")
-    for name, model in models.items():
-        for k in (5000, 2000):
-            med, p99 = latency(model, k, args.repeats)
-            print(f"| {name} | {k} | {med:.1f} | {p99:.1f} |", flush=True)
+    loaded = load_ensemble(args.weights)
+    if "weights" in args.tables:
+        models = {"loaded (subnormals flushed)": loaded, "as stored in the file": unflushed(args.weights)}
+        print("| ensemble weights | K | act() median ms | act() p99 ms |\n|---|---|---|---|")
+        for name, model in models.items():
+            for k in (5000, 2000):
+                med, p99 = latency(model, k, args.repeats)
+                print(f"| {name} | {k} | {med:.1f} | {p99:.1f} |", flush=True)
+    if "footprint" in args.tables:
+        print("\n| lethal cells checked at | K | act() median ms | act() p99 ms |\n|---|---|---|---|")
+        for name, offsets in (("the position alone (0.0,)", (0.0,)), ("three points (-1.6, 0, 1.6) m", (-1.6, 0.0, 1.6))):
+            for k in (5000, 2000):
+                med, p99 = latency(loaded, k, args.repeats, offsets)
+                print(f"| {name} | {k} | {med:.1f} | {p99:.1f} |", flush=True)
 
 
 if __name__ == "__main__":

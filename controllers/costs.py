@@ -8,7 +8,12 @@
   uncertainty (std channel, physical units) >= ``uncertainty_threshold`` (unknown cells carry
   std = std_scale), on an obstacle (mean cost >= ``obstacle_threshold``; lethal cells are
   grown by ``obstacle_inflation``), or off the map; else 0 (or, with ``track_edge_ramp`` > 0,
-  a ramp 0 -> 1 over the last ``track_edge_ramp`` m before such a place).
+  a ramp 0 -> 1 over the last ``track_edge_ramp`` m before such a place). The lethal cells are
+  checked at every point of ``footprint_offsets`` (m along the state's heading from its
+  position, the chassis centre), so that the chassis, not only its centre, stays clear of them:
+  the default three points with the 1.2 m inflation cover the simulator's 4.8 x 1.9 m chassis
+  (a point model let the front 2.4 m overhang reach an obstacle while the centre stayed clear).
+  The course edge is checked at the position alone, as the env's off-course test is.
 * Stable = mean-cost channel / cost_scale at the position (bilinear, in [0, 1]). With
   ``map_speeds`` (S speeds, m/s) and per-speed layers (the observation's ``cost_map_speeds``),
   Stable is read at the rollout state's own speed: trilinear in (x, y, speed), the speed clamped
@@ -24,7 +29,10 @@ with the cell convention of docs/INTERFACES.md: cell (i, j) centre
 * ``mean``, the Stable field;
 * ``safe``, a signed margin in m, ``min(R (1 - 2 lethal), half_width - dist)`` clipped to
   [-R, R] (``R = max(1 m, track_edge_ramp)``): > 0 on course and off lethal cells.  Track is
-  ``1[safe <= 0]`` (binary, the paper) or ``clip(1 - safe / track_edge_ramp, 0, 1)``.
+  ``1[safe <= 0]`` (binary, the paper) or ``clip(1 - safe / track_edge_ramp, 0, 1)``, ``safe``
+  being the minimum of the position's and of ``clear = R (1 - 2 lethal)`` at the other
+  footprint points (a separate field, border-padded: a footprint point beyond the map's edge
+  is judged by the edge's cells).
 
 The distance to the path is rasterised once per call on a coarser grid covering the same
 extent (``path_raster_resolution``) and upsampled bilinearly to the map grid.
@@ -61,8 +69,16 @@ class CostConfig:
     track_edge_ramp: float = 0.0  # m inside the course edge over which Track ramps 0 -> 1 (0: binary, the paper)
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
     map_speeds: tuple[float, ...] = ()  # m/s, speeds of the per-speed mean layers (empty: one mean map)
+    # m along the heading from the state's position (the chassis centre) where lethal cells are
+    # checked; with obstacle_inflation they cover the 4.8 x 1.9 m chassis. (0.0,): a point vehicle
+    footprint_offsets: tuple[float, ...] = (-1.6, 0.0, 1.6)
 
     def __post_init__(self) -> None:
+        offs = tuple(self.footprint_offsets) if isinstance(self.footprint_offsets, (tuple, list)) else None
+        if not offs or not all(isinstance(d, (int, float)) and math.isfinite(d) for d in offs) or 0.0 not in offs:
+            raise ValueError("CostConfig.footprint_offsets must be a non-empty tuple of finite m that includes 0.0 "
+                             f"(the position itself), got {self.footprint_offsets!r}")
+        object.__setattr__(self, "footprint_offsets", tuple(float(d) for d in offs))
         for name in ("obstacle_inflation", "track_edge_ramp"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
@@ -198,7 +214,11 @@ class RunningCost:
         margin = (half_width - path_distance(pts, path.to(dev, dt))).reshape(1, 1, Hd, Wd)
         # clipped after the upsampling: the distance is close to linear between raster nodes
         margin = F.interpolate(margin, size=(H, W), mode="bilinear", align_corners=False)[0, 0].clamp_(-R, R)
-        safe = torch.minimum(lethal.to(dt).mul_(-2.0 * R).add_(R), margin)
+        clear = lethal.to(dt).mul_(-2.0 * R).add_(R)
+        safe = torch.minimum(clear, margin)
+        offsets = [d for d in c.footprint_offsets if d != 0.0]
+        self._offsets = torch.tensor(offsets, device=dev, dtype=dt) if offsets else None
+        self.clear = clear.t().contiguous()[None, None] if offsets else None
         # transposed (W, H): grid_sample's x coordinate then runs along the map's rows (x)
         self.maps = torch.stack((mean, safe), dim=0).transpose(1, 2).contiguous().unsqueeze(0)
         self._pad = "zeros" if c.off_map_is_track else "border"
@@ -223,6 +243,8 @@ class RunningCost:
         m = m.reshape(2, -1)  # a view: grid_sample's output is contiguous
         if self.speed_volume is not None:
             m[0] = self._stable_at_speed(g, states[..., 3])
+        if self._offsets is not None:
+            torch.minimum(m[1], self._clear_at_footprint(states), out=m[1])
         if c.track_edge_ramp > 0:
             track = torch.sub(1.0, m[1], alpha=1.0 / c.track_edge_ramp, out=m[1]).clamp_(0.0, 1.0)
         else:
@@ -234,6 +256,18 @@ class RunningCost:
         if propagate_nonfinite:
             q.add_((states[..., 0] + states[..., 1]).mul_(0.0))
         return q
+
+    def _clear_at_footprint(self, states: torch.Tensor) -> torch.Tensor:
+        """The smallest ``clear`` (m, <= 0 on an inflated lethal cell) over the footprint points
+        off the position of states (..., 4) -> (prod(...),)."""
+        xy, yaw = states[..., :2], states[..., 2]
+        heading = torch.stack((torch.cos(yaw), torch.sin(yaw)), dim=-1).mul_(self._gscale)  # scaled
+        O = self._offsets.numel()
+        g = (xy * self._gscale).reshape(1, -1, 2).expand(O, -1, -1) + \
+            self._offsets.view(O, 1, 1) * heading.reshape(1, -1, 2)
+        out = F.grid_sample(self.clear, g.reshape(1, -1, 1, 2), mode="bilinear", padding_mode="border",
+                            align_corners=False)
+        return out.view(O, -1).amin(dim=0)
 
     def speed_coordinate(self, v: torch.Tensor) -> torch.Tensor:
         """grid_sample's normalised z (``align_corners=False``) of speeds ``v`` [m/s]: the
