@@ -1,6 +1,7 @@
 """``SMPPIController.act()`` latency with the shipped ensemble: median and p99, K = 5000 and 2000,
 the weights as loaded (subnormals flushed) against the same weights as stored in the file, and the
-cost's three footprint points (``CostConfig.footprint_offsets``, the default) against one.
+cost's three footprint points (``CostConfig.footprint_offsets=(-1.6, 0.0, 1.6)``) against the
+default one.
 
     .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N] [--tables weights footprint]
 

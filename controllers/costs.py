@@ -10,10 +10,10 @@
   grown by ``obstacle_inflation``), or off the map; else 0 (or, with ``track_edge_ramp`` > 0,
   a ramp 0 -> 1 over the last ``track_edge_ramp`` m before such a place). The lethal cells are
   checked at every point of ``footprint_offsets`` (m along the state's heading from its
-  position, the chassis centre), so that the chassis, not only its centre, stays clear of them:
-  the default three points with the 1.2 m inflation cover the simulator's 4.8 x 1.9 m chassis
-  (a point model let the front 2.4 m overhang reach an obstacle while the centre stayed clear).
-  The course edge is checked at the position alone, as the env's off-course test is.
+  position, the chassis centre): ``(0.0,)`` by default, the paper's point vehicle; ``(-1.6, 0.0,
+  1.6)`` with the 1.2 m inflation covers the simulator's 4.8 x 1.9 m chassis (docs/CONTROLLER.md
+  has what it did to the laps). The course edge is checked at the position alone, as the env's
+  off-course test is.
 * Stable = mean-cost channel / cost_scale at the position (bilinear, in [0, 1]). With
   ``map_speeds`` (S speeds, m/s) and per-speed layers (the observation's ``cost_map_speeds``),
   Stable is read at the rollout state's own speed: trilinear in (x, y, speed), the speed clamped
@@ -70,8 +70,9 @@ class CostConfig:
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
     map_speeds: tuple[float, ...] = ()  # m/s, speeds of the per-speed mean layers (empty: one mean map)
     # m along the heading from the state's position (the chassis centre) where lethal cells are
-    # checked; with obstacle_inflation they cover the 4.8 x 1.9 m chassis. (0.0,): a point vehicle
-    footprint_offsets: tuple[float, ...] = (-1.6, 0.0, 1.6)
+    # checked; (0.0,): a point vehicle (the paper); (-1.6, 0.0, 1.6) with obstacle_inflation covers
+    # the 4.8 x 1.9 m chassis
+    footprint_offsets: tuple[float, ...] = (0.0,)
 
     def __post_init__(self) -> None:
         offs = tuple(self.footprint_offsets) if isinstance(self.footprint_offsets, (tuple, list)) else None

@@ -132,9 +132,9 @@ def test_cost_cell_convention_and_terms():
 
 
 def test_footprint_points_keep_the_chassis_off_lethal_cells():
-    """The front of the 4.8 m chassis reaches 2.4 m ahead of its centre: a centre 2 m short of an
-    obstacle, heading at it, is a collision; the same centre heading across it is not, nor is it
-    for a point vehicle (footprint_offsets=(0.0,))."""
+    """With the chassis's three points: the front of the 4.8 m chassis reaches 2.4 m ahead of its
+    centre, so a centre 2 m short of an obstacle, heading at it, is a collision; the same centre
+    heading across it is not, nor is it for the default point vehicle (footprint_offsets=(0.0,))."""
     H, W, res = 20, 30, 0.5
     cm = torch.zeros(3, H, W)
     cm[2] = 1.0
@@ -144,15 +144,17 @@ def test_footprint_points_keep_the_chassis_off_lethal_cells():
                            [-1.25, -2.75, math.pi / 2, 5.0],  # the same centre, heading across
                            [2.75, -2.75, math.pi, 5.0],  # 2 m beyond, heading back at it
                            [-1.25, -2.75, math.pi, 5.0]])  # 2 m short, its rear towards it
-    q = RunningCost(CostConfig(map_resolution=res), cm, path, half_width=4.0, target_speed=5.0)(states)
+    chassis = CostConfig(map_resolution=res, footprint_offsets=(-1.6, 0.0, 1.6))
+    q = RunningCost(chassis, cm, path, half_width=4.0, target_speed=5.0)(states)
     assert (q[0] >= 10000.0) and (q[2] >= 10000.0)
     assert q[1] < 10000.0
     assert q[3] >= 10000.0  # the rear point is checked as well (the chassis is symmetric)
-    point = CostConfig(map_resolution=res, footprint_offsets=(0.0,))
+    point = CostConfig(map_resolution=res)  # the default: the position alone
+    assert point.footprint_offsets == (0.0,)
     assert (RunningCost(point, cm, path, half_width=4.0, target_speed=5.0)(states) < 10000.0).all()
     # (T, K, 4) rollouts give the per-state costs of the flat call, in the same order
     roll = states.view(2, 2, 4)
-    rc = RunningCost(CostConfig(map_resolution=res), cm, path, half_width=4.0, target_speed=5.0)
+    rc = RunningCost(chassis, cm, path, half_width=4.0, target_speed=5.0)
     assert torch.allclose(rc(roll).reshape(-1), q)
     with pytest.raises(ValueError, match="footprint_offsets"):
         CostConfig(footprint_offsets=(1.0,))
