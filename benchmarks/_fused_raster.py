@@ -20,9 +20,9 @@ def raster_cell_centres(provider) -> tuple[np.ndarray, np.ndarray]:
 
 
 def footprint_peak(provider, f, margin: float = 0.0, centres=None) -> float | None:
-    """Highest fused non-traversability probability over the known raster cells whose centre lies
+    """Highest fused non-traversability probability (as the map reads it) over the known raster cells whose centre lies
     within :func:`footprint_radius` of the feature (``None``: none of them known yet).
     ``centres``: :func:`raster_cell_centres` of this raster state, if already computed."""
     wx, wy = raster_cell_centres(provider) if centres is None else centres
     m = ((wx - f.x) ** 2 + (wy - f.y) ** 2 <= footprint_radius(f, margin) ** 2) & provider.known
-    return float(provider.nontrav[m].max()) if m.any() else None
+    return float(provider.nontrav_layer()[m].max()) if m.any() else None

@@ -2,6 +2,7 @@
 share of drivable course cells it flags, on the fused world raster along a pure-pursuit drive.
 
     .venv/bin/python benchmarks/metaverse_obstacles.py --seeds 0 1 3 [--steps 450] [--provider metaverse_static]
+                                                       [--provider-options '{"nontrav_reduce": "max"}']
 
 Every 10 steps the provider's fused raster (known cells only) is compared with the world's truth:
 an obstacle counts as detected at threshold ``p`` if some known cell within its footprint (+0.3 m,
@@ -13,6 +14,7 @@ vegetation and other ground. The driver follows the observed path, so the map do
 from __future__ import annotations
 
 import argparse
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -25,8 +27,9 @@ from offroad_env import env_preset
 from _fused_raster import footprint_peak, footprint_radius, raster_cell_centres
 
 
-def survey(seed: int, steps: int, provider: str) -> dict:
-    env = gym.make("OffRoad-v0", config=env_preset("default").with_overrides(provider=provider))
+def survey(seed: int, steps: int, provider: str, options: dict | None = None) -> dict:
+    env = gym.make("OffRoad-v0", config=env_preset("default").with_overrides(provider=provider,
+                                                                             provider_options=options or {}))
     obs, _ = env.reset(seed=seed)
     prov, world = env.unwrapped.provider, env.unwrapped.world
     course = world.course
@@ -46,7 +49,7 @@ def survey(seed: int, steps: int, provider: str) -> dict:
             for f in obst:
                 free &= (xy[:, 0] - f.x) ** 2 + (xy[:, 1] - f.y) ** 2 > footprint_radius(f, 1.5) ** 2
             veg = np.array([world.plan.in_vegetation(x, y) for x, y in xy[free]], bool)
-            nt = prov.nontrav[kn][free]
+            nt = prov.nontrav_layer()[kn][free]
             veg_vals.append(nt[veg]), ground_vals.append(nt[~veg])
         if term or trunc:
             break
@@ -61,9 +64,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=450)
     ap.add_argument("--provider", default="metaverse_static")
     ap.add_argument("--thresholds", type=float, nargs="+", default=[0.2, 0.3, 0.4, 0.5, 0.6, 0.7])
+    ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
     args = ap.parse_args()
     torch.set_num_threads(1)
-    runs = [survey(s, args.steps, args.provider) for s in args.seeds]
+    runs = [survey(s, args.steps, args.provider, args.provider_options) for s in args.seeds]
     best = np.concatenate([r["best"] for r in runs])
     near = np.concatenate([r["near"] for r in runs])
     veg, ground = np.concatenate([r["veg"] for r in runs]), np.concatenate([r["ground"] for r in runs])

@@ -58,13 +58,16 @@ SMPPI_ROWS: dict[str, tuple[str, dict]] = {  # row -> (provider, provider option
     "pointwise": ("pointwise", {}),  # the point-wise baseline (per pillar, no dense context)
     "baseline": ("baseline", {}),
     "metaverse_static": ("metaverse_static", {}),
+    # the same map with each raster cell's non-traversability the highest of its model cells
+    "metaverse_static_ntmax": ("metaverse_static", {"nontrav_reduce": "max"}),
     "metaverse": ("metaverse", {}),
     "privileged": ("privileged", {}),
 }
 DEFAULT_ROWS = ("elevation", "slope", "pointwise", "baseline", "metaverse_static", "metaverse", "privileged")
 ROW_TITLES = {"elevation": "Elevation Based", "slope": "Slope Based", "elevation_default": "Elevation (untuned)",
               "slope_default": "Slope (untuned)", "pointwise": "Point-wise network", "baseline": "Non-meta baseline network",
-              "metaverse_static": "METAVerse (static)", "metaverse": "METAVerse + online adaptation",
+              "metaverse_static": "METAVerse (static)", "metaverse_static_ntmax": "METAVerse (static), flags max-fused",
+              "metaverse": "METAVerse + online adaptation",
               "privileged": "Privileged map (reference)"}
 DEFAULT_SB3 = Path(__file__).resolve().parents[1] / "examples" / "policies" / "ppo_fast.zip"  # PPO, 300k steps on OffRoad-fast-v0 (RESULTS.md)
 EVAL_SEEDS = list(range(1000, 1015))

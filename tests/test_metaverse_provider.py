@@ -282,3 +282,65 @@ def test_a_slower_lidar_sweeps_every_nth_step_and_the_map_carries_between(tiny_w
         cfg.with_overrides(sim=replace(cfg.sim, lidar=replace(cfg.sim.lidar, rate=3.0)))
     with pytest.raises(ValueError, match="sim.lidar.rate"):
         cfg.with_overrides(sim=replace(cfg.sim, lidar=replace(cfg.sim.lidar, rate=20.0)))
+
+
+def _fuse_nontrav(pv, nt: np.ndarray, observed: np.ndarray) -> None:
+    """One sweep of non-traversability ``nt`` (model grid) at the origin, everything else flat."""
+    z = np.zeros_like(nt)
+    pv._fuse(z, z, nt, np.zeros((0,) + nt.shape, np.float32), observed, 0.0, 0.0, 0.0)
+
+
+def _lethal_at(pv, x: float, y: float) -> bool:
+    """Whether the observation marks the cell under vehicle-frame point (x, y) lethal (std =
+    std_scale on a known cell)."""
+    cm = pv._sample(0.0, 0.0, 0.0)
+    i, j = int(pv.spec.size / 2 - x / pv.spec.resolution), int(pv.spec.size / 2 - y / pv.spec.resolution)
+    return bool(cm.known[i, j] and cm.std[i, j] >= pv.spec.std_scale)
+
+
+def test_nontrav_hold_keeps_a_flag_that_later_sweeps_lower_and_max_keeps_a_narrow_one(tiny_weights):
+    """A cell flagged at 0.9 by one sweep, then seen at 0.1 by three: the blend (weight 0.5)
+    brings it to 0.2, under the threshold; a hold of 0.9 keeps 0.9^4 = 0.66 of the peak. And a
+    raster cell that holds one flagged model cell among flat ones is flagged under the "max"
+    reduction, not under the mean."""
+    from offroad_env.costmaps.base import CostMapSpec
+    from offroad_env.costmaps.metaverse import MetaverseMapConfig, MetaverseProvider
+
+    spec = CostMapSpec(size=16, resolution=4.0)  # raster cells hold several of the tiny model's 1.6 m cells
+    grid = model_preset("tiny").grid
+    gx, gy = grid.cell_centres()
+    shape = (len(gx), len(gy))
+    i0, j0 = int(np.argmin(np.abs(gx - 3.0))), int(np.argmin(np.abs(gy - 0.0)))
+    x0, y0 = float(gx[i0]), float(gy[j0])
+    observed = np.ones(shape, bool)
+    flagged, low = np.zeros(shape, np.float32), np.zeros(shape, np.float32)
+    flagged[i0, j0], low[i0, j0] = 0.9, 0.1
+    lethal = {}
+    for name, kw in {"blend": {}, "hold": {"nontrav_hold": 0.9}}.items():
+        pv = MetaverseProvider(spec, MetaverseMapConfig(weights=str(tiny_weights), preset="tiny", adapt=False,
+                                                        nontrav_reduce="max", **kw))
+        pv._recentre(0.0, 0.0)
+        _fuse_nontrav(pv, flagged, observed)
+        first = _lethal_at(pv, x0, y0)
+        for _ in range(3):
+            _fuse_nontrav(pv, low, observed)
+        lethal[name] = (first, _lethal_at(pv, x0, y0))
+        pv.close()
+    assert lethal["blend"] == (True, False)
+    assert lethal["hold"] == (True, True)
+    # a lone flagged model cell: its raster cell's mean is diluted by the flat model cells in it
+    one = np.zeros(shape, np.float32)
+    one[i0, j0] = 0.5
+    seen = {}
+    for reduce in ("mean", "max"):
+        pv = MetaverseProvider(spec, MetaverseMapConfig(weights=str(tiny_weights), preset="tiny", adapt=False,
+                                                        nontrav_reduce=reduce))
+        pv._recentre(0.0, 0.0)
+        _fuse_nontrav(pv, one, observed)
+        seen[reduce] = float(pv.nontrav.max())
+        pv.close()
+    assert seen["max"] == pytest.approx(0.5) and seen["mean"] < 0.4
+    with pytest.raises(ValueError, match="nontrav_hold"):
+        MetaverseMapConfig(nontrav_hold=1.0)
+    with pytest.raises(ValueError, match="nontrav_reduce"):
+        MetaverseMapConfig(nontrav_reduce="median")

@@ -4,7 +4,13 @@ Each LiDAR sweep goes through the network (:class:`traversability.model.network.
 ``mu``, eq. 3's ``sigma`` and the non-traversability logit on its 0.4 m forward grid); the
 predictions of observed cells are fused into a world-frame rolling raster at the observation's
 resolution (the newest prediction weighs ``blend``: adaptation changes the weights, so older
-predictions fade), and the vehicle-frame observation grid is sampled from that raster. With
+predictions fade), and the vehicle-frame observation grid is sampled from that raster. The
+non-traversability probability can be fused to keep what was flagged: ``nontrav_reduce = "max"``
+takes the highest of the model cells that fall into a raster cell (a narrow rock covers one
+0.4 m model cell, which the mean shares with its flat neighbours), and ``nontrav_hold`` keeps a
+cell's peak over the sweeps that observe it, decaying by that factor per sweep, so that a rock
+the near sweeps see less well (its top above the upper beams, its foot in the blind zone) stays
+flagged as the vehicle comes closer. The defaults (mean, no hold) are the plain blend. With
 ``metaverse`` the network's weights are adapted online (:class:`traversability.online.OnlineAdapter`,
 Sec. III-B) from self-labels of the IMU the env passes through :meth:`MetaverseProvider.observe_motion`;
 ``metaverse_static`` keeps the meta-learned weights; ``baseline`` is the same map from the non-meta
@@ -51,6 +57,12 @@ class MetaverseMapConfig:
     online: Any = None  # traversability.online.OnlineConfig (None: its defaults)
     nontrav_threshold: float = NONTRAV_THRESHOLD  # probability at or above which a cell is lethal (the evaluation's too)
     blend: float = 0.5  # weight of the newest prediction of a cell against the fused value
+    # how a raster cell's new non-traversability value comes from the model cells inside it
+    nontrav_reduce: str = "mean"  # "mean" or "max"
+    # per-sweep retention (0 <= h < 1) of a cell's peak probability: each sweep that observes the
+    # cell sets peak = max(new, h * peak) and the cell is lethal where max(fused, peak) >= the
+    # threshold; 0: the blended value alone
+    nontrav_hold: float = 0.0
     known_dilation: int = 1  # model cells around LiDAR-occupied cells that count as observed
     raster_margin: float = 8.0  # m of world raster beyond the farther of the model's and the map's reach
     mse_interval_s: float = 1.0  # s between two online-MSE updates
@@ -64,6 +76,10 @@ class MetaverseMapConfig:
             raise ValueError(f"MetaverseMapConfig.nontrav_threshold must be in (0, 1], got {self.nontrav_threshold!r}")
         if not 0.0 < self.blend <= 1.0:
             raise ValueError(f"MetaverseMapConfig.blend must be in (0, 1], got {self.blend!r}")
+        if self.nontrav_reduce not in ("mean", "max"):
+            raise ValueError(f"MetaverseMapConfig.nontrav_reduce must be 'mean' or 'max', got {self.nontrav_reduce!r}")
+        if not (isinstance(self.nontrav_hold, (int, float)) and 0.0 <= self.nontrav_hold < 1.0):
+            raise ValueError(f"MetaverseMapConfig.nontrav_hold must be in [0, 1), got {self.nontrav_hold!r}")
         if self.known_dilation < 0 or not self.raster_margin >= 0 or not self.mse_interval_s > 0:
             raise ValueError("MetaverseMapConfig: known_dilation, raster_margin must be >= 0, mse_interval_s > 0")
         object.__setattr__(self, "speeds", validated_speeds("MetaverseMapConfig.speeds", self.speeds, allow_single=True))
@@ -120,6 +136,7 @@ class MetaverseProvider(CostMapProvider):
         self.mean = np.zeros((g, g), np.float32)
         self.var = np.zeros((g, g), np.float32)
         self.nontrav = np.zeros((g, g), np.float32)
+        self.nontrav_peak = np.zeros((g, g), np.float32)  # held peak (nontrav_hold > 0)
         self.mean_at = np.zeros((len(self.config.speeds), g, g), np.float32)  # per-speed means
         self.known = np.zeros((g, g), bool)
         self.origin: tuple[int, int] | None = None
@@ -158,6 +175,7 @@ class MetaverseProvider(CostMapProvider):
             self.mean = shifted(self.mean, di, dj, 0.0)
             self.var = shifted(self.var, di, dj, 0.0)
             self.nontrav = shifted(self.nontrav, di, dj, 0.0)
+            self.nontrav_peak = shifted(self.nontrav_peak, di, dj, 0.0)
             if len(self.mean_at):
                 self.mean_at = np.stack([shifted(m, di, dj, 0.0) for m in self.mean_at])
             self.known = shifted(self.known, di, dj, False)
@@ -183,14 +201,23 @@ class MetaverseProvider(CostMapProvider):
             return
         n = np.bincount(idx, minlength=self._g ** 2)
         hit = n > 0
-        b = self.config.blend
+        b, cfg = self.config.blend, self.config
+        was_known = self.known.reshape(-1)[hit]
         layers = [(self.mean, mu), (self.var, sigma), (self.nontrav, nt)] + list(zip(self.mean_at, mu_at))
         for layer, values in layers:
-            s = np.bincount(idx, weights=values.reshape(-1)[sel][inside], minlength=self._g ** 2)
-            new = (s[hit] / n[hit]).astype(np.float32)
+            v = values.reshape(-1)[sel][inside]
+            if layer is self.nontrav and cfg.nontrav_reduce == "max":
+                top = np.zeros(self._g ** 2, np.float32)
+                np.maximum.at(top, idx, v)
+                new = top[hit]
+            else:
+                new = (np.bincount(idx, weights=v, minlength=self._g ** 2)[hit] / n[hit]).astype(np.float32)
             flat = layer.reshape(-1)
             old = flat[hit]
-            flat[hit] = np.where(self.known.reshape(-1)[hit], (1 - b) * old + b * new, new)
+            flat[hit] = np.where(was_known, (1 - b) * old + b * new, new)
+            if layer is self.nontrav and cfg.nontrav_hold > 0.0:
+                peak = self.nontrav_peak.reshape(-1)
+                peak[hit] = np.where(was_known, np.maximum(new, cfg.nontrav_hold * peak[hit]), new)
         self.known.reshape(-1)[hit] = True
 
     # ------------------------------------------------------------------------ update
@@ -228,13 +255,20 @@ class MetaverseProvider(CostMapProvider):
         self._fuse(mu, sigma, nt, mu_at, observed, x, y, yaw)
         return self._sample(x, y, yaw)
 
+    def nontrav_layer(self) -> np.ndarray:
+        """The world raster's non-traversability probability as the map reads it ``(g, g)``: the
+        blended value, or with ``nontrav_hold`` its maximum with the held peak."""
+        if self.config.nontrav_hold > 0.0:
+            return np.maximum(self.nontrav, self.nontrav_peak)
+        return self.nontrav
+
     def _sample(self, x: float, y: float, yaw: float) -> CostMap:
         n = self.spec.size
         idx, inside = self._index(self._to_world(self._centres, x, y, yaw))
         known = inside & self.known.reshape(-1)[idx]
         mean = np.where(known, self.mean.reshape(-1)[idx], 0.0)
         std = np.sqrt(np.maximum(self.var.reshape(-1)[idx], 0.0))
-        lethal = self.nontrav.reshape(-1)[idx] >= self.config.nontrav_threshold
+        lethal = self.nontrav_layer().reshape(-1)[idx] >= self.config.nontrav_threshold
         std = np.where(known & ~lethal, np.minimum(std, self.spec.std_scale), self.spec.std_scale)
         speed_means = None
         if self.config.speeds:
