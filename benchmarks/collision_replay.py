@@ -1,0 +1,96 @@
+"""Replay one navigation trial in process and follow the obstacle it ends against: where the car
+is, where it thinks it is, and whether the observation the controller reads marks the obstacle.
+
+    .venv/bin/python benchmarks/collision_replay.py --provider privileged --seed 1014 [--steps 400] [--last 25]
+
+The trial is the Table III one (evaluation preset, K = 5000, the shipped ensemble) driven with
+``--overlap --planner inline`` (the real-time loop's actions when no plan is late). For the last
+``--last`` steps, for the obstacle nearest the car at the end: the true distance from the chassis
+centre to it [m], its bearing from the true heading [deg], the car's speed [m/s], the EKF's
+position and heading errors [m, deg], and the observation's reading of the obstacle's centre as
+the controller sees it (placed in the vehicle frame by the *estimated* pose): its std channel in
+[0, 1] (lethal at >= the controller's ``uncertainty_threshold``, 0.5) and whether the cell is
+known; "-" where the obstacle lies outside the observation.
+"""
+from __future__ import annotations
+
+import argparse
+import math
+
+import gymnasium as gym
+import numpy as np
+
+from experiments.attempt import AttemptSpec, run_attempt
+
+
+class PoseAndObstacle(gym.Wrapper):
+    """Records, after each step, the true and estimated poses, the speed and the cost map."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.log: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]] = []
+        self.obstacles: list = []
+        self.resolution = math.nan
+
+    def step(self, action):
+        obs, r, term, trunc, info = self.env.step(action)
+        if not self.obstacles:  # the world is gone once the attempt closes the env
+            u = self.env.unwrapped
+            self.obstacles = [f for f in u.world.plan.features if f.role == "obstacle"]
+            self.resolution = u.cost_map_contract.resolution
+        self.log.append((np.asarray(info["true_pose"], float), np.asarray(info["estimated_pose"], float),
+                         float(np.asarray(obs["state"]).reshape(-1)[0]),
+                         np.asarray(obs["cost_map"])))
+        return obs, r, term, trunc, info
+
+
+def _wrap(angle: float) -> float:
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--provider", default="privileged")
+    ap.add_argument("--seed", type=int, default=1014)
+    ap.add_argument("--steps", type=int, default=400)
+    ap.add_argument("--samples", type=int, default=5000)
+    ap.add_argument("--last", type=int, default=25)
+    a = ap.parse_args()
+    probe: list[PoseAndObstacle] = []
+
+    def wrap(env: gym.Env) -> gym.Env:
+        probe.append(PoseAndObstacle(env))
+        return probe[0]
+
+    spec = AttemptSpec(preset="evaluation", provider=a.provider, seed=a.seed, samples=a.samples, overlap=True,
+                       planner="inline", max_steps=a.steps, progress_every=0)
+    s = run_attempt(spec, wrap=wrap)
+    env = probe[0]
+    res, log = env.resolution, env.log
+    end = log[-1][0]
+    f = min(env.obstacles, key=lambda o: math.hypot(o.x - end[0], o.y - end[1]))
+    print(f"ended by {s['ended_by']} at {s['progress_m']:.1f} m after {s['steps']} steps; nearest obstacle: "
+          f"{f.kind} at ({f.x:.2f}, {f.y:.2f}), half-axes {f.dims[0]:.2f} x {f.dims[1]:.2f} m, height {f.dims[2]:.2f} m")
+    print("| step | distance [m] | bearing [deg] | speed [m/s] | EKF position error [m] | EKF heading error [deg] "
+          "| std at the obstacle (estimated frame) | known |\n|---|---|---|---|---|---|---|---|")
+    for k in range(max(0, len(log) - a.last), len(log)):
+        true, est, v, cm = log[k]
+        d = math.hypot(f.x - true[0], f.y - true[1])
+        bearing = math.degrees(_wrap(math.atan2(f.y - true[1], f.x - true[0]) - true[2]))
+        c, sn = math.cos(est[2]), math.sin(est[2])
+        dx, dy = f.x - est[0], f.y - est[1]
+        x, y = c * dx + sn * dy, -sn * dx + c * dy  # the obstacle in the estimated vehicle frame
+        H, W = cm.shape[1:]
+        i, j = int(math.floor(H / 2 - x / res)), int(math.floor(W / 2 - y / res))
+        if 0 <= i < H and 0 <= j < W:
+            scale = 255.0 if cm.dtype == np.uint8 else 1.0
+            std, known = f"{cm[1, i, j] / scale:.2f}", "yes" if cm[2, i, j] / scale > 0.5 else "no"
+        else:
+            std, known = "-", "-"
+        err = math.hypot(est[0] - true[0], est[1] - true[1])
+        print(f"| {k} | {d:.2f} | {bearing:.0f} | {v:.1f} | {err:.2f} | {math.degrees(_wrap(est[2] - true[2])):.1f} "
+              f"| {std} | {known} |")
+
+
+if __name__ == "__main__":
+    main()
