@@ -47,9 +47,10 @@ class LethalShare(gym.Wrapper):
         xy = np.stack([wx[m], wy[m]], 1)
         on = u.world.course.distance_to_centreline(xy) <= u.world.course.half_width
         if on.any():
-            std = np.sqrt(np.maximum(prov.var[m][on], 0.0)) * 1.0  # normalised units; spec.std_scale = 1 here
+            # the controller reads std = channel x std_scale = sqrt(sigma) (normalised cost units)
+            std = np.sqrt(np.maximum(prov.var[m][on], 0.0))
             nt = prov.nontrav_layer()[m][on]
-            self.log.append((float((std >= self.threshold * prov.spec.std_scale).mean()),
+            self.log.append((float((std >= self.threshold).mean()),
                              float((nt >= prov.config.nontrav_threshold).mean()), float(prov.mean[m][on].mean()),
                              int(on.sum())))
         else:
