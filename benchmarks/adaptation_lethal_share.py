@@ -23,9 +23,9 @@ import gymnasium as gym
 import numpy as np
 
 from controllers.costs import CostConfig
-from experiments.attempt import AttemptSpec, run_attempt
 
 from _fused_raster import raster_cell_centres
+from _replay import replay_trial
 
 
 class LethalShare(gym.Wrapper):
@@ -72,16 +72,9 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|")
     for provider in a.providers:
         for seed in a.seeds:
-            probe: list[LethalShare] = []
-
-            def wrap(env: gym.Env) -> gym.Env:
-                probe.append(LethalShare(env, a.near, a.far))
-                return probe[0]
-
-            spec = AttemptSpec(preset="evaluation", provider=provider, seed=seed, samples=a.samples, overlap=True,
-                               planner="inline", max_steps=a.steps, progress_every=0)
-            s = run_attempt(spec, wrap=wrap)
-            log = np.array(probe[0].log)
+            s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far), steps=a.steps,
+                                    samples=a.samples)
+            log = np.array(probe.log)
             tail = log[-30:]
             print(f"| {provider} | {seed} | {s['ended_by']} | {s['progress_m']:.0f} "
                   f"| {np.median(log[:, 0]):.3f} / {log[:, 0].max():.3f} / {tail[:, 0].max():.3f} "

@@ -20,7 +20,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from experiments.attempt import AttemptSpec, run_attempt
+from _replay import replay_trial
 
 
 class PoseAndObstacle(gym.Wrapper):
@@ -56,21 +56,13 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=5000)
     ap.add_argument("--last", type=int, default=25)
     a = ap.parse_args()
-    probe: list[PoseAndObstacle] = []
-
-    def wrap(env: gym.Env) -> gym.Env:
-        probe.append(PoseAndObstacle(env))
-        return probe[0]
-
-    spec = AttemptSpec(preset="evaluation", provider=a.provider, seed=a.seed, samples=a.samples, overlap=True,
-                       planner="inline", max_steps=a.steps, progress_every=0)
-    s = run_attempt(spec, wrap=wrap)
-    env = probe[0]
+    s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, steps=a.steps, samples=a.samples)
     res, log = env.resolution, env.log
     end = log[-1][0]
     f = min(env.obstacles, key=lambda o: math.hypot(o.x - end[0], o.y - end[1]))
+    dims = " x ".join(f"{d:.2f}" for d in f.dims)  # a cap's half-axes and height, a cylinder's radius and height
     print(f"ended by {s['ended_by']} at {s['progress_m']:.1f} m after {s['steps']} steps; nearest obstacle: "
-          f"{f.kind} at ({f.x:.2f}, {f.y:.2f}), half-axes {f.dims[0]:.2f} x {f.dims[1]:.2f} m, height {f.dims[2]:.2f} m")
+          f"{f.kind} at ({f.x:.2f}, {f.y:.2f}), dims {dims} m")
     print("| step | distance [m] | bearing [deg] | speed [m/s] | EKF position error [m] | EKF heading error [deg] "
           "| std at the obstacle (estimated frame) | known |\n|---|---|---|---|---|---|---|---|")
     for k in range(max(0, len(log) - a.last), len(log)):

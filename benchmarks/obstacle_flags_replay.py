@@ -21,9 +21,9 @@ import json
 import gymnasium as gym
 import numpy as np
 
-from experiments.attempt import AttemptSpec, run_attempt
 
 from _fused_raster import footprint_peak, raster_cell_centres
+from _replay import replay_trial
 
 MARGIN = 0.3  # m around the footprint, as benchmarks/metaverse_obstacles.py (the privileged raster's margin)
 
@@ -58,17 +58,10 @@ def main() -> None:
     ap.add_argument("--all", action="store_true", help="every obstacle followed, not only the nearest at the end")
     ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
     a = ap.parse_args()
-    probe: list[ObstacleFlags] = []
-
-    def wrap(env: gym.Env) -> gym.Env:
-        probe.append(ObstacleFlags(env, a.radius))
-        return probe[0]
-
-    spec = AttemptSpec(preset="evaluation", provider=a.provider, provider_options=a.provider_options, seed=a.seed, samples=a.samples, overlap=True,
-                       planner="inline", max_steps=a.steps, progress_every=0)
-    s = run_attempt(spec, wrap=wrap)
+    s, probe = replay_trial(a.provider, a.seed, lambda env: ObstacleFlags(env, a.radius), steps=a.steps,
+                            samples=a.samples, provider_options=a.provider_options)
     print(f"ended by {s['ended_by']} at {s['progress_m']:.1f} m after {s['steps']} steps; trace {s['trace_sha256']}")
-    log = probe[0].log
+    log = probe.log
     end = log[-1][2]
     keep = {(k, x, y) for k, x, y, _, _ in end} if a.all or not end else {min(end, key=lambda r: r[3])[:3]}
     print("| step | car x, y [m] | obstacle | distance [m] | fused max probability |\n|---|---|---|---|---|")

@@ -245,7 +245,7 @@ class RunningCost:
         if self.speed_volume is not None:
             m[0] = self._stable_at_speed(g, states[..., 3])
         if self._offsets is not None:
-            torch.minimum(m[1], self._clear_at_footprint(states), out=m[1])
+            torch.minimum(m[1], self._clear_at_footprint(g, states[..., 2]), out=m[1])
         if c.track_edge_ramp > 0:
             track = torch.sub(1.0, m[1], alpha=1.0 / c.track_edge_ramp, out=m[1]).clamp_(0.0, 1.0)
         else:
@@ -258,15 +258,14 @@ class RunningCost:
             q.add_((states[..., 0] + states[..., 1]).mul_(0.0))
         return q
 
-    def _clear_at_footprint(self, states: torch.Tensor) -> torch.Tensor:
+    def _clear_at_footprint(self, g: torch.Tensor, yaw: torch.Tensor) -> torch.Tensor:
         """The smallest ``clear`` (m, <= 0 on an inflated lethal cell) over the footprint points
-        off the position of states (..., 4) -> (prod(...),)."""
-        xy, yaw = states[..., :2], states[..., 2]
-        heading = torch.stack((torch.cos(yaw), torch.sin(yaw)), dim=-1).mul_(self._gscale)  # scaled
+        off the positions: ``g`` (1, A, B, 2) the positions as ``grid_sample`` reads them, ``yaw``
+        the headings of the same (A, B) states -> (A * B,)."""
+        heading = torch.stack((torch.cos(yaw), torch.sin(yaw)), dim=-1).mul_(self._gscale).reshape(1, -1, 2)
         O = self._offsets.numel()
-        g = (xy * self._gscale).reshape(1, -1, 2).expand(O, -1, -1) + \
-            self._offsets.view(O, 1, 1) * heading.reshape(1, -1, 2)
-        out = F.grid_sample(self.clear, g.reshape(1, -1, 1, 2), mode="bilinear", padding_mode="border",
+        pts = g.reshape(1, -1, 2) + self._offsets.view(O, 1, 1) * heading  # (O, A * B, 2)
+        out = F.grid_sample(self.clear, pts.reshape(1, -1, 1, 2), mode="bilinear", padding_mode="border",
                             align_corners=False)
         return out.view(O, -1).amin(dim=0)
 

@@ -203,21 +203,27 @@ class MetaverseProvider(CostMapProvider):
         hit = n > 0
         b, cfg = self.config.blend, self.config
         was_known = self.known.reshape(-1)[hit]
-        layers = [(self.mean, mu), (self.var, sigma), (self.nontrav, nt)] + list(zip(self.mean_at, mu_at))
-        for layer, values in layers:
-            v = values.reshape(-1)[sel][inside]
-            if layer is self.nontrav and cfg.nontrav_reduce == "max":
-                top = np.zeros(self._g ** 2, np.float32)
-                np.maximum.at(top, idx, v)
-                new = top[hit]
-            else:
-                new = (np.bincount(idx, weights=v, minlength=self._g ** 2)[hit] / n[hit]).astype(np.float32)
+
+        def blend_into(layer: np.ndarray, new: np.ndarray) -> None:
             flat = layer.reshape(-1)
-            old = flat[hit]
-            flat[hit] = np.where(was_known, (1 - b) * old + b * new, new)
-            if layer is self.nontrav and cfg.nontrav_hold > 0.0:
-                peak = self.nontrav_peak.reshape(-1)
-                peak[hit] = np.where(was_known, np.maximum(new, cfg.nontrav_hold * peak[hit]), new)
+            flat[hit] = np.where(was_known, (1 - b) * flat[hit] + b * new, new)
+
+        def cell_mean(values: np.ndarray) -> np.ndarray:
+            v = values.reshape(-1)[sel][inside]
+            return (np.bincount(idx, weights=v, minlength=self._g ** 2)[hit] / n[hit]).astype(np.float32)
+
+        for layer, values in [(self.mean, mu), (self.var, sigma)] + list(zip(self.mean_at, mu_at)):
+            blend_into(layer, cell_mean(values))
+        if cfg.nontrav_reduce == "max":
+            top = np.zeros(self._g ** 2, np.float32)
+            np.maximum.at(top, idx, nt.reshape(-1)[sel][inside])
+            new_nt = top[hit]
+        else:
+            new_nt = cell_mean(nt)
+        blend_into(self.nontrav, new_nt)
+        if cfg.nontrav_hold > 0.0:
+            peak = self.nontrav_peak.reshape(-1)
+            peak[hit] = np.where(was_known, np.maximum(new_nt, cfg.nontrav_hold * peak[hit]), new_nt)
         self.known.reshape(-1)[hit] = True
 
     # ------------------------------------------------------------------------ update
