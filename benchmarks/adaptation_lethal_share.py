@@ -3,6 +3,7 @@ navigation trials in process and follow, step by step, the share of the course a
 map marks lethal and why.
 
     .venv/bin/python benchmarks/adaptation_lethal_share.py --seeds 1004 1007 [--providers metaverse metaverse_static]
+                                                           [--provider-options '{"online": {"sigma": "meta"}}']
 
 Each trial is the Table III one (evaluation preset, K = 5000, the shipped ensemble) driven with
 ``--overlap --planner inline`` (the real-time loop's actions when no plan is late; with adaptation
@@ -18,6 +19,7 @@ the last 3 s before the end.
 from __future__ import annotations
 
 import argparse
+import json
 
 import gymnasium as gym
 import numpy as np
@@ -66,6 +68,7 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=5000)
     ap.add_argument("--near", type=float, default=2.0, help="m, nearest cells counted")
     ap.add_argument("--far", type=float, default=15.0, help="m, farthest cells counted")
+    ap.add_argument("--provider-options", type=json.loads, default={}, help="every provider's keyword arguments, JSON")
     a = ap.parse_args()
     print("| provider | world | ended by | progress [m] | uncertain share: median / max / last 3 s max "
           "| non-traversable share: median / max / last 3 s max | mean cost: median / last 3 s |")
@@ -73,7 +76,7 @@ def main() -> None:
     for provider in a.providers:
         for seed in a.seeds:
             s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far), steps=a.steps,
-                                    samples=a.samples)
+                                    samples=a.samples, provider_options=a.provider_options)
             log = np.array(probe.log)
             tail = log[-30:]
             print(f"| {provider} | {seed} | {s['ended_by']} | {s['progress_m']:.0f} "

@@ -61,6 +61,12 @@ SMPPI_ROWS: dict[str, tuple[str, dict]] = {  # row -> (provider, provider option
     # the same map with each raster cell's non-traversability the highest of its model cells
     "metaverse_static_ntmax": ("metaverse_static", {"nontrav_reduce": "max"}),
     "metaverse": ("metaverse", {}),
+    # adaptation of the mean alone: the map's std from the meta-learned weights (OnlineConfig.sigma)
+    "metaverse_meta_sigma": ("metaverse", {"online": {"sigma": "meta"}}),
+    # the updates inline at fixed points of the step (OnlineConfig.mode="sync"): reproducible, for
+    # paired comparisons with --planner inline (a real-time loop runs them in a thread)
+    "metaverse_sync": ("metaverse", {"online": {"mode": "sync"}}),
+    "metaverse_sync_meta_sigma": ("metaverse", {"online": {"mode": "sync", "sigma": "meta"}}),
     "privileged": ("privileged", {}),
 }
 DEFAULT_ROWS = ("elevation", "slope", "pointwise", "baseline", "metaverse_static", "metaverse", "privileged")
@@ -68,6 +74,9 @@ ROW_TITLES = {"elevation": "Elevation Based", "slope": "Slope Based", "elevation
               "slope_default": "Slope (untuned)", "pointwise": "Point-wise network", "baseline": "Non-meta baseline network",
               "metaverse_static": "METAVerse (static)", "metaverse_static_ntmax": "METAVerse (static), flags max-fused",
               "metaverse": "METAVerse + online adaptation",
+              "metaverse_meta_sigma": "METAVerse + online adaptation, meta-learned sigma",
+              "metaverse_sync": "METAVerse + online adaptation (inline updates)",
+              "metaverse_sync_meta_sigma": "METAVerse + online adaptation (inline updates), meta-learned sigma",
               "privileged": "Privileged map (reference)"}
 DEFAULT_SB3 = Path(__file__).resolve().parents[1] / "examples" / "policies" / "ppo_fast.zip"  # PPO, 300k steps on OffRoad-fast-v0 (RESULTS.md)
 EVAL_SEEDS = list(range(1000, 1015))

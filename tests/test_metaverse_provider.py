@@ -183,6 +183,31 @@ def _feed(ad: OnlineAdapter, seconds: float, rng) -> None:
         ad.step(t)
 
 
+@pytest.mark.parametrize("scope", ["head", "all"])
+def test_meta_sigma_keeps_the_meta_learned_sigma_beside_the_adapted_mean(scope):
+    """OnlineConfig.sigma='meta': once adapted weights are in use, mu is theirs and sigma the
+    meta-learned network's (the same sweep through the meta-learned model); 'adapted' gives both
+    from the adapted weights."""
+    rng = np.random.default_rng(2)
+    cloud = rng.uniform([0, -20, -1], [40, 20, 1], (800, 3)).astype(np.float32)
+    preds = {}
+    for source in ("adapted", "meta"):
+        ad = _adapter(mode="sync", scope=scope, sigma=source, window_s=4.0, interval_s=1.0, settle_s=1.0)
+        meta = ad.predict(cloud, 4.0)
+        _feed(ad, 6.0, rng)
+        assert ad.stats.version >= 1
+        preds[source] = (meta, ad.predict(cloud, 4.0))
+        assert ad.loaded_version >= 1
+        ad.close()
+    (meta_a, adapted), (meta_m, mixed) = preds["adapted"], preds["meta"]
+    torch.testing.assert_close(meta_a.sigma, meta_m.sigma)
+    assert (adapted.sigma - meta_a.sigma).abs().max() > 1e-4  # the adapted head moved sigma
+    torch.testing.assert_close(mixed.sigma, meta_m.sigma, rtol=1e-5, atol=1e-6)  # ... the option keeps it
+    assert (mixed.mu - meta_m.mu).abs().max() > 1e-4  # and the mean is adapted
+    with pytest.raises(ValueError, match="OnlineConfig.sigma"):
+        OnlineConfig(sigma="median")
+
+
 def test_worker_errors_keep_the_last_good_weights_and_the_worker_stops_on_close(monkeypatch):
     rng = np.random.default_rng(1)
     ad = _adapter(mode="thread", window_s=4.0, interval_s=1.0, settle_s=1.0)

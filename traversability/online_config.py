@@ -10,6 +10,7 @@ from .adapt import SCOPES
 from .labels import LabelConfig, VehicleGeometry
 
 MODES = ("thread", "sync")
+SIGMA_SOURCES = ("adapted", "meta")
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,10 @@ class OnlineConfig:
     min_labelled_cells: int = 20  # an update needs at least this many labelled cells in all
     max_update_norm: float = 5.0  # L2 norm of (adapted - meta-learned) parameters beyond which an update is rejected
     max_loss_ratio: float = 2.0  # adapted / unadapted loss on the update's own frames beyond which it is rejected
+    # which weights give the map's eq. 3 sigma once an update is in use: "adapted" (the paper: the
+    # adapted network gives mu and sigma) or "meta" (mu from the adapted weights, sigma from the
+    # meta-learned ones: a few frames' NLL can inflate sigma past the controller's threshold)
+    sigma: str = "adapted"
     reset_per_episode: bool = True  # :meth:`OnlineAdapter.reset` returns to the meta-learned weights
     # CPUs the worker thread runs on (Linux; empty: the process's), e.g. the planner's core in a
     # real-time loop whose main thread owns the other
@@ -43,6 +48,8 @@ class OnlineConfig:
         """Check every field; a ``ValueError`` names the one out of range."""
         if self.mode not in MODES:
             raise ValueError(f"OnlineConfig.mode must be one of {MODES}, got {self.mode!r}")
+        if self.sigma not in SIGMA_SOURCES:
+            raise ValueError(f"OnlineConfig.sigma must be one of {SIGMA_SOURCES}, got {self.sigma!r}")
         if self.scope not in SCOPES:
             raise ValueError(f"OnlineConfig.scope must be one of {SCOPES}, got {self.scope!r}")
         for name in ("window_s", "frame_period_s", "interval_s", "buffer_s", "max_update_norm", "max_loss_ratio"):

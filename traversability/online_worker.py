@@ -272,9 +272,12 @@ class OnlineAdapter:
 
     def predict(self, cloud: np.ndarray, speed: float, speeds: tuple[float, ...] = ()) -> Prediction:
         """The network's maps for one sweep with the newest published weights (never a mix);
-        ``speeds`` [m/s]: the cost at each of them too (``Prediction.mu_at``)."""
+        ``speeds`` [m/s]: the cost at each of them too (``Prediction.mu_at``). With
+        ``OnlineConfig.sigma = "meta"`` and adapted weights in use, sigma is the meta-learned one."""
         self._sync_inference_weights()
-        return self.model.predict([cloud], [speed], speeds)
+        meta_sigma = self.cfg.sigma == "meta" and self._loaded_version != 0
+        sigma_params = {n: self.meta_params[n] for n in self._names} if meta_sigma else None
+        return self.model.predict([cloud], [speed], speeds, sigma_params=sigma_params)
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
         """Block until no update is pending or running (tests, benchmarks); True if idle."""

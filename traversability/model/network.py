@@ -120,18 +120,35 @@ class MetaVerseNet(nn.Module):
             return out[..., 0], sigma, None
         return out[..., 0], sigma, self.nontrav_logits(pillars)
 
+    def _sigma_with(self, params: dict[str, torch.Tensor], p: PillarInput, sp: torch.Tensor,
+                    dense: torch.Tensor) -> torch.Tensor:
+        """Eq. 3's sigma under ``params`` (the module's own for the names it lacks)."""
+        from torch.func import functional_call
+
+        unknown = sorted(set(params) - {n for n, _ in self.named_parameters()})
+        if unknown:
+            raise KeyError(f"sigma_params: not parameters of this network: {unknown[:3]}")
+        head_only = all(n.startswith("head_") for n in params)
+        _, sigma, _ = functional_call(self, params, (p, sp), {"dense": dense if head_only else None,
+                                                              "with_nontrav": False}, strict=False)
+        return sigma
+
     def nontrav_logits(self, pillars: PillarInput) -> torch.Tensor:
         """``(B, H, W)`` logit of non-traversability: the branch alone."""
         nt = torch.relu(self.nontrav_conv(self.nontrav_pillars(pillars)))
         return self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
 
     @torch.no_grad()
-    def predict(self, clouds, speed, speeds=()) -> Prediction:
+    def predict(self, clouds, speed, speeds=(), sigma_params: dict[str, torch.Tensor] | None = None) -> Prediction:
         """Clouds ``B x (N, 3)`` [m, vehicle frame] and speeds ``(B,)`` [m/s] -> :class:`Prediction`.
 
         ``speeds`` (S,) [m/s], optional: the cost is also predicted at each of these speeds
         (``Prediction.mu_at``): the pillar net and the U-Net run once, the head once per speed
         (eq. 2's features of that speed), for a controller that reads each sample at its own speed.
+
+        ``sigma_params`` (name -> tensor, a subset of the parameters), optional: sigma is computed with
+        these parameters in place of the module's own (mu and the rest are not): the online
+        adapter's meta-learned sigma beside an adapted mu. Head-only sets reuse the U-Net's features.
 
         Non-traversability: a cell whose highest point stands less than ``cfg.nontrav_min_step``
         above its local ground (:func:`cell_step`) gets :data:`FLAT_LOGIT` (traversable) whatever
@@ -148,6 +165,8 @@ class MetaVerseNet(nn.Module):
                 raise ValueError("speed and speeds must be finite")
             dense = self.dense_features(p)
             mu, sigma, nt = self(p, sp, dense=dense)
+            if sigma_params:
+                sigma = self._sigma_with(sigma_params, p, sp, dense)
             if self.cfg.nontrav_min_step > 0:  # nothing lower than a wheel's radius is an obstacle
                 flat = cell_step(p, self.cfg.grid.shape) < self.cfg.nontrav_min_step
                 nt = nt.masked_fill(flat, FLAT_LOGIT)
