@@ -80,7 +80,12 @@ class SMPPIController:
     def fallback_count(self) -> int:
         return self.optimizer.fallback_count
 
-    def reset(self) -> None:
+    def reset(self, seed: Optional[int] = None) -> None:
+        """Start an episode: zero plan, empty history; ``seed`` reseeds the sampler's generator
+        (the one passed in, or the default one), so that ``reset(seed)`` then the same
+        observations give the same actions."""
+        if seed is not None:
+            self.optimizer.generator.manual_seed(int(seed))
         self.optimizer.reset()
         self._speeds: deque[float] = deque(maxlen=self.config.history)
         self._yaw_rates: deque[float] = deque(maxlen=self.config.history)

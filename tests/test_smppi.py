@@ -229,6 +229,18 @@ def test_act_accepts_torch_dict_and_rejects_bad_observation():
         ctl.act({"cost_map": obs["cost_map"], "state": obs["state"]})
 
 
+def test_reset_with_a_seed_repeats_the_actions():
+    course = ToyCourse.straight_with_blob(**SMALL_MAP)
+    obs = course.observe(np.zeros(3), 8.0, 0.0, np.zeros(2))
+    ctl = _controller(0)
+    runs = []
+    for seed in (3, 3, 4):
+        ctl.reset(seed=seed)
+        runs.append(np.stack([ctl.act(obs) for _ in range(3)]))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert not np.array_equal(runs[0], runs[2])
+
+
 @pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
 @pytest.mark.parametrize("model", ["bicycle", "ensemble"])
 def test_controller_runs_on_cuda_like_on_cpu(model):
