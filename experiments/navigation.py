@@ -30,7 +30,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 import json
 import sys
 import time
@@ -95,6 +95,15 @@ def smppi_spec(args: argparse.Namespace, provider: str, options: dict, seed: int
                        map_speeds=tuple(args.map_speeds), progress_every=0)
 
 
+def merged_options(base: dict, extra: dict) -> dict:
+    """``base`` updated by ``extra``, nested dicts merged key by key (``{"online": {"mode": "sync"}}``
+    with ``{"online": {"lr": 0.01}}`` keeps both keys)."""
+    out = dict(base)
+    for k, v in extra.items():
+        out[k] = merged_options(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
 def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
     tasks = []
     for row in args.rows:
@@ -107,6 +116,7 @@ def plan_tasks(args: argparse.Namespace, sb3: dict[str, str]) -> list[dict]:
                 task.update(kind="sb3", model=model, provider=provider or "fast")
             else:
                 provider, options = SMPPI_ROWS[row]
+                options = merged_options(options, args.provider_options)
                 task.update(kind="smppi", spec=smppi_spec(args, provider, options, seed, cs))
             tasks.append(task)
     return tasks
@@ -240,6 +250,7 @@ class NavigationRun:
     force: bool = False  # re-run trials whose summary.json exists
     quick: bool = False  # recorded in the results (a smoke run's settings)
     ray: str | None = None  # a Ray cluster's address ("auto", "host:port", "local"): the trials run there
+    provider_options: dict = field(default_factory=dict)  # merged into every SMPPI row's own (nested dicts key by key)
 
     def quick_form(self) -> "NavigationRun":
         """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 30 steps, K = 500."""
@@ -286,7 +297,7 @@ def run_navigation(run: NavigationRun) -> dict:
     meta = {"preset": run.preset, "seeds": list(run.seeds), "samples": run.samples, "dynamics": run.dynamics,
             "max_steps": run.max_steps, "controller_seeds": list(run.controller_seeds) or None,
             "overlap": run.overlap, "planner": run.planner, "wall_s_this_call": time.perf_counter() - t0,
-            "quick": run.quick, "sb3": sb3, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
+            "quick": run.quick, "sb3": sb3, "provider_options": run.provider_options, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
     atomic_write_json(out / "results.json", {"meta": meta, "rows": rows})
     write_tables(rows, out)
     plot_trajectories(rows, out, run.preset, run.seeds[0])
@@ -318,6 +329,9 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
     parser.add_argument("--force", action="store_true", help="re-run trials whose summary.json exists")
     parser.add_argument("--quick", action="store_true",
                         help="smoke run (<= 3 min on 2 cores): tiny evaluation world, one seed, 30 steps, K=500")
+    parser.add_argument("--provider-options", type=json.loads, default={}, metavar="JSON",
+                        help="keyword arguments of every SMPPI row's map, merged into the row's own, e.g. "
+                             "'{\"online\": {\"lr\": 0.01}}'")
     parser.add_argument("--ray", default=None, metavar="ADDRESS",
                         help="run the trials on a Ray cluster (auto, host:port, or local); outputs come back here")
     a = parser.parse_args(argv)
@@ -326,7 +340,8 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
     run = NavigationRun(rows=tuple(a.rows), sb3=tuple((n, p) for n, p in sb3), seeds=tuple(a.seeds),
                         controller_seeds=tuple(a.controller_seeds), overlap=a.overlap, planner=a.planner,
                         map_speeds=a.map_speeds, preset=a.preset, samples=a.samples, dynamics=a.dynamics,
-                        max_steps=a.max_steps, workers=a.workers, out=a.out or d.out, force=a.force, ray=a.ray)
+                        max_steps=a.max_steps, workers=a.workers, out=a.out or d.out, force=a.force, ray=a.ray,
+                        provider_options=a.provider_options)
     if a.quick:
         run = replace(run.quick_form(), out=a.out or "outputs/navigation_quick")
     try:

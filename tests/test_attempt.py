@@ -74,6 +74,11 @@ def test_the_navigation_command_line_builds_its_run() -> None:
     assert run.rows == ("privileged", "pointwise") and run.sb3 == () and run.out == "outputs/navigation_quick"
     with pytest.raises(SystemExit):
         parse_run(["--rows", "no_such_row"])
+    from experiments.navigation import plan_tasks
+
+    run = parse_run(["--rows", "metaverse_sync", "--sb3", "--seeds", "7", "--provider-options", '{"online": {"lr": 0.01}}'])
+    (task,) = plan_tasks(run, {})
+    assert task["spec"].provider_options == {"online": {"mode": "sync", "lr": 0.01}}  # the row's key kept
 
 
 def _tiny_task(out) -> dict:
