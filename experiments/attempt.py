@@ -56,6 +56,7 @@ class AttemptSpec:
     provider: str | None = None  # cost-map provider; None: the preset's
     provider_options: dict = field(default_factory=dict)  # the provider's keyword arguments
     map_speeds: tuple[float, ...] = ()  # m/s; per-speed maps, read by SMPPI's Stable term at each sample's speed
+    cost_options: dict = field(default_factory=dict)  # CostConfig fields over the attempt's own (e.g. {"alpha_speed": 5.0})
     lidar_rate: float | None = None  # Hz, the control rate divided by a whole number; None: the preset's
     max_steps: int = 1200  # control steps (10 Hz: 120 s)
     stall_seconds: float = 30.0  # s with < 1 m of course progress that end the attempt ("stalled", the env's rule)
@@ -75,6 +76,9 @@ class AttemptSpec:
             raise ValueError(f"AttemptSpec.planner must be one of {PLANNERS}, got {self.planner!r}")
         if self.dynamics not in DYNAMICS:
             raise ValueError(f"AttemptSpec.dynamics must be one of {DYNAMICS}, got {self.dynamics!r}")
+        unknown = sorted(set(self.cost_options) - {f.name for f in dataclasses.fields(CostConfig)})
+        if unknown:
+            raise ValueError(f"AttemptSpec.cost_options: not CostConfig fields: {unknown}")
         for name in ("max_steps", "samples", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"AttemptSpec.{name} must be >= 1, got {getattr(self, name)}")
@@ -132,6 +136,9 @@ def controller_spec(env: gym.Env, spec: AttemptSpec) -> PlannerSpec:
         dynamics = "bicycle"
     cost = CostConfig.for_map(env.unwrapped.cost_map_contract, off_map_is_track=False, unknown_cost=0.0,
                               track_edge_ramp=0.5, default_target_speed=cfg.target_speed)
+    if spec.cost_options:
+        opts = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.cost_options.items()}
+        cost = dataclasses.replace(cost, **opts)
     smppi = SMPPIConfig(num_samples=spec.samples) if spec.samples != SMPPIConfig().num_samples else SMPPIConfig()
     return PlannerSpec(ControllerConfig(smppi=smppi, cost=cost),
                        dynamics=str(ENSEMBLE_WEIGHTS) if dynamics == "ensemble" else "bicycle",

@@ -92,7 +92,7 @@ def smppi_spec(args: argparse.Namespace, provider: str, options: dict, seed: int
     return AttemptSpec(preset=args.preset, provider=provider, provider_options=options, seed=seed,
                        controller_seed=controller_seed, samples=args.samples, max_steps=args.max_steps,
                        dynamics=args.dynamics, threads=1, overlap=args.overlap, planner=args.planner,
-                       map_speeds=tuple(args.map_speeds), progress_every=0)
+                       map_speeds=tuple(args.map_speeds), cost_options=dict(args.cost_options), progress_every=0)
 
 
 def merged_options(base: dict, extra: dict) -> dict:
@@ -138,7 +138,9 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
         same = (s.get("preset") == args.preset and s.get("seed") == task["seed"] and s.get("provider") == task["provider"]
                 and s.get("controller") == f"sb3:{Path(task['model']).name}")
     else:
-        same = s.get("spec") == spec_record(task["spec"])
+        # a field added to AttemptSpec after the trial ran counts as its default there
+        recorded = {**spec_record(AttemptSpec()), **(s.get("spec") or {})}
+        same = recorded == spec_record(task["spec"])
     if not same or not (Path(task["dir"]) / "trail.npz").exists() or not digests_hold(s.get("weights")):
         return None  # other settings, a missing trail, or weights that changed since (or unrecorded)
     s["row"] = task["row"]
@@ -251,6 +253,7 @@ class NavigationRun:
     quick: bool = False  # recorded in the results (a smoke run's settings)
     ray: str | None = None  # a Ray cluster's address ("auto", "host:port", "local"): the trials run there
     provider_options: dict = field(default_factory=dict)  # merged into every SMPPI row's own (nested dicts key by key)
+    cost_options: dict = field(default_factory=dict)  # CostConfig fields of every SMPPI row's controller (AttemptSpec.cost_options)
 
     def quick_form(self) -> "NavigationRun":
         """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 30 steps, K = 500."""
@@ -297,7 +300,7 @@ def run_navigation(run: NavigationRun) -> dict:
     meta = {"preset": run.preset, "seeds": list(run.seeds), "samples": run.samples, "dynamics": run.dynamics,
             "max_steps": run.max_steps, "controller_seeds": list(run.controller_seeds) or None,
             "overlap": run.overlap, "planner": run.planner, "wall_s_this_call": time.perf_counter() - t0,
-            "quick": run.quick, "sb3": sb3, "provider_options": run.provider_options, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
+            "quick": run.quick, "sb3": sb3, "provider_options": run.provider_options, "cost_options": run.cost_options, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
     atomic_write_json(out / "results.json", {"meta": meta, "rows": rows})
     write_tables(rows, out)
     plot_trajectories(rows, out, run.preset, run.seeds[0])
@@ -332,6 +335,8 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
     parser.add_argument("--provider-options", type=json.loads, default={}, metavar="JSON",
                         help="keyword arguments of every SMPPI row's map, merged into the row's own, e.g. "
                              "'{\"online\": {\"lr\": 0.01}}'")
+    parser.add_argument("--cost-options", type=json.loads, default={}, metavar="JSON",
+                        help="CostConfig fields of every SMPPI row's running cost, e.g. '{\"alpha_speed\": 5.0}'")
     parser.add_argument("--ray", default=None, metavar="ADDRESS",
                         help="run the trials on a Ray cluster (auto, host:port, or local); outputs come back here")
     a = parser.parse_args(argv)
@@ -341,7 +346,7 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
                         controller_seeds=tuple(a.controller_seeds), overlap=a.overlap, planner=a.planner,
                         map_speeds=a.map_speeds, preset=a.preset, samples=a.samples, dynamics=a.dynamics,
                         max_steps=a.max_steps, workers=a.workers, out=a.out or d.out, force=a.force, ray=a.ray,
-                        provider_options=a.provider_options)
+                        provider_options=a.provider_options, cost_options=a.cost_options)
     if a.quick:
         run = replace(run.quick_form(), out=a.out or "outputs/navigation_quick")
     try:

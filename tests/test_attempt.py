@@ -45,6 +45,9 @@ def test_the_controller_reads_the_maps_contract() -> None:
             assert (cost.map_resolution, cost.cost_scale, cost.std_scale) == (c.resolution, c.cost_scale, c.std_scale)
             assert cost.map_speeds == (2.0, 6.0) == c.speeds
             assert (cost.obstacle_threshold <= cost.cost_scale) == lethal
+            tuned = controller_spec(env, AttemptSpec(preset="tiny", provider=provider,
+                                                     cost_options={"alpha_speed": 5.0})).config.cost
+            assert tuned.alpha_speed == 5.0 and tuned.map_resolution == cost.map_resolution
         finally:
             env.close()
 
@@ -54,6 +57,8 @@ def test_bad_specs_name_the_field() -> None:
         AttemptSpec(planner="thread")
     with pytest.raises(ValueError, match="AttemptSpec.samples"):
         AttemptSpec(samples=0)
+    with pytest.raises(ValueError, match="alpha_sped"):
+        AttemptSpec(cost_options={"alpha_sped": 5.0})
 
 
 def test_every_episode_says_how_it_ended() -> None:
