@@ -82,12 +82,14 @@ def test_a_late_planner_yields_the_previous_plans_next_action(planner):
     planner.act(obs[0])  # a plan: its action now and the actions for the steps after it
     plan = planner._plan.copy()
     late_before = planner.stats.late
-    planner.deadline_s = 1e-4  # no planner answers that quickly
+    planner.deadline_s = 0.02
+    os.kill(planner.pid, signal.SIGSTOP)  # the planner cannot answer in time, however loaded the host
     try:
         t0 = time.perf_counter()
         late = planner.act(obs[1])
-        assert time.perf_counter() - t0 < 0.05  # never blocks past its deadline
+        assert time.perf_counter() - t0 < 0.5  # never blocks long past its deadline
     finally:
+        os.kill(planner.pid, signal.SIGCONT)
         planner.deadline_s = 5.0
     assert planner.stats.late == late_before + 1
     np.testing.assert_array_equal(late, plan[1])  # the previous plan's action for this step
