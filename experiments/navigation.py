@@ -300,7 +300,8 @@ def run_navigation(run: NavigationRun) -> dict:
     meta = {"preset": run.preset, "seeds": list(run.seeds), "samples": run.samples, "dynamics": run.dynamics,
             "max_steps": run.max_steps, "controller_seeds": list(run.controller_seeds) or None,
             "overlap": run.overlap, "planner": run.planner, "wall_s_this_call": time.perf_counter() - t0,
-            "quick": run.quick, "sb3": sb3, "provider_options": run.provider_options, "cost_options": run.cost_options, "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
+            "quick": run.quick, "sb3": sb3, "provider_options": run.provider_options, "cost_options": run.cost_options,
+            "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
     atomic_write_json(out / "results.json", {"meta": meta, "rows": rows})
     write_tables(rows, out)
     plot_trajectories(rows, out, run.preset, run.seeds[0])
