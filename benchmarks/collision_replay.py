@@ -2,6 +2,7 @@
 is, where it thinks it is, and whether the observation the controller reads marks the obstacle.
 
     .venv/bin/python benchmarks/collision_replay.py --provider privileged --seed 1014 [--steps 400] [--last 25]
+                                                   [--provider-options '{"online": {"mode": "sync"}}']
 
 The trial is the Table III one (evaluation preset, K = 5000, the shipped ensemble) driven with
 ``--overlap --planner inline`` (the real-time loop's actions when no plan is late). For the last
@@ -15,6 +16,7 @@ known; "-" where the obstacle lies outside the observation.
 from __future__ import annotations
 
 import argparse
+import json
 import math
 
 import gymnasium as gym
@@ -55,8 +57,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=400)
     ap.add_argument("--samples", type=int, default=5000)
     ap.add_argument("--last", type=int, default=25)
+    ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
     a = ap.parse_args()
-    s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, steps=a.steps, samples=a.samples)
+    s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, steps=a.steps, samples=a.samples,
+                          provider_options=a.provider_options)
     res, log = env.resolution, env.log
     end = log[-1][0]
     f = min(env.obstacles, key=lambda o: math.hypot(o.x - end[0], o.y - end[1]))
