@@ -3,6 +3,8 @@ wrapper around the env."""
 
 from __future__ import annotations
 
+import argparse
+import json
 from typing import Callable, TypeVar
 
 import gymnasium as gym
@@ -27,3 +29,16 @@ def replay_trial(provider: str, seed: int, recorder: Callable[[gym.Env], W], *, 
     spec = AttemptSpec(preset="evaluation", provider=provider, provider_options=provider_options or {}, seed=seed,
                        samples=samples, overlap=True, planner="inline", max_steps=steps, progress_every=0)
     return run_attempt(spec, wrap=wrap), made[0]
+
+
+def add_replay_arguments(ap: argparse.ArgumentParser, provider: str | None = None, seed: int | None = None,
+                         steps: int = 400) -> None:
+    """The replay benchmarks' common options: ``--steps``, ``--samples``, ``--provider-options``
+    and, where defaults are given, the single ``--provider`` and ``--seed``."""
+    if provider is not None:
+        ap.add_argument("--provider", default=provider)
+    if seed is not None:
+        ap.add_argument("--seed", type=int, default=seed)
+    ap.add_argument("--steps", type=int, default=steps)
+    ap.add_argument("--samples", type=int, default=5000)
+    ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")

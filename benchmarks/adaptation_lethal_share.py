@@ -19,7 +19,6 @@ the last 3 s before the end.
 from __future__ import annotations
 
 import argparse
-import json
 
 import gymnasium as gym
 import numpy as np
@@ -27,7 +26,7 @@ import numpy as np
 from controllers.costs import CostConfig
 
 from _fused_raster import raster_cell_centres
-from _replay import replay_trial
+from _replay import add_replay_arguments, replay_trial
 
 
 class LethalShare(gym.Wrapper):
@@ -64,11 +63,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seeds", type=int, nargs="+", default=[1004, 1007, 1009, 1012, 1013])
     ap.add_argument("--providers", nargs="+", default=["metaverse", "metaverse_static"])
-    ap.add_argument("--steps", type=int, default=1200)
-    ap.add_argument("--samples", type=int, default=5000)
+    add_replay_arguments(ap, steps=1200)
     ap.add_argument("--near", type=float, default=2.0, help="m, nearest cells counted")
     ap.add_argument("--far", type=float, default=15.0, help="m, farthest cells counted")
-    ap.add_argument("--provider-options", type=json.loads, default={}, help="every provider's keyword arguments, JSON")
     a = ap.parse_args()
     print("| provider | world | ended by | progress [m] | uncertain share: median / max / last 3 s max "
           "| non-traversable share: median / max / last 3 s max | mean cost: median / last 3 s |")

@@ -16,13 +16,12 @@ known; "-" where the obstacle lies outside the observation.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 
 import gymnasium as gym
 import numpy as np
 
-from _replay import replay_trial
+from _replay import add_replay_arguments, replay_trial
 
 
 class PoseAndObstacle(gym.Wrapper):
@@ -52,12 +51,8 @@ def _wrap(angle: float) -> float:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--provider", default="privileged")
-    ap.add_argument("--seed", type=int, default=1014)
-    ap.add_argument("--steps", type=int, default=400)
-    ap.add_argument("--samples", type=int, default=5000)
+    add_replay_arguments(ap, provider="privileged", seed=1014, steps=400)
     ap.add_argument("--last", type=int, default=25)
-    ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
     a = ap.parse_args()
     s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, steps=a.steps, samples=a.samples,
                           provider_options=a.provider_options)

@@ -16,14 +16,12 @@ with ``--all``).
 from __future__ import annotations
 
 import argparse
-import json
 
 import gymnasium as gym
 import numpy as np
 
-
 from _fused_raster import footprint_peak, raster_cell_centres
-from _replay import replay_trial
+from _replay import add_replay_arguments, replay_trial
 
 MARGIN = 0.3  # m around the footprint, as benchmarks/metaverse_obstacles.py (the privileged raster's margin)
 
@@ -49,14 +47,10 @@ class ObstacleFlags(gym.Wrapper):
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--provider", default="metaverse_static")
-    ap.add_argument("--seed", type=int, default=1010)
-    ap.add_argument("--steps", type=int, default=140)
-    ap.add_argument("--samples", type=int, default=5000)
+    add_replay_arguments(ap, provider="metaverse_static", seed=1010, steps=140)
     ap.add_argument("--radius", type=float, default=30.0, help="m, obstacles followed around the car")
     ap.add_argument("--every", type=int, default=5)
     ap.add_argument("--all", action="store_true", help="every obstacle followed, not only the nearest at the end")
-    ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
     a = ap.parse_args()
     s, probe = replay_trial(a.provider, a.seed, lambda env: ObstacleFlags(env, a.radius), steps=a.steps,
                             samples=a.samples, provider_options=a.provider_options)
