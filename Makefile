@@ -14,9 +14,10 @@ $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --upgrade pip
 
-$(VENV)/.installed: $(BIN)/python pyproject.toml
+# ray: the suite runs two trials on a local Ray instance (the --ray path of the experiments)
+$(VENV)/.installed: $(BIN)/python pyproject.toml Makefile
 	$(BIN)/pip install "$(TORCH_SPEC)"
-	$(BIN)/pip install -e ".[rl,dev]"
+	$(BIN)/pip install -e ".[rl,dev,ray]"
 	touch $@
 
 install: $(VENV)/.installed
