@@ -3,6 +3,7 @@
     python examples/train_sb3.py --algo ppo --env OffRoad-fast-v0 --steps 300000 --envs 2
     python examples/train_sb3.py --evaluate runs/sb3/ppo_final.zip --episodes 5
     python examples/train_sb3.py --curve runs/sb3 --algo ppo      # evaluate every checkpoint
+    python examples/train_sb3.py --export runs/sb3/sac_final.zip --to policies/sac.zip  # for driving
 
 The policy is SB3's ``MultiInputPolicy`` with SB3's default hyperparameters: a CNN on the
 (3, 64, 64) uint8 cost map and an MLP on the state vector and the path. The env's reward is the
@@ -147,6 +148,25 @@ def evaluate(path: str | Path, env_id: str, episodes: int, seed: int, config: of
     return result
 
 
+def export_policy(src: str | Path, dst: str | Path) -> Path:
+    """The saved model ``src`` without its optimisers' moments, written atomically to ``dst``: the
+    policy's weights, hyperparameters and step count unchanged, Adam's state empty (about half of a
+    SAC file). It drives as ``src`` does; resume training from the run's checkpoints, not from it."""
+    model = load_policy(src)
+    if type(model).__name__ == "SAC" and "sac" not in Path(dst).name:
+        raise ValueError(f"--to {dst}: a SAC model's file name must contain 'sac' (load_policy tells SAC from PPO by it)")
+    names, _ = model._get_torch_save_params()
+    for name in names:
+        if name.endswith("optimizer"):
+            owner = model
+            for part in name.split("."):
+                owner = getattr(owner, part)
+            owner.state.clear()
+    with atomic_path(dst) as tmp:
+        model.save(tmp)
+    return Path(dst)
+
+
 def training_episodes(run_dir: Path) -> dict[str, list[float]]:
     """Every training episode in the Monitor CSVs (one per env, appended on resume): the step at
     which it ended (its env's steps times the number of envs, which step in lockstep), return,
@@ -237,9 +257,16 @@ def main(argv: list[str] | None = None) -> dict:
                         help="end training after this much wall time (the final model is saved; --resume goes on)")
     parser.add_argument("--evaluate", default=None, help="a saved model to evaluate instead of training")
     parser.add_argument("--curve", default=None, help="a run directory: evaluate its checkpoints, plot the curve")
+    parser.add_argument("--export", default=None, help="a saved model to write without its optimiser state (--to)")
+    parser.add_argument("--to", default=None, help="where --export writes (keep 'sac' in a SAC file's name)")
     parser.add_argument("--episodes", type=int, default=5, help="evaluation worlds")
     parser.add_argument("--eval-seed", type=int, default=EVAL_SEED)
     args = parser.parse_args(argv)
+    if args.export:
+        if not args.to:
+            parser.error("--export needs --to PATH")
+        print(f"wrote {export_policy(args.export, args.to)}")
+        return {"exported": str(args.to)}
     config = env_config(args.env, args.preset, args.reward)
     if args.evaluate:
         return evaluate(args.evaluate, args.env, args.episodes, args.eval_seed, config)

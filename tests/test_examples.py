@@ -25,6 +25,35 @@ def test_train_sb3_ppo_smoke_and_resume(tmp_path) -> None:
     train_sb3.main(args + ["--resume"])  # picks up the newest checkpoint
 
 
+def test_train_sb3_sac_smoke_and_export_drives_alike(tmp_path) -> None:
+    """SAC trains at tiny size; the exported file (optimiser state dropped) is smaller and its
+    deterministic policy gives the same actions as the trained one."""
+    import gymnasium as gym
+    import train_sb3
+
+    from experiments.policy_attempt import load_policy
+
+    run = tmp_path / "run"
+    train_sb3.main(["--algo", "sac", "--preset", "tiny-fast", "--steps", "140", "--envs", "1", "--buffer-size", "200",
+                    "--run-dir", str(run), "--checkpoint-every", "1000", "--episodes", "1"])
+    final = run / "sac_final.zip"
+    with pytest.raises(ValueError, match="must contain 'sac'"):
+        train_sb3.main(["--export", str(final), "--to", str(tmp_path / "policy.zip")])
+    small = tmp_path / "sac_small.zip"
+    train_sb3.main(["--export", str(final), "--to", str(small)])
+    assert small.stat().st_size < 0.75 * final.stat().st_size
+    a, b = load_policy(final), load_policy(small)
+    assert b.num_timesteps == a.num_timesteps
+    env = gym.make("OffRoad-fast-v0", config=train_sb3.env_config("OffRoad-fast-v0", "tiny-fast", "drive"))
+    obs, _ = env.reset(seed=5)
+    for _ in range(3):
+        act_a, _ = a.predict(obs, deterministic=True)
+        act_b, _ = b.predict(obs, deterministic=True)
+        np.testing.assert_array_equal(act_a, act_b)
+        obs, *_ = env.step(act_a)
+    env.close()
+
+
 def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:
     """The reference controller finishes a lap of the easy tiny course from the observation
     alone (OffRoad-v0's default map, the online-adapted METAVerse map from the LiDAR; EKF state),
