@@ -15,7 +15,7 @@ redoes everything):
 * ``table3`` -- Table III: every navigation row on the same evaluation worlds with the same
   controller settings (:func:`experiments.navigation.run_navigation`): elevation and slope (their
   tuned constants), point-wise, the non-meta baseline, METAVerse, METAVerse + online adaptation,
-  the privileged map, and the shipped PPO policies (on the learned map and on the privileged map).
+  the privileged map, and the shipped SB3 policies (PPO and SAC on the learned map, PPO on the privileged map).
 * ``table4`` -- Table IV / Fig. 6: with and without adaptation on the adaptation worlds
   (:func:`experiments.adaptation.run_adaptation`).
 
@@ -38,9 +38,10 @@ from traversability.atomic import atomic_write_json, atomic_write_text
 STAGES = ("table2", "table3", "table4")
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 POLICIES = (("ppo_learned", f"{EXAMPLES / 'policies' / 'ppo_learned.zip'}@metaverse"),
+            ("sac_learned", f"{EXAMPLES / 'policies' / 'sac_learned.zip'}@metaverse"),
             ("ppo_fast", f"{EXAMPLES / 'policies' / 'ppo_fast.zip'}@fast"))
 TABLE3_ROWS = ("elevation", "slope", "pointwise", "baseline", "metaverse_static", "metaverse", "privileged",
-               "sb3:ppo_learned", "sb3:ppo_fast")
+               "sb3:ppo_learned", "sb3:sac_learned", "sb3:ppo_fast")
 
 
 @dataclass(frozen=True)
