@@ -23,17 +23,9 @@ import torch
 
 from traversability.episode_format import FOOTPRINT_ROLES
 from traversability.episode_reader import open_dataset
+from traversability.evaluate import spread_frames
 from traversability.ground_truth import GROUND, role_grid
 from traversability.model.checkpoint import load_checkpoint
-
-
-def spread_frames(episodes, n: int) -> list[tuple[int, int]]:
-    """Up to ``n`` (episode, frame) pairs evenly spread over the frames of episodes with footprints."""
-    frames = [(e, k) for e, ep in enumerate(episodes) if len(ep.footprints) for k in range(ep.n_frames)]
-    if not frames:
-        return []
-    pick = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).astype(int))
-    return [frames[int(i)] for i in pick]
 
 
 def predicted_by_speed(model, normaliser, episodes, n_frames: int, speeds: list[float]) -> dict:
@@ -48,11 +40,12 @@ def predicted_by_speed(model, normaliser, episodes, n_frames: int, speeds: list[
             obs = pred.occupied[0].numpy()
             roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], model.cfg.grid)
             masks = {"all": obs, "bump": obs & (roles == bump), "ground": obs & (roles == GROUND)}
+            counts = {r: int(m.sum()) for r, m in masks.items()}  # the same cells at every speed
             for i, s in enumerate(speeds):
                 mu = normaliser.inverse(pred.mu_at[0, i].numpy())
                 for r, m in masks.items():
                     sums[s][r][0] += float(mu[m].sum())
-                    sums[s][r][1] += int(m.sum())
+                    sums[s][r][1] += counts[r]
     return {"frames": len(picked), "sums": sums}
 
 

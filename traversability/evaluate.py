@@ -140,7 +140,7 @@ def spearman(pairs: np.ndarray) -> float:
     return float(spearmanr(pairs[:, 0], pairs[:, 1]).statistic)
 
 
-def _spread_frames(episodes: Sequence[Episode], n: int) -> list[tuple[int, int]]:
+def spread_frames(episodes: Sequence[Episode], n: int) -> list[tuple[int, int]]:
     """Up to ``n`` (episode, frame) pairs evenly spread over the frames of episodes with footprints."""
     frames = [(e, k) for e, ep in enumerate(episodes) if len(ep.footprints) for k in range(ep.n_frames)]
     pick = np.unique(np.linspace(0, len(frames) - 1, min(n, len(frames))).astype(int)) if frames else []
@@ -149,14 +149,14 @@ def _spread_frames(episodes: Sequence[Episode], n: int) -> list[tuple[int, int]]
 
 def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConfig, thresholds: Sequence[float],
                  norm: CostNormaliser | None = None) -> tuple[dict, dict | None]:
-    """One prediction per frame of :func:`_spread_frames` for both frame scores:
+    """One prediction per frame of :func:`spread_frames` for both frame scores:
 
     * the non-traversability sweep: per threshold, the share of observed cells of each role marked
       non-traversable (probability at or above the threshold);
     * with ``norm`` (the model's normaliser), the map contrast: mean predicted cost [label units] on
       observed bump cells and on observed bare ground, and their ratio (None without ``norm``).
     """
-    picked = _spread_frames(episodes, cfg.nontrav_frames)
+    picked = spread_frames(episodes, cfg.nontrav_frames)
     marked = {th: {r: 0 for r in ROLES} for th in thresholds}
     total = {r: 0 for r in ROLES}
     sums = {"bump": [0.0, 0], "ground": [0.0, 0]}
