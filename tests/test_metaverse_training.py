@@ -139,6 +139,12 @@ def test_evaluate_writes_tables_and_figures(tiny_data, tmp_path):
     # the table's METAVerse rows are the curve at step 0 and at N_A steps
     assert float(rows[2][-1]) == pytest.approx(curves["metaverse"][0], abs=1e-3)
     assert float(rows[3][-1]) == pytest.approx(curves["metaverse"][n_a], abs=1e-3)
+    boot = s["table2_intervals"]  # the episode bootstrap, when two or more episodes were scored
+    if boot is not None:
+        r2 = boot["rows"]["R^2 METAVerse, adaptation no"]
+        var = float(rows[-2][-1]) if rows[-2][0] == "(label variance)" else float("nan")
+        assert r2["point"][-1] == pytest.approx(1 - float(rows[2][-1]) / var, abs=0.05)
+        assert (tmp_path / "eval" / "table2_intervals.md").stat().st_size > 0
 
 
 @pytest.mark.timeout(450)

@@ -12,7 +12,9 @@ episode of ``--data`` (a collection of another seed, which no checkpoint saw):
   (its :class:`~traversability.normalise.CostNormaliser`, [0, 1] as in the paper; every model's
   prediction is mapped to label units by its own normaliser and back by METAVerse's), beside the
   labels' own variance in the same units (the MSE of predicting each category's mean), and the
-  Spearman rank correlation between predicted and labelled cells.
+  Spearman rank correlation between predicted and labelled cells; ``table2_intervals.md`` /
+  ``.csv``: 95 % episode-bootstrap intervals of each row's R^2, of METAVerse's MSE minus the
+  baseline's and of adaptation's MSE ratio (:mod:`.evaluate_intervals`).
 * **Map contrast** (``contrast.md``): mean predicted cost [label units] on observed bump cells and
   on observed bare ground of test frames, and their ratio (does the picture show the terrain?).
 * **Fig. 4a analogue** (``fig4a.png``): MSE over all categories against adaptation steps 0..S for
@@ -48,6 +50,7 @@ from .atomic import atomic_write_text
 from .episode_format import EVAL_CATEGORIES, FOOTPRINT_ROLES
 from .episode_reader import Episode, open_dataset
 from .evaluate_plots import plot_fig4a, plot_frame, plot_training
+from .evaluate_intervals import episode_bootstrap, write_intervals_table
 from .evaluate_tables import mse, write_contrast_table, write_nontrav_table, write_table2
 from .grid import BevGrid
 from .ground_truth import GROUND, RIM, role_grid
@@ -86,8 +89,10 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
     ds = WindowDataset(episodes, wc, any_model.cfg.grid, augment=None)
     idx = np.unique(np.linspace(0, len(ds) - 1, min(cfg.max_windows, len(ds))).astype(int)) if len(ds) else []
     cats = list(EVAL_CATEGORIES)
-    acc = {name: np.zeros((cfg.max_steps + 1, len(cats), 2)) for name in models}
-    label_sum = np.zeros((len(cats), 3))  # count, sum, sum of squares of labels (norm units)
+    n_ep = len(ds.episodes)
+    # per episode of the dataset, for the episode bootstrap (evaluate_intervals); acc is their sum
+    by_ep = {name: np.zeros((n_ep, cfg.max_steps + 1, len(cats), 2)) for name in models}
+    label_ep = np.zeros((n_ep, len(cats), 3))  # count, sum, sum of squares of labels (norm units)
     norm = norm or next(iter(models.values()))[1]["normaliser"]
     pairs = {(name, s): {c: [] for c in cats} for name in models for s in keep_steps}
     for w in tqdm(idx, desc="adaptation", disable=not progress):
@@ -107,16 +112,19 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
                 for f, cat in enumerate(frame_cat):
                     if cat in cats:
                         m = qry.mask[f]
-                        acc[name][step, cats.index(cat)] += (float(se[f][m].sum()), int(m.sum()))
+                        by_ep[name][qry_fs.episode, step, cats.index(cat)] += (float(se[f][m].sum()), int(m.sum()))
                         if (name, step) in pairs:
                             pairs[(name, step)][cat].append(np.stack([pred[f][m].numpy(), target[f][m].numpy()], 1))
         for f, cat in enumerate(frame_cat):
             if cat in cats:
                 c = norm.forward(qry_fs.cost[f][qry_fs.mask[f]].astype(np.float64))
-                label_sum[cats.index(cat)] += (c.size, c.sum(), (c ** 2).sum())
+                label_ep[qry_fs.episode, cats.index(cat)] += (c.size, c.sum(), (c ** 2).sum())
     ranks = {key: {c: spearman(np.concatenate(v)) if v else float("nan") for c, v in per.items()}
              for key, per in pairs.items()}
-    return {"acc": acc, "labels": label_sum, "categories": cats, "windows": len(idx), "spearman": ranks}
+    used = label_ep.sum(axis=(1, 2)) > 0  # episodes that gave a scored window
+    return {"acc": {name: a.sum(axis=0) for name, a in by_ep.items()}, "labels": label_ep.sum(axis=0),
+            "categories": cats, "windows": len(idx), "spearman": ranks,
+            "by_episode": {name: a[used] for name, a in by_ep.items()}, "labels_by_episode": label_ep[used]}
 
 
 def adaptation_lr(train_config: dict) -> float:
@@ -291,6 +299,9 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
                             float(mcfg.get("inner_grad_clip", 0.0)), progress, norm=m_pay["normaliser"],
                             keep_steps=(0, n_steps), window=window_of(mcfg), scope=str(mcfg.get("scope", "all")))
     rows = write_table2(res, n_steps, out, labels)
+    boot = episode_bootstrap(res, n_steps, labels) if len(res["labels_by_episode"]) >= 2 else None
+    if boot is not None:
+        write_intervals_table(boot, out / "table2_intervals")
     plot_fig4a(res, out, labels)
     ths = sorted({cfg.threshold, 0.7, 0.9})
     scored = {name: score_frames(models[name][0], test, cfg, ths, models[name][1]["normaliser"])
@@ -306,7 +317,7 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     runs = {"baseline (own val frames)": (baseline, b_pay), "METAVerse (own val windows)": (meta, m_pay),
             **{k: (v, models[k][1]) for k, v in (extra or {}).items()}}
     plot_training({k: _run_dir(Path(p), pay) for k, (p, pay) in runs.items()}, out / "training.png")
-    summary = {"table2": rows, "nontrav": nt, "contrast": contrast, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
+    summary = {"table2": rows, "table2_intervals": boot, "nontrav": nt, "contrast": contrast, "windows": res["windows"], "test_episodes": [e.path.name for e in test],
                "curves": {n: [mse(r) for r in a.sum(axis=1)] for n, a in res["acc"].items()},
                "wall_s": time.perf_counter() - t0, "config": cfg.__dict__}
     atomic_write_text(out / "eval.json", json.dumps(summary, indent=1))
@@ -336,6 +347,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         extra[label] = path
     s = evaluate(a.data, a.baseline, a.meta, a.out, cfg, a.threads, not a.no_progress, a.split, extra)
     print((Path(a.out) / "table2.md").read_text())
+    if (Path(a.out) / "table2_intervals.md").exists():
+        print((Path(a.out) / "table2_intervals.md").read_text())
     print((Path(a.out) / "nontrav.md").read_text())
     print(f"wall {s['wall_s']:.0f} s")
     return 0
