@@ -61,3 +61,20 @@ def test_episodes_that_disagree_give_an_interval_around_the_point() -> None:
 def test_one_episode_is_refused() -> None:
     with pytest.raises(ValueError, match="at least 2"):
         episode_bootstrap(_res(np.full((1, 4), 0.01), np.ones((1, 4, 5))), 3)
+
+
+def test_contrast_interval_brackets_the_pooled_ratio() -> None:
+    from traversability.evaluate_intervals import contrast_interval
+
+    rng = np.random.default_rng(2)
+    ratio = rng.uniform(1.5, 2.5, 10)  # each episode's own bump / ground ratio
+    cells = rng.integers(100, 400, (10, 2)).astype(float)
+    ground = rng.uniform(4, 8, 10)
+    sums = np.stack([np.stack([ratio * ground * cells[:, 0], cells[:, 0]], 1),
+                     np.stack([ground * cells[:, 1], cells[:, 1]], 1)], axis=1)  # (E, 2, 2)
+    pooled = (sums[:, 0, 0].sum() / sums[:, 0, 1].sum()) / (sums[:, 1, 0].sum() / sums[:, 1, 1].sum())
+    lo, hi = contrast_interval(sums)
+    assert lo < pooled < hi and 1.5 < lo and hi < 2.5
+    same = np.repeat(sums[:1], 5, axis=0)
+    lo, hi = contrast_interval(same)
+    assert lo == pytest.approx(hi) == pytest.approx(ratio[0])

@@ -50,7 +50,7 @@ from .atomic import atomic_write_text
 from .episode_format import EVAL_CATEGORIES, FOOTPRINT_ROLES
 from .episode_reader import Episode, open_dataset
 from .evaluate_plots import plot_fig4a, plot_frame, plot_training
-from .evaluate_intervals import episode_bootstrap, write_intervals_table
+from .evaluate_intervals import contrast_interval, episode_bootstrap, write_intervals_table
 from .evaluate_tables import mse, write_contrast_table, write_nontrav_table, write_table2
 from .grid import BevGrid
 from .ground_truth import GROUND, RIM, role_grid
@@ -168,6 +168,7 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
     marked = {th: {r: 0 for r in ROLES} for th in thresholds}
     total = {r: 0 for r in ROLES}
     sums = {"bump": [0.0, 0], "ground": [0.0, 0]}
+    by_ep = np.zeros((len(episodes), 2, 2))  # per episode: [bump, ground] x [summed cost, cells]
     bodies = [0, {th: 0 for th in thresholds}]  # obstacle bodies in view, and of them flagged per threshold
     for e, k in picked:
         ep = episodes[e]
@@ -185,10 +186,11 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
                 marked[th][r] += int((sel & (prob >= th)).sum())
         if norm is not None:
             mu = norm.inverse(pred.mu[0].numpy())
-            for r, code in (("bump", FOOTPRINT_ROLES.index("bump")), ("ground", GROUND)):
+            for i, (r, code) in enumerate((("bump", FOOTPRINT_ROLES.index("bump")), ("ground", GROUND))):
                 sel = obs & (roles == code)
                 sums[r][0] += float(mu[sel].sum())
                 sums[r][1] += int(sel.sum())
+                by_ep[e, i] += (float(mu[sel].sum()), int(sel.sum()))
     sweep = {th: {r: {"cells": total[r], "marked": marked[th][r],
                       "rate": marked[th][r] / total[r] if total[r] else float("nan")} for r in ROLES}
              | {"_frames": {"cells": len(picked), "marked": 0, "rate": float("nan")},
@@ -201,6 +203,8 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
     contrast["ratio"] = contrast["bump"] / contrast["ground"] if contrast["ground"] else float("nan")
     contrast["cells"] = {r: n for r, (_, n) in sums.items()}
     contrast["frames"] = len(picked)
+    used = by_ep[:, :, 1].sum(axis=1) > 0
+    contrast["interval"] = contrast_interval(by_ep[used]) if used.sum() >= 2 else None
     return sweep, contrast
 
 

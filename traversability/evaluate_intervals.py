@@ -14,7 +14,10 @@ resampled labels (the MSE of their own mean):
 * ``R^2`` of every row (baseline, METAVerse unadapted and after ``N_A`` steps, the extra rows);
 * ``MSE(METAVerse) - MSE(baseline)``, unadapted and adapted (negative: METAVerse better), paired:
   both from the same draw;
-* ``MSE(adapted) / MSE(unadapted)`` of METAVerse (the goal's <= 0.7).
+* ``MSE(adapted) / MSE(unadapted)`` of METAVerse (the goal's <= 0.7);
+
+and, from the frame scores, the map contrast (mean predicted cost on bump cells over that on bare
+ground, :func:`contrast_interval`).
 
 Intervals are the 2.5th and 97.5th percentiles of ``draws`` draws from a seeded generator
 (percentile bootstrap; a draw without a category's cells is left out of that category).
@@ -27,7 +30,7 @@ import numpy as np
 
 from .evaluate_tables import write_rows
 
-__all__ = ["episode_bootstrap", "write_intervals_table"]
+__all__ = ["contrast_interval", "episode_bootstrap", "write_intervals_table"]
 
 
 def _scores(weights: np.ndarray, se: np.ndarray, lab: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -96,3 +99,17 @@ def write_intervals_table(boot: dict, stem) -> list[list[str]]:
     rows.append([f"({boot['episodes']} episodes, {boot['draws']} draws)"] + ["-"] * len(boot["categories"]))
     write_rows(rows, stem)
     return rows
+
+
+def contrast_interval(by_episode: np.ndarray, draws: int = 2000, seed: int = 0) -> list[float]:
+    """95 % episode-bootstrap interval ``[lo, hi]`` of the map contrast from per-episode sums
+    ``by_episode (E, 2, 2)``: [bump cells, bare ground] x [summed predicted cost, cells]."""
+    E = len(by_episode)
+    if E < 2:
+        raise ValueError(f"contrast interval: needs at least 2 episodes, got {E}")
+    w = np.random.default_rng(seed).multinomial(E, np.full(E, 1.0 / E), size=draws).astype(np.float64)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        mean = (w @ by_episode[:, :, 0]) / (w @ by_episode[:, :, 1])  # (D, 2)
+        ratio = mean[:, 0] / mean[:, 1]
+    ratio = ratio[np.isfinite(ratio)]
+    return [float(np.percentile(ratio, 2.5)), float(np.percentile(ratio, 97.5))] if ratio.size else [float("nan")] * 2

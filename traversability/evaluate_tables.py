@@ -74,8 +74,11 @@ def write_nontrav_table(nt: dict, roles: Sequence[str], stem: Path) -> None:
 def write_contrast_table(contrast: dict, stem: Path) -> None:
     """The map contrast (per model: mean predicted cost [label units] on bump cells and on bare
     ground, their ratio, the cell counts) as ``stem.md`` / ``stem.csv``."""
-    c_rows = [["Model", "bump cells: mean predicted cost", "bare ground", "ratio", "cells (bump / ground)"]]
+    c_rows = [["Model", "bump cells: mean predicted cost", "bare ground", "ratio",
+               "ratio, 95 % episode bootstrap", "cells (bump / ground)"]]
     for name, c in contrast.items():
+        iv = c.get("interval")
         c_rows.append([name, f"{c['bump']:.3f}", f"{c['ground']:.3f}", f"{c['ratio']:.2f}",
+                       f"[{iv[0]:.2f}, {iv[1]:.2f}]" if iv else "-",
                        f"{c['cells']['bump']} / {c['cells']['ground']}"])
     write_rows(c_rows, stem)
