@@ -1,4 +1,5 @@
-"""Speed of the METAVerse network: inference a frame (pillarisation included) against the bare
+"""Speed of the METAVerse network: inference a frame (pillarisation included; its U-Net on the
+channels-last canvas, and on the NCHW one as the baseline, in the same run) against the bare
 U-Net forward, an adaptation call (N_A = 3 steps) per scope, and one task of a meta-training step
 (first and second order).
 
@@ -63,6 +64,14 @@ def main() -> int:
             sync(dev)
         return out
 
+    def infer_nchw():  # the same, the U-Net on the NCHW canvas (the layout before channels-last)
+        with torch.no_grad():
+            p = pillarize(one, cfg).to(dev)
+            context = model.unet if cfg.context == "unet" else model.pointwise
+            out = model(p, torch.tensor([5.0], device=dev), dense=context(model.pillar_net(p)))
+            sync(dev)
+        return out
+
     canvas = torch.randn(1, cfg.pillar_channels, cfg.grid.H, cfg.grid.W, device=dev)
 
     def unet():
@@ -71,6 +80,8 @@ def main() -> int:
             sync(dev)
 
     rows["infer_ms"] = 1e3 * median_seconds(infer, args.repeats, 2)
+    rows["infer_nchw_ms"] = 1e3 * median_seconds(infer_nchw, args.repeats, 2)
+    rows["infer_ms_again"] = 1e3 * median_seconds(infer, args.repeats, 2)  # drift check of the pair
     rows["pillarize_ms"] = 1e3 * median_seconds(lambda: pillarize(one, cfg), args.repeats, 2)
     rows["bare_unet_ms"] = 1e3 * median_seconds(unet, args.repeats, 2)
     rows["points_per_frame"] = int(len(one[0]))

@@ -101,7 +101,12 @@ class MetaVerseNet(nn.Module):
         """``(B, D, H, W)``: pillar net and U-Net, or the per-cell MLP of the point-wise baseline
         (what a head-only adaptation keeps fixed)."""
         context = self.unet if self.cfg.context == "unet" else self.pointwise
-        return context(self.pillar_net(pillars))
+        canvas = self.pillar_net(pillars)
+        if not torch.is_grad_enabled():
+            # inference: channels-last (NHWC) convolutions, ~18 % less time a frame on a 2-core CPU
+            # (docs/PERFORMANCE.md); the same function to float rounding (~1e-5); training keeps NCHW
+            canvas = canvas.contiguous(memory_format=torch.channels_last)
+        return context(canvas)
 
     def forward(self, pillars: PillarInput, speed: torch.Tensor, dense: torch.Tensor | None = None,
                 with_nontrav: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
