@@ -33,13 +33,17 @@ ENV_IDS = {
 
 def register_envs() -> None:
     """Register every id in :data:`ENV_IDS` with its preset's ``max_episode_steps`` (Gymnasium's
-    ``TimeLimit``, as its own ids); safe to call any number of times. A config with a longer limit
+    ``TimeLimit``, as its own ids) and :class:`~offroad_env.vector.OffRoadVectorEnv` as its vector
+    entry point (``gymnasium.make_vec(id, num_envs=N)``: the envs' learned maps share one network
+    pass a step; ``vectorization_mode="sync"`` or ``"async"`` for gymnasium's own); safe to call
+    any number of times. A config with a longer limit
     needs ``gym.make(id, config=cfg, max_episode_steps=cfg.max_episode_steps)``: the smaller of the
     two ends the episode."""
     for env_id, preset in ENV_IDS.items():
         if env_id not in gym.registry:
             gym.register(id=env_id, entry_point="offroad_env.env:OffRoadEnv", kwargs={"preset": preset},
-                         max_episode_steps=env_preset(preset).max_episode_steps)
+                         max_episode_steps=env_preset(preset).max_episode_steps,
+                         vector_entry_point="offroad_env.vector:OffRoadVectorEnv")
 
 
 register_envs()

@@ -160,6 +160,20 @@ class OffRoadEnv(gym.Env):
         return obs, info
 
     def step(self, action: Any):
+        phases = self.step_phases(action)
+        pending = next(phases)
+        try:
+            phases.send(self.provider.finish_update(pending))
+        except StopIteration as done:
+            return done.value
+        raise RuntimeError("OffRoadEnv.step_phases yielded twice")  # pragma: no cover
+
+    def step_phases(self, action: Any):
+        """:meth:`step` as a generator, for a vector env that batches the envs' map networks
+        (:class:`offroad_env.vector.OffRoadVectorEnv`): it simulates the control period and
+        yields the cost map's :class:`~offroad_env.costmaps.PendingMap` (``provider.begin_update``
+        of the new sweep); sent the finished :class:`~offroad_env.costmaps.CostMap` it returns
+        (``StopIteration.value``) what :meth:`step` returns."""
         if self.world is None:
             raise RuntimeError("OffRoadEnv.step called before reset()")
         a = np.asarray(action, dtype=np.float32).reshape(-1)
@@ -209,7 +223,8 @@ class OffRoadEnv(gym.Env):
         self._returns += reward
         terminated = bool(off_course or rolled or rec.collided or lap or stalled)
         truncated = bool(self._steps >= cfg.max_episode_steps and not terminated)
-        obs = self._observe(s)
+        pending, view = self._begin_observe(s)
+        obs = self._finish_observe(view, (yield pending))
         info: dict[str, Any] = {
             "reward_terms": terms, "experienced_cost": cost, "progress": self._progress,
             "course_length": world.course.length, "lateral_offset": q.lateral_offset,
@@ -255,8 +270,14 @@ class OffRoadEnv(gym.Env):
 
     def _observe(self, s: Any = None) -> dict[str, np.ndarray]:
         """The observation; ``s`` is the current ground-truth vehicle state if already read."""
+        pending, view = self._begin_observe(s)
+        return self._finish_observe(view, self.provider.finish_update(pending))
+
+    def _begin_observe(self, s: Any = None) -> tuple[Any, tuple]:
+        """The sweep and the provider's first half (:meth:`CostMapProvider.begin_update`):
+        (pending map, what :meth:`_finish_observe` needs)."""
         cfg, world = self.config, self.world
-        est = self.ekf.state  # [x, y, yaw, v, r]
+        est = self.ekf.state.copy()  # [x, y, yaw, v, r]
         s = world.vehicle_state() if s is None else s
         # one sweep every ``sweep_period`` steps (the first at reset); between sweeps the
         # provider gets no points and carries its map with the pose
@@ -265,7 +286,11 @@ class OffRoadEnv(gym.Env):
         # Planar pose from the EKF; height, roll and pitch as an AHRS / GNSS altitude would give
         # them (ground truth here), so providers can level the cloud.
         pose = np.array([est[0], est[1], s.position[2], s.rpy[0], s.rpy[1], est[2]])
-        cmap = self.provider.update(cloud, pose, float(est[3]))
+        return self.provider.begin_update(cloud, pose, float(est[3])), (est, s)
+
+    def _finish_observe(self, view: tuple, cmap: Any) -> dict[str, np.ndarray]:
+        cfg, world = self.config, self.world
+        est, s = view
         self.last_cost_map = cmap
         mdtype = np.uint8 if cfg.observation_dtype == "uint8" else np.float32
         q = world.course.query(est[0], est[1], est[2])

@@ -21,11 +21,12 @@ This module is the public entry; the code lives in modules of one job each:
   settled labels and the update's batch;
 * :mod:`.online_worker`: :class:`OnlineAdapter`, the on-vehicle worker (background thread or
   inline), the acceptance checks of an update, the weight swap and inference;
-  :class:`AdaptationStats` (its counters).
+  :class:`AdaptationStats` (its counters); :func:`predict_shared`, one batched network pass for
+  the frames of several adapters (a vector env's).
 """
 from __future__ import annotations
 
 from .online_config import MODES, OnlineConfig
-from .online_worker import AdaptationStats, OnlineAdapter
+from .online_worker import AdaptationStats, OnlineAdapter, predict_shared, shares_dense
 
-__all__ = ["OnlineConfig", "OnlineAdapter", "AdaptationStats", "MODES"]
+__all__ = ["OnlineConfig", "OnlineAdapter", "AdaptationStats", "MODES", "predict_shared", "shares_dense"]

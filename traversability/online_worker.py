@@ -275,9 +275,19 @@ class OnlineAdapter:
         ``speeds`` [m/s]: the cost at each of them too (``Prediction.mu_at``). With
         ``OnlineConfig.sigma = "meta"`` and adapted weights in use, sigma is the meta-learned one."""
         self._sync_inference_weights()
+        return self.model.predict([cloud], [speed], speeds, sigma_params=self._sigma_params())
+
+    def _sigma_params(self) -> dict[str, torch.Tensor] | None:
+        """The meta-learned sigma's parameters where ``OnlineConfig.sigma = "meta"`` and adapted
+        weights are in use, else None (call after :meth:`_sync_inference_weights`)."""
         meta_sigma = self.cfg.sigma == "meta" and self._loaded_version != 0
-        sigma_params = {n: self.meta_params[n] for n in self._names} if meta_sigma else None
-        return self.model.predict([cloud], [speed], speeds, sigma_params=sigma_params)
+        return {n: self.meta_params[n] for n in self._names} if meta_sigma else None
+
+    @property
+    def adapts_head_only(self) -> bool:
+        """Whether every adapted parameter is the head's (``scope = "head"``): then the pillar
+        net, the U-Net and the non-traversability branch keep the checkpoint's weights."""
+        return all(n.startswith("head_") for n in self._names)
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
         """Block until no update is pending or running (tests, benchmarks); True if idle."""
@@ -312,3 +322,46 @@ class OnlineAdapter:
 
 
 __all__ = ["OnlineAdapter", "AdaptationStats"]
+
+
+def shares_dense(adapters: list[OnlineAdapter]) -> bool:
+    """Whether ``adapters`` can share one batched pillar net, U-Net and non-traversability pass:
+    each adapts its head only, and their networks hold the same weights everywhere else (the same
+    checkpoint, the same configuration)."""
+    if not adapters or not all(a.adapts_head_only for a in adapters):
+        return False
+    first = adapters[0].model
+    shared = {n: p for n, p in first.named_parameters() if not n.startswith("head_")}
+    for a in adapters[1:]:
+        if a.model.cfg != first.cfg:
+            return False
+        own = dict(a.model.named_parameters())
+        if any(not torch.equal(own[n], p) for n, p in shared.items()):
+            return False
+    return True
+
+
+def predict_shared(adapters: list[OnlineAdapter], clouds: list[np.ndarray], speeds: list[float],
+                   levels: tuple[float, ...] = (), checked: bool = False) -> list[Prediction]:
+    """:meth:`OnlineAdapter.predict` for several adapters at once (one frame each, e.g. the envs of
+    a vector env): the pillars, the U-Net and the non-traversability branch run once on the batch
+    of all frames, then each adapter's own (adapted) head on its frame's features. The same maps
+    as one :meth:`~OnlineAdapter.predict` per adapter, to float rounding (a convolution over a batch
+    may sum in another order). Falls back to one call per adapter where :func:`shares_dense` does
+    not hold (``checked=True``: the caller has verified it)."""
+    from .model.pillars import pillarize
+
+    if len(adapters) != len(clouds) or len(clouds) != len(speeds):
+        raise ValueError(f"predict_shared: {len(adapters)} adapters, {len(clouds)} clouds, {len(speeds)} speeds")
+    if len(adapters) <= 1 or not (checked or shares_dense(adapters)):
+        return [a.predict(c, s, levels) for a, c, s in zip(adapters, clouds, speeds)]
+    for a in adapters:
+        a._sync_inference_weights()
+    m0 = adapters[0].model
+    p = pillarize(clouds, m0.cfg)
+    dense, nt = m0.shared_maps(p)
+    out = []
+    for i, a in enumerate(adapters):
+        mu, sigma, mu_at = a.model.head_maps(p, [speeds[i]], dense[i:i + 1], levels, a._sigma_params())
+        out.append(Prediction(mu, sigma, nt[i:i + 1], p.occupied[i:i + 1], mu_at))
+    return out

@@ -11,6 +11,7 @@ from .base import (
     CostMapContract,
     CostMapProvider,
     CostMapSpec,
+    PendingMap,
     available_providers,
     cell_centres,
     decode,
@@ -28,7 +29,7 @@ from . import privileged  # noqa: F401  registers "privileged" and "fast"
 from . import metaverse  # noqa: F401  registers "metaverse" and "metaverse_static" (torch loads lazily)
 
 __all__ = [
-    "CostMap", "CostMapContract", "CostMapProvider", "CostMapSpec", "available_providers", "cell_centres", "decode",
+    "CostMap", "CostMapContract", "CostMapProvider", "CostMapSpec", "PendingMap", "available_providers", "cell_centres", "decode",
     "encode", "make_provider", "provider_per_speed", "register_provider", "saturated_mean_is_obstacle", "world_to_cell", "ElevationCostConfig",
     "ElevationProvider", "ElevationGrid", "ElevationGridConfig", "GridCostProvider",
     "SlopeCostConfig", "SlopeProvider",

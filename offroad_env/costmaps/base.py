@@ -202,6 +202,16 @@ class CostMapContract:
     speeds: tuple[float, ...] = ()  # m/s of CostMap.speed_means (a per-speed provider), else ()
 
 
+@dataclass
+class PendingMap:
+    """Half of a :meth:`CostMapProvider.begin_update`: either the finished map (``done``) or a
+    network ``request`` (the learned map: its cloud and speed) and what the second half needs."""
+
+    done: CostMap | None = None
+    request: Any = None  # e.g. MapRequest of the learned map
+    state: Any = None  # the provider's own, for finish_update
+
+
 class CostMapProvider:
     """Base class of everything that turns a LiDAR sweep into a :class:`CostMap`.
 
@@ -231,6 +241,20 @@ class CostMapProvider:
         speed: estimated speed [m/s].
         """
         raise NotImplementedError
+
+    def begin_update(self, cloud: np.ndarray, pose: Any, speed: float) -> "PendingMap":
+        """:meth:`update` in two halves, so that a vector env can batch what lies between them
+        (the learned map's network pass, :func:`~traversability.online.predict_shared`): this half
+        returns a :class:`PendingMap`, :meth:`finish_update` the map. Here the whole update runs in
+        this half; the learned map overrides both."""
+        return PendingMap(done=self.update(cloud, pose, speed))
+
+    def finish_update(self, pending: "PendingMap", prediction: Any = None) -> CostMap:
+        """The map of a :meth:`begin_update` (``prediction``: the network's output for its
+        ``pending.request``, computed by the caller; None: this provider computes it)."""
+        if pending.done is None:
+            raise ValueError(f"{type(self).__name__}.finish_update: the pending update has no map")
+        return pending.done
 
     def bind_world(self, world: Any) -> None:
         """Called at every reset with the episode's simulated world (before :meth:`reset`). A

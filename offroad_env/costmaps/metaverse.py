@@ -42,10 +42,21 @@ import numpy as np
 from traversability.model.config import NONTRAV_THRESHOLD
 from traversability.speeds import validated_speeds
 
-from .base import CostMap, CostMapProvider, CostMapSpec, cell_centres, register_provider
+from .base import CostMap, CostMapProvider, CostMapSpec, PendingMap, cell_centres, register_provider
 from .raster import centred_origin, raster_cell, shifted, validate_cloud
 
-__all__ = ["MetaverseMapConfig", "MetaverseProvider"]
+__all__ = ["MapRequest", "MetaverseMapConfig", "MetaverseProvider", "predict_requests"]
+
+
+@dataclass(frozen=True)
+class MapRequest:
+    """The network pass one sweep needs: whose weights (``adapter``), the cloud ``(N, 3)``
+    [m, vehicle frame, float32], the speed [m/s] and the per-speed levels [m/s]."""
+
+    adapter: Any  # traversability.online.OnlineAdapter
+    cloud: np.ndarray
+    speed: float
+    speeds: tuple[float, ...]
 
 
 @dataclass(frozen=True)
@@ -228,8 +239,12 @@ class MetaverseProvider(CostMapProvider):
 
     # ------------------------------------------------------------------------ update
     def update(self, cloud: np.ndarray, pose: Any, speed: float) -> CostMap:
-        from scipy.ndimage import binary_dilation
+        return self.finish_update(self.begin_update(cloud, pose, speed))
 
+    def begin_update(self, cloud: np.ndarray, pose: Any, speed: float) -> PendingMap:
+        """Everything of :meth:`update` before the network: the raster re-centred, the IMU's
+        labels scored and queued, the adaptation stepped; then a :class:`MapRequest` for the
+        sweep (no request and the map itself when there is no sweep)."""
         cloud = validate_cloud(cloud)
         p = np.asarray(pose, np.float64).reshape(-1)
         if p.shape == (3,):
@@ -249,8 +264,19 @@ class MetaverseProvider(CostMapProvider):
                     ad.push_frame(self._clock, cloud, p, float(speed))
                 ad.step(self._clock)
         if not len(cloud):  # no sweep this step: nothing observed, the raster carries the map
-            return self._sample(x, y, yaw)
-        pred = ad.predict(cloud.astype(np.float32, copy=False), float(speed), self.config.speeds)
+            return PendingMap(done=self._sample(x, y, yaw))
+        request = MapRequest(self.adapter, cloud.astype(np.float32, copy=False), float(speed), self.config.speeds)
+        return PendingMap(request=request, state=(x, y, yaw))
+
+    def finish_update(self, pending: PendingMap, prediction: Any = None) -> CostMap:
+        """Fuse the sweep's prediction (``prediction``: the network's output for
+        ``pending.request``, e.g. from a vector env's batched pass; None: predicted here)."""
+        if pending.done is not None:
+            return pending.done
+        from scipy.ndimage import binary_dilation
+
+        req = pending.request
+        pred = prediction if prediction is not None else req.adapter.predict(req.cloud, req.speed, req.speeds)
         mu = pred.mu[0].numpy().clip(min=0.0)
         mu_at = pred.mu_at[0].numpy().clip(min=0.0) if pred.mu_at is not None else np.zeros((0,) + mu.shape, np.float32)
         sigma = pred.sigma[0].numpy()
@@ -258,6 +284,7 @@ class MetaverseProvider(CostMapProvider):
         observed = pred.occupied[0].numpy()
         if self.config.known_dilation:
             observed = binary_dilation(observed, iterations=self.config.known_dilation)
+        x, y, yaw = pending.state
         self._fuse(mu, sigma, nt, mu_at, observed, x, y, yaw)
         return self._sample(x, y, yaw)
 
@@ -322,6 +349,25 @@ class MetaverseProvider(CostMapProvider):
     def close(self) -> None:
         """Stop the adaptation worker (idempotent)."""
         self.adapter.close()
+
+
+def predict_requests(requests: list[MapRequest], checked: bool = False) -> list[Any]:
+    """The network's outputs for several providers' :class:`MapRequest` (one sweep each), in one
+    batched pass where their adapters share everything but the head
+    (:func:`traversability.online.predict_shared`; ``checked=True``: the caller has verified that
+    with :func:`~traversability.online.shares_dense`), else one pass each; same order as ``requests``."""
+    from traversability.online import predict_shared
+
+    out: list[Any] = [None] * len(requests)
+    groups: dict[tuple, list[int]] = {}  # requests that can share a batch: the same per-speed levels
+    for i, r in enumerate(requests):
+        groups.setdefault(tuple(r.speeds), []).append(i)
+    for levels, idx in groups.items():
+        preds = predict_shared([requests[i].adapter for i in idx], [requests[i].cloud for i in idx],
+                               [requests[i].speed for i in idx], levels, checked=checked)
+        for i, p in zip(idx, preds):
+            out[i] = p
+    return out
 
 
 register_provider("metaverse", lambda spec, **kw: MetaverseProvider(spec, **kw), overwrite=True, per_speed=True)

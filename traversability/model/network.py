@@ -97,11 +97,11 @@ class MetaVerseNet(nn.Module):
         self.nontrav_conv = nn.Conv2d(nt, nt, 3, padding=1)
         self.nontrav_out = nn.Linear(nt, 1)
 
-    def dense_features(self, pillars: PillarInput) -> torch.Tensor:
+    def dense_features(self, pillars: PillarInput, frame_stats: bool = False) -> torch.Tensor:
         """``(B, D, H, W)``: pillar net and U-Net, or the per-cell MLP of the point-wise baseline
         (what a head-only adaptation keeps fixed)."""
         context = self.unet if self.cfg.context == "unet" else self.pointwise
-        canvas = self.pillar_net(pillars)
+        canvas = self.pillar_net(pillars, frame_stats)
         if not torch.is_grad_enabled():
             # inference: channels-last (NHWC) convolutions, ~18 % less time a frame on a 2-core CPU
             # (docs/PERFORMANCE.md); the same function to float rounding (~1e-5); training keeps NCHW
@@ -138,9 +138,10 @@ class MetaVerseNet(nn.Module):
                                                               "with_nontrav": False}, strict=False)
         return sigma
 
-    def nontrav_logits(self, pillars: PillarInput) -> torch.Tensor:
-        """``(B, H, W)`` logit of non-traversability: the branch alone."""
-        nt = torch.relu(self.nontrav_conv(self.nontrav_pillars(pillars)))
+    def nontrav_logits(self, pillars: PillarInput, frame_stats: bool = False) -> torch.Tensor:
+        """``(B, H, W)`` logit of non-traversability: the branch alone (``frame_stats``: as
+        :meth:`PillarFeatureNet.forward`)."""
+        nt = torch.relu(self.nontrav_conv(self.nontrav_pillars(pillars, frame_stats)))
         return self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
 
     @torch.no_grad()
@@ -162,24 +163,42 @@ class MetaVerseNet(nn.Module):
         self.eval()
         try:
             p = pillarize(clouds, self.cfg)
-            sp = torch.as_tensor(speed, dtype=torch.float32).reshape(-1)
-            if sp.numel() != p.batch_size:
-                raise ValueError(f"speed: {sp.numel()} speeds for {p.batch_size} clouds")
-            levels = torch.as_tensor(speeds, dtype=torch.float32).reshape(-1)
-            if not (torch.all(torch.isfinite(sp)) and torch.all(torch.isfinite(levels))):
-                raise ValueError("speed and speeds must be finite")
-            dense = self.dense_features(p)
-            mu, sigma, nt = self(p, sp, dense=dense)
-            if sigma_params:
-                sigma = self._sigma_with(sigma_params, p, sp, dense)
-            if self.cfg.nontrav_min_step > 0:  # nothing lower than a wheel's radius is an obstacle
-                flat = cell_step(p, self.cfg.grid.shape) < self.cfg.nontrav_min_step
-                nt = nt.masked_fill(flat, FLAT_LOGIT)
-            mu_at = None
-            if levels.numel():
-                S, (B, _, H, W) = levels.numel(), dense.shape
-                m, _, _ = self(p, levels.repeat(B), dense=dense.repeat_interleave(S, 0), with_nontrav=False)
-                mu_at = m.view(B, S, H, W)
+            dense, nt = self.shared_maps(p)
+            mu, sigma, mu_at = self.head_maps(p, speed, dense, speeds, sigma_params)
         finally:
             self.train(was)
         return Prediction(mu, sigma, nt, p.occupied, mu_at)
+
+    @torch.no_grad()
+    def shared_maps(self, p: PillarInput) -> tuple[torch.Tensor, torch.Tensor]:
+        """What :meth:`predict` computes without the speed and the head: the dense features
+        ``(B, D, H, W)`` and the non-traversability logit ``(B, H, W)`` (flat cells gated). The
+        parameters behind them are never adapted by a head-only adaptation, so envs that share a
+        checkpoint can compute them for all their frames in one batch (each frame with its own
+        point statistics: the maps it gets alone)."""
+        nt = self.nontrav_logits(p, frame_stats=True)
+        if self.cfg.nontrav_min_step > 0:  # nothing lower than a wheel's radius is an obstacle
+            flat = cell_step(p, self.cfg.grid.shape) < self.cfg.nontrav_min_step
+            nt = nt.masked_fill(flat, FLAT_LOGIT)
+        return self.dense_features(p, frame_stats=True), nt
+
+    @torch.no_grad()
+    def head_maps(self, p: PillarInput, speed, dense: torch.Tensor, speeds=(),
+                  sigma_params: dict[str, torch.Tensor] | None = None):
+        """The head's part of :meth:`predict` on precomputed ``dense`` features: (mu, sigma,
+        mu_at or None), with this module's head parameters (``sigma_params`` as in predict)."""
+        sp = torch.as_tensor(speed, dtype=torch.float32).reshape(-1)
+        if sp.numel() != dense.shape[0]:
+            raise ValueError(f"speed: {sp.numel()} speeds for {dense.shape[0]} clouds")
+        levels = torch.as_tensor(speeds, dtype=torch.float32).reshape(-1)
+        if not (torch.all(torch.isfinite(sp)) and torch.all(torch.isfinite(levels))):
+            raise ValueError("speed and speeds must be finite")
+        mu, sigma, _ = self(p, sp, dense=dense, with_nontrav=False)
+        if sigma_params:
+            sigma = self._sigma_with(sigma_params, p, sp, dense)
+        mu_at = None
+        if levels.numel():
+            S, (B, _, H, W) = levels.numel(), dense.shape
+            m, _, _ = self(p, levels.repeat(B), dense=dense.repeat_interleave(S, 0), with_nontrav=False)
+            mu_at = m.view(B, S, H, W)
+        return mu, sigma, mu_at

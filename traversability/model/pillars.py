@@ -129,18 +129,36 @@ class PillarFeatureNet(nn.Module):
         self.linear = nn.Linear(4, self.channels, bias=False)
         self.norm = nn.BatchNorm1d(self.channels, track_running_stats=False)
 
-    def forward(self, inp: PillarInput) -> torch.Tensor:
-        """``(B, C, H, W)`` canvas; empty pillars are zero."""
+    def forward(self, inp: PillarInput, frame_stats: bool = False) -> torch.Tensor:
+        """``(B, C, H, W)`` canvas; empty pillars are zero. The normalisation's statistics span
+        every point of the batch (training); ``frame_stats=True`` takes them per frame instead, so
+        that each frame of a batch gets the canvas it gets alone (batched inference, e.g. the
+        envs of a vector env; the same to float rounding)."""
         g, C = self.cfg.grid, self.channels
         cells = inp.batch_size * g.H * g.W
         if inp.features.shape[0] == 0:
             # still touch the weights so that gradients exist (as zeros) for an empty batch
             return torch.zeros(inp.batch_size, C, g.H, g.W) + 0.0 * self.linear.weight.sum()
         h = self.linear(inp.local if self.local else inp.features)
-        h = self.norm(h) if h.shape[0] > 1 else h - h  # one point: batch statistics are undefined
+        if frame_stats and inp.batch_size > 1:
+            h = self._frame_norm(h, inp.index // (g.H * g.W), inp.batch_size)
+        else:
+            h = self.norm(h) if h.shape[0] > 1 else h - h  # one point: batch statistics are undefined
         h = torch.relu(h)
         # channel-major canvas: for one frame the (C, H, W) view needs no copy
         canvas = torch.zeros(C, cells, dtype=h.dtype, device=h.device)
         canvas = canvas.scatter_reduce(1, inp.index.unsqueeze(0).expand(C, -1), h.t(), "amax", include_self=True)
         out = canvas.view(C, inp.batch_size, g.H, g.W).transpose(0, 1)
         return out if inp.batch_size == 1 else out.contiguous()
+
+    def _frame_norm(self, h: torch.Tensor, frame: torch.Tensor, B: int) -> torch.Tensor:
+        """The batch normalisation with each frame's own mean and (biased) variance ``(n, C)``;
+        a frame of one point gives zeros, as alone."""
+        n = torch.zeros(B, dtype=h.dtype).index_add_(0, frame, torch.ones_like(frame, dtype=h.dtype))
+        mean = torch.zeros(B, h.shape[1], dtype=h.dtype).index_add_(0, frame, h) / n.clamp_min(1)[:, None]
+        dev = h - mean[frame]
+        var = torch.zeros(B, h.shape[1], dtype=h.dtype).index_add_(0, frame, dev * dev) / n.clamp_min(1)[:, None]
+        out = dev * torch.rsqrt(var[frame] + self.norm.eps)
+        if self.norm.affine:
+            out = out * self.norm.weight + self.norm.bias
+        return torch.where((n[frame] > 1)[:, None], out, torch.zeros_like(out))
