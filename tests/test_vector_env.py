@@ -122,3 +122,33 @@ def test_predict_shared_equals_one_pass_per_adapter_with_their_own_heads() -> No
     assert not shares_dense(adapters)
     for a in adapters:
         a.close()
+
+
+def test_sb3_trains_through_the_adapter_and_sees_terminal_observations() -> None:
+    from stable_baselines3 import PPO
+    from stable_baselines3.common.vec_env import VecMonitor
+
+    from offroad_env.sb3_vec import SB3VecEnv
+
+    with pytest.raises(ValueError, match="SAME_STEP"):
+        SB3VecEnv(OffRoadVectorEnv(1, config=_tiny_learned()))
+    envs = OffRoadVectorEnv(2, config=_tiny_learned(), max_episode_steps=3, autoreset_mode="SameStep")
+    venv = SB3VecEnv(envs)
+    venv.seed(4)
+    obs = venv.reset()
+    assert obs["cost_map"].shape == (2, 3, 64, 64)
+    dones_seen = 0
+    for _ in range(3):
+        venv.step_async(np.zeros((2, 2), np.float32))
+        obs, rewards, dones, infos = venv.step_wait()
+        assert rewards.dtype == np.float32 and len(infos) == 2
+        for d, info in zip(dones, infos):
+            if d:
+                dones_seen += 1
+                assert info["TimeLimit.truncated"] and info["terminal_observation"]["state"].shape == (10,)
+    assert dones_seen == 2
+    assert venv.get_attr("config")[0] is envs.envs[0].config
+    model = PPO("MultiInputPolicy", VecMonitor(venv), n_steps=4, batch_size=8, n_epochs=1, seed=0)
+    model.learn(total_timesteps=8)
+    assert model.num_timesteps == 8
+    venv.close()
