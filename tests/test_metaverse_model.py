@@ -405,3 +405,21 @@ def test_shipped_weights_load_and_predict(kind):
     rng = np.random.default_rng(7)
     pred = model.predict([ground_cloud(rng, 5000, model.cfg)], [6.0])
     assert pred.mu.shape == (1, 128, 128) and torch.isfinite(pred.mu).all() and torch.isfinite(pred.std).all()
+
+
+def test_frame_stats_give_each_frame_of_a_batch_its_single_frame_maps():
+    """Training normalises the pillar features over the batch's points; with ``frame_stats`` each
+    frame keeps its own statistics, so a frame predicted in a batch gets what it gets alone."""
+    torch.manual_seed(0)
+    model = MetaVerseNet(model_preset("tiny")).eval()
+    rng = np.random.default_rng(0)
+    clouds = [np.column_stack([rng.uniform(0, 40, 800), rng.uniform(-20, 20, 800),
+                               rng.normal(0.0, 0.3 * (k + 1), 800)]).astype(np.float32) for k in range(3)]
+    speed = torch.tensor([2.0, 5.0, 8.0])
+    with torch.no_grad():
+        alone = [model(pillarize([c], model.cfg), speed[k:k + 1]) for k, c in enumerate(clouds)]
+        per_frame = model(pillarize(clouds, model.cfg), speed, frame_stats=True)
+        pooled = model(pillarize(clouds, model.cfg), speed)
+    for i in range(3):  # mu, sigma, non-traversability logit
+        torch.testing.assert_close(per_frame[i], torch.cat([a[i] for a in alone]), atol=1e-4, rtol=1e-4)
+    assert (pooled[0] - torch.cat([a[0] for a in alone])).abs().max() > 1e-3  # the batch's statistics differ

@@ -72,6 +72,9 @@ class EvalConfig:
     nontrav_frames: int = 80  # frames scored for non-traversability
     threshold: float = NONTRAV_THRESHOLD  # non-traversability probability at or above which a cell is marked
     adapt_lr: float = 0.0  # SGD step of the adaptation; 0 = the METAVerse checkpoint's alpha
+    # Table II's windows are predicted a window's frames at a time; False: the pillar nets'
+    # statistics over those frames (as in training), True: per frame (as the env predicts a sweep)
+    frame_stats: bool = False
 
 
 def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Sequence[Episode], n_frames: int,
@@ -107,7 +110,7 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
             for step in range(cfg.max_steps + 1):
                 if step:
                     params = adapt(model, params, sup, 1, lr, scope, grad_clip=grad_clip)
-                pred = norm.forward(own.inverse(_predict(model, params, qry)))
+                pred = norm.forward(own.inverse(_predict(model, params, qry, cfg.frame_stats)))
                 se = (pred - target) ** 2
                 for f, cat in enumerate(frame_cat):
                     if cat in cats:
@@ -222,12 +225,12 @@ def _obstacle_bodies(ep: Episode, k: int, grid: BevGrid, observed: np.ndarray, p
         yield 1, [int(peak >= th) for th in thresholds]
 
 
-def _predict(model: MetaVerseNet, params, batch: FrameBatch) -> torch.Tensor:
+def _predict(model: MetaVerseNet, params, batch: FrameBatch, frame_stats: bool = False) -> torch.Tensor:
     from torch.func import functional_call
 
     with torch.no_grad():
         mu, _, _ = functional_call(model, {**params, **dict(model.named_buffers())}, (batch.pillars, batch.speed),
-                                   {"with_nontrav": False})
+                                   {"with_nontrav": False, "frame_stats": frame_stats})
     return mu
 
 
@@ -340,7 +343,10 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="a further METAVerse checkpoint to score, e.g. 'METAVerse (2nd order)=run/final.pt'")
     ap.add_argument("--no-progress", action="store_true")
     for name, default in EvalConfig().__dict__.items():
-        ap.add_argument("--" + name.replace("_", "-"), type=type(default), default=default)
+        if isinstance(default, bool):
+            ap.add_argument("--" + name.replace("_", "-"), action="store_true")
+        else:
+            ap.add_argument("--" + name.replace("_", "-"), type=type(default), default=default)
     a = ap.parse_args(argv)
     cfg = EvalConfig(**{k: getattr(a, k) for k in EvalConfig().__dict__})
     extra = {}

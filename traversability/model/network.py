@@ -109,10 +109,11 @@ class MetaVerseNet(nn.Module):
         return context(canvas)
 
     def forward(self, pillars: PillarInput, speed: torch.Tensor, dense: torch.Tensor | None = None,
-                with_nontrav: bool = True) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
+                with_nontrav: bool = True, frame_stats: bool = False) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
         """``dense``: precomputed :meth:`dense_features` (skips the U-Net); ``with_nontrav=False``
-        skips the non-traversability branch and returns None in its place."""
-        dense = self.dense_features(pillars) if dense is None else dense
+        skips the non-traversability branch and returns None in its place; ``frame_stats``: the
+        pillar nets' statistics per frame, not over the batch (:meth:`PillarFeatureNet.forward`)."""
+        dense = self.dense_features(pillars, frame_stats) if dense is None else dense
         B, D, H, W = dense.shape
         ff = fourier_features(speed.to(dense.dtype), self.fourier_b, self.cfg.speed_scale)  # (B, 2P), eq. 2
         w = self.head_in.weight
@@ -123,7 +124,7 @@ class MetaVerseNet(nn.Module):
         sigma = nn.functional.softplus(out[..., 1]) + self.cfg.sigma_floor
         if not with_nontrav:
             return out[..., 0], sigma, None
-        return out[..., 0], sigma, self.nontrav_logits(pillars)
+        return out[..., 0], sigma, self.nontrav_logits(pillars, frame_stats)
 
     def _sigma_with(self, params: dict[str, torch.Tensor], p: PillarInput, sp: torch.Tensor,
                     dense: torch.Tensor) -> torch.Tensor:
