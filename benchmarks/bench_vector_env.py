@@ -25,6 +25,8 @@ from dataclasses import replace
 
 import numpy as np
 
+from _timing import sample_seconds
+
 import offroad_env
 from offroad_env.vector import OffRoadVectorEnv
 
@@ -38,13 +40,8 @@ def time_steps(step, n: int, warmup: int, steps: int, repeats: int, seed: int) -
     rng = np.random.default_rng(seed)
     for _ in range(warmup):
         step(actions(rng, n))
-    rates = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            step(actions(rng, n))
-        rates.append(n * steps / (time.perf_counter() - t0))
-    return rates
+    block = lambda: [step(actions(rng, n)) for _ in range(steps)]  # noqa: E731
+    return [n * steps / t for t in sample_seconds(block, repeats, warmup=0)]
 
 
 def in_process(cfg, n: int, batch: bool, a) -> list[float]:

@@ -277,7 +277,7 @@ class OffRoadEnv(gym.Env):
         """The sweep and the provider's first half (:meth:`CostMapProvider.begin_update`):
         (pending map, what :meth:`_finish_observe` needs)."""
         cfg, world = self.config, self.world
-        est = self.ekf.state.copy()  # [x, y, yaw, v, r]
+        est = self.ekf.state  # [x, y, yaw, v, r] (a copy)
         s = world.vehicle_state() if s is None else s
         # one sweep every ``sweep_period`` steps (the first at reset); between sweeps the
         # provider gets no points and carries its map with the pose

@@ -172,7 +172,7 @@ class OffRoadVectorEnv(VectorEnv):
     def _predict(self, pendings: dict[int, Any]) -> dict[int, Any]:
         """Network outputs by env index for the pending learned-map requests (empty: none, or
         ``batch_maps`` off: each env's provider predicts in ``finish_update``)."""
-        if not self.batch_maps or len(pendings) < 2:
+        if not self.batch_maps or not pendings:
             return {}
         from .costmaps.metaverse import predict_requests
 

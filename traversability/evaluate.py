@@ -170,7 +170,6 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
     picked = spread_frames(episodes, cfg.nontrav_frames)
     marked = {th: {r: 0 for r in ROLES} for th in thresholds}
     total = {r: 0 for r in ROLES}
-    sums = {"bump": [0.0, 0], "ground": [0.0, 0]}
     by_ep = np.zeros((len(episodes), 2, 2))  # per episode: [bump, ground] x [summed cost, cells]
     bodies = [0, {th: 0 for th in thresholds}]  # obstacle bodies in view, and of them flagged per threshold
     for e, k in picked:
@@ -189,10 +188,8 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
                 marked[th][r] += int((sel & (prob >= th)).sum())
         if norm is not None:
             mu = norm.inverse(pred.mu[0].numpy())
-            for i, (r, code) in enumerate((("bump", FOOTPRINT_ROLES.index("bump")), ("ground", GROUND))):
+            for i, code in enumerate((FOOTPRINT_ROLES.index("bump"), GROUND)):
                 sel = obs & (roles == code)
-                sums[r][0] += float(mu[sel].sum())
-                sums[r][1] += int(sel.sum())
                 by_ep[e, i] += (float(mu[sel].sum()), int(sel.sum()))
     sweep = {th: {r: {"cells": total[r], "marked": marked[th][r],
                       "rate": marked[th][r] / total[r] if total[r] else float("nan")} for r in ROLES}
@@ -202,6 +199,7 @@ def score_frames(model: MetaVerseNet, episodes: Sequence[Episode], cfg: EvalConf
              for th in thresholds}
     if norm is None:
         return sweep, None
+    sums = {r: (float(by_ep[:, i, 0].sum()), int(by_ep[:, i, 1].sum())) for i, r in enumerate(("bump", "ground"))}
     contrast = {r: (s / n if n else float("nan")) for r, (s, n) in sums.items()}
     contrast["ratio"] = contrast["bump"] / contrast["ground"] if contrast["ground"] else float("nan")
     contrast["cells"] = {r: n for r, (_, n) in sums.items()}

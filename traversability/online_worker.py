@@ -287,7 +287,7 @@ class OnlineAdapter:
     def adapts_head_only(self) -> bool:
         """Whether every adapted parameter is the head's (``scope = "head"``): then the pillar
         net, the U-Net and the non-traversability branch keep the checkpoint's weights."""
-        return all(n.startswith("head_") for n in self._names)
+        return set(self._names) <= set(adapted_names(self.model, "head"))
 
     def wait_idle(self, timeout: float = 30.0) -> bool:
         """Block until no update is pending or running (tests, benchmarks); True if idle."""
@@ -331,7 +331,8 @@ def shares_dense(adapters: list[OnlineAdapter]) -> bool:
     if not adapters or not all(a.adapts_head_only for a in adapters):
         return False
     first = adapters[0].model
-    shared = {n: p for n, p in first.named_parameters() if not n.startswith("head_")}
+    head = set(adapted_names(first, "head"))
+    shared = {n: p for n, p in first.named_parameters() if n not in head}
     for a in adapters[1:]:
         if a.model.cfg != first.cfg:
             return False

@@ -355,19 +355,15 @@ def predict_requests(requests: list[MapRequest], checked: bool = False) -> list[
     """The network's outputs for several providers' :class:`MapRequest` (one sweep each), in one
     batched pass where their adapters share everything but the head
     (:func:`traversability.online.predict_shared`; ``checked=True``: the caller has verified that
-    with :func:`~traversability.online.shares_dense`), else one pass each; same order as ``requests``."""
+    with :func:`~traversability.online.shares_dense`), else one pass each; same order as ``requests``.
+    The requests must ask for the same per-speed levels (providers of one config do)."""
     from traversability.online import predict_shared
 
-    out: list[Any] = [None] * len(requests)
-    groups: dict[tuple, list[int]] = {}  # requests that can share a batch: the same per-speed levels
-    for i, r in enumerate(requests):
-        groups.setdefault(tuple(r.speeds), []).append(i)
-    for levels, idx in groups.items():
-        preds = predict_shared([requests[i].adapter for i in idx], [requests[i].cloud for i in idx],
-                               [requests[i].speed for i in idx], levels, checked=checked)
-        for i, p in zip(idx, preds):
-            out[i] = p
-    return out
+    levels = {tuple(r.speeds) for r in requests}
+    if len(levels) > 1:
+        raise ValueError(f"predict_requests: the requests ask for different per-speed levels {sorted(levels)}")
+    return predict_shared([r.adapter for r in requests], [r.cloud for r in requests], [r.speed for r in requests],
+                          levels.pop() if levels else (), checked=checked)
 
 
 register_provider("metaverse", lambda spec, **kw: MetaverseProvider(spec, **kw), overwrite=True, per_speed=True)
