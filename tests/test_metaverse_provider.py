@@ -131,6 +131,33 @@ def test_bad_weights_raise_at_make_naming_the_file(tmp_path):
         OffRoadEnv(config=env_preset("tiny").with_overrides(provider_options={"online": {"mode": "later"}}))
 
 
+def test_a_device_the_machine_lacks_raises_at_make_naming_the_field(tiny_weights):
+    bad = ["tpu", "cuda:99"] + ([] if torch.cuda.is_available() else ["cuda"])
+    for name in bad:
+        with pytest.raises(ValueError, match=r"MetaverseMapConfig\.device"):
+            OffRoadEnv(config=env_preset("tiny").with_overrides(provider_options={"weights": str(tiny_weights),
+                                                                                   "device": name}))
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="no CUDA device on this machine")
+def test_the_map_and_its_adaptation_on_cuda_match_the_cpu(tiny_weights):
+    """The same drive in sync mode with the network and its inner loop on the GPU: the same
+    updates, the maps equal to float rounding."""
+    maps, infos = {}, {}
+    for dev in ("cpu", "cuda"):
+        cfg = env_preset("tiny").with_overrides(provider="metaverse", max_episode_steps=400, provider_options={
+            "weights": str(tiny_weights), "online": FAST_ONLINE, "device": dev})
+        env = OffRoadEnv(config=cfg)
+        maps[dev], infos[dev] = drive(env, 3, 40)
+        env.close()
+    assert infos["cuda"]["cost_map_info"]["adaptation"]["updates_applied"] >= 1
+    assert (infos["cuda"]["cost_map_info"]["adaptation"]["updates_applied"]
+            == infos["cpu"]["cost_map_info"]["adaptation"]["updates_applied"])
+    for a, b in zip(maps["cpu"][:10], maps["cuda"][:10]):  # before float differences can steer apart
+        tol = 2.0 if a.dtype == np.uint8 else 2.0 / 255  # at most a count or two of the uint8 scale
+        np.testing.assert_allclose(a.astype(np.float64), b.astype(np.float64), atol=tol)
+
+
 def _adapter(weights_cfg=None, **cfg) -> OnlineAdapter:
     torch.manual_seed(0)
     model = MetaVerseNet(model_preset("tiny"))

@@ -238,6 +238,8 @@ class OnlineAdapter:
         """Adapted weights (or None if rejected) and eq. 3 before / after on the batch."""
         c, m = self.cfg, self._worker_model
         params = self.meta_params
+        if m.device.type != "cpu":  # the labels are built on the CPU; the inner loop runs where the network is
+            batch = batch.to(m.device)
         with torch.no_grad():
             before = float(frame_loss(m, params, batch, self.loss_cfg, nontrav=False))
         try:
@@ -334,7 +336,7 @@ def shares_dense(adapters: list[OnlineAdapter]) -> bool:
     head = set(adapted_names(first, "head"))
     shared = {n: p for n, p in first.named_parameters() if n not in head}
     for a in adapters[1:]:
-        if a.model.cfg != first.cfg:
+        if a.model.cfg != first.cfg or a.model.device != first.device:
             return False
         own = dict(a.model.named_parameters())
         if any(not torch.equal(own[n], p) for n, p in shared.items()):
@@ -350,8 +352,6 @@ def predict_shared(adapters: list[OnlineAdapter], clouds: list[np.ndarray], spee
     as one :meth:`~OnlineAdapter.predict` per adapter, to float rounding (a convolution over a batch
     may sum in another order). Falls back to one call per adapter where :func:`shares_dense` does
     not hold (``checked=True``: the caller has verified it)."""
-    from .model.pillars import pillarize
-
     if len(adapters) != len(clouds) or len(clouds) != len(speeds):
         raise ValueError(f"predict_shared: {len(adapters)} adapters, {len(clouds)} clouds, {len(speeds)} speeds")
     if len(adapters) <= 1 or not (checked or shares_dense(adapters)):
@@ -359,10 +359,10 @@ def predict_shared(adapters: list[OnlineAdapter], clouds: list[np.ndarray], spee
     for a in adapters:
         a._sync_inference_weights()
     m0 = adapters[0].model
-    p = pillarize(clouds, m0.cfg)
+    p = m0.pillarize(clouds)
     dense, nt = m0.shared_maps(p)
     out = []
     for i, a in enumerate(adapters):
         mu, sigma, mu_at = a.model.head_maps(p, [speeds[i]], dense[i:i + 1], levels, a._sigma_params())
-        out.append(Prediction(mu, sigma, nt[i:i + 1], p.occupied[i:i + 1], mu_at))
+        out.append(Prediction(mu, sigma, nt[i:i + 1], p.occupied[i:i + 1], mu_at).cpu())
     return out

@@ -81,6 +81,9 @@ class MetaverseMapConfig:
     # torch intra-op threads of the process, set when the map is built (None: torch's default,
     # one per core); 1 where several env processes share the cores (docs/PERFORMANCE.md)
     torch_threads: int | None = None
+    # torch device of the network and of its online adaptation ("cpu", "cuda", "cuda:1"); the
+    # clouds are pillarised and the labels built on the CPU, the maps come back to it
+    device: str = "cpu"
 
     def __post_init__(self) -> None:
         if not 0.0 < self.nontrav_threshold <= 1.0:
@@ -96,6 +99,8 @@ class MetaverseMapConfig:
         object.__setattr__(self, "speeds", validated_speeds("MetaverseMapConfig.speeds", self.speeds, allow_single=True))
         if self.torch_threads is not None and not (isinstance(self.torch_threads, int) and self.torch_threads >= 1):
             raise ValueError(f"MetaverseMapConfig.torch_threads must be None or an int >= 1, got {self.torch_threads!r}")
+        if not isinstance(self.device, str):
+            raise ValueError(f"MetaverseMapConfig.device must be a torch device name, got {self.device!r}")
 
 
 class MetaverseProvider(CostMapProvider):
@@ -105,7 +110,7 @@ class MetaverseProvider(CostMapProvider):
 
     def __init__(self, spec: CostMapSpec, config: MetaverseMapConfig | None = None, **overrides: Any) -> None:
         # imported here: `import offroad_env` stays light (torch loads with the first learned map)
-        from traversability.model.checkpoint import load_checkpoint, shipped_path
+        from traversability.model.checkpoint import load_checkpoint, resolve_device, shipped_path
         from traversability.online import OnlineAdapter, OnlineConfig
 
         cfg = replace(config or MetaverseMapConfig(), **overrides)
@@ -116,6 +121,7 @@ class MetaverseProvider(CostMapProvider):
             torch.set_num_threads(cfg.torch_threads)
         path = cfg.weights if cfg.weights is not None else shipped_path(cfg.kind, cfg.preset)
         model, payload = load_checkpoint(path)  # CheckpointError naming the file if unusable
+        model.to(resolve_device(cfg.device, "MetaverseMapConfig.device"))
         self.weights_path = str(path)
         self.normaliser = payload["normaliser"]  # label units <-> the map's normalised [0, 1]
         online = cfg.online if cfg.online is not None else OnlineConfig()

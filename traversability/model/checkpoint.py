@@ -70,6 +70,23 @@ def save_checkpoint(path: str | os.PathLike, model: MetaVerseNet, *, kind: str, 
     return path
 
 
+def resolve_device(name: str, field: str = "device") -> torch.device:
+    """``torch.device(name)``, checked: a ``ValueError`` naming ``field`` where the name is not a
+    device or where it asks for CUDA on a machine without it (never a failure mid-episode)."""
+    try:
+        dev = torch.device(name)
+    except (RuntimeError, TypeError) as e:
+        raise ValueError(f"{field}: {name!r} is not a torch device ({e})") from e
+    if dev.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"{field}: {name!r} asked for, but torch sees no CUDA device on this machine")
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise ValueError(f"{field}: {name!r} asked for, but torch sees {torch.cuda.device_count()} CUDA devices")
+    elif dev.type != "cpu":
+        raise ValueError(f"{field}: {name!r}: only 'cpu' and 'cuda[:N]' are supported")
+    return dev
+
+
 def load_checkpoint(path: str | os.PathLike, *, preset: str | None = None, kind: str | None = None,
                     map_location: str | torch.device = "cpu") -> tuple[MetaVerseNet, dict]:
     """Load ``(model, payload)``. ``preset`` / ``kind``, if given, must match the file's."""

@@ -73,6 +73,13 @@ class Prediction:
     def nontrav_prob(self) -> torch.Tensor:
         return torch.sigmoid(self.nontrav)
 
+    def cpu(self) -> "Prediction":
+        """The same maps on the CPU (itself where they are there already)."""
+        if self.mu.device.type == "cpu":
+            return self
+        return Prediction(self.mu.cpu(), self.sigma.cpu(), self.nontrav.cpu(), self.occupied.cpu(),
+                          None if self.mu_at is None else self.mu_at.cpu())
+
 
 class MetaVerseNet(nn.Module):
     """``forward(pillars, speed) -> (mu, sigma, nontrav_logit)``, each ``(B, H, W)``."""
@@ -163,12 +170,23 @@ class MetaVerseNet(nn.Module):
         was = self.training
         self.eval()
         try:
-            p = pillarize(clouds, self.cfg)
+            p = self.pillarize(clouds)
             dense, nt = self.shared_maps(p)
             mu, sigma, mu_at = self.head_maps(p, speed, dense, speeds, sigma_params)
         finally:
             self.train(was)
-        return Prediction(mu, sigma, nt, p.occupied, mu_at)
+        return Prediction(mu, sigma, nt, p.occupied, mu_at).cpu()
+
+    @property
+    def device(self) -> torch.device:
+        """The device of the parameters (``model.to("cuda")`` moves the network there)."""
+        return self.pillar_net.linear.weight.device
+
+    def pillarize(self, clouds) -> PillarInput:
+        """:func:`pillarize` on the CPU, the result on this network's :attr:`device`."""
+        p = pillarize(clouds, self.cfg)
+        dev = self.device
+        return p if dev.type == "cpu" else p.to(dev)
 
     @torch.no_grad()
     def shared_maps(self, p: PillarInput) -> tuple[torch.Tensor, torch.Tensor]:
@@ -194,6 +212,7 @@ class MetaVerseNet(nn.Module):
         levels = torch.as_tensor(speeds, dtype=torch.float32).reshape(-1)
         if not (torch.all(torch.isfinite(sp)) and torch.all(torch.isfinite(levels))):
             raise ValueError("speed and speeds must be finite")
+        sp, levels = sp.to(dense.device), levels.to(dense.device)
         mu, sigma, _ = self(p, sp, dense=dense, with_nontrav=False)
         if sigma_params:
             sigma = self._sigma_with(sigma_params, p, sp, dense)

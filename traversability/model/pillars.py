@@ -113,7 +113,7 @@ def cell_step(inp: PillarInput, shape: tuple[int, int]) -> torch.Tensor:
     """``(B, H, W)`` float32: each observed cell's highest kept point above its local ground (the
     lowest point of the 3 x 3 pillars around) [m]; 0 on unobserved cells. ``shape`` = (H, W)."""
     H, W = shape
-    out = torch.zeros(inp.batch_size * H * W)
+    out = torch.zeros(inp.batch_size * H * W, device=inp.local.device)
     if inp.local.shape[0]:
         out = out.scatter_reduce(0, inp.index, inp.local[:, 3], "amax", include_self=True)
     return out.view(inp.batch_size, H, W)
@@ -138,7 +138,7 @@ class PillarFeatureNet(nn.Module):
         cells = inp.batch_size * g.H * g.W
         if inp.features.shape[0] == 0:
             # still touch the weights so that gradients exist (as zeros) for an empty batch
-            return torch.zeros(inp.batch_size, C, g.H, g.W) + 0.0 * self.linear.weight.sum()
+            return torch.zeros(inp.batch_size, C, g.H, g.W, device=self.linear.weight.device) + 0.0 * self.linear.weight.sum()
         h = self.linear(inp.local if self.local else inp.features)
         if frame_stats and inp.batch_size > 1:
             h = self._frame_norm(h, inp.index // (g.H * g.W), inp.batch_size)
@@ -154,10 +154,10 @@ class PillarFeatureNet(nn.Module):
     def _frame_norm(self, h: torch.Tensor, frame: torch.Tensor, B: int) -> torch.Tensor:
         """The batch normalisation with each frame's own mean and (biased) variance ``(n, C)``;
         a frame of one point gives zeros, as alone."""
-        n = torch.zeros(B, dtype=h.dtype).index_add_(0, frame, torch.ones_like(frame, dtype=h.dtype))
-        mean = torch.zeros(B, h.shape[1], dtype=h.dtype).index_add_(0, frame, h) / n.clamp_min(1)[:, None]
+        n = torch.zeros(B, dtype=h.dtype, device=h.device).index_add_(0, frame, torch.ones_like(frame, dtype=h.dtype))
+        mean = torch.zeros(B, h.shape[1], dtype=h.dtype, device=h.device).index_add_(0, frame, h) / n.clamp_min(1)[:, None]
         dev = h - mean[frame]
-        var = torch.zeros(B, h.shape[1], dtype=h.dtype).index_add_(0, frame, dev * dev) / n.clamp_min(1)[:, None]
+        var = torch.zeros(B, h.shape[1], dtype=h.dtype, device=h.device).index_add_(0, frame, dev * dev) / n.clamp_min(1)[:, None]
         out = dev * torch.rsqrt(var[frame] + self.norm.eps)
         if self.norm.affine:
             out = out * self.norm.weight + self.norm.bias
