@@ -30,6 +30,7 @@ from typing import Mapping, Optional
 import numpy as np
 
 from controllers.dynamics.bicycle import BicycleConfig
+from controllers.sample_budget import SampleBudget, SampleBudgetConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 
 BRAKE = -1.0  # longitudinal action of the fallback once a plan is used up (full braking)
@@ -46,10 +47,21 @@ class PlannerSpec:
     threads: int = 1  # torch intra-op threads of the planner process
     cpus: tuple[int, ...] = ()  # CPU affinity of the planner process (empty: inherit the parent's)
     device: str = "cpu"  # torch device of the controller and its dynamics, e.g. "cuda"
+    # K fitted to an act() time budget (controllers.sample_budget), the configured K its ceiling;
+    # None: the configured K on every call, however long it takes
+    sample_budget: Optional[SampleBudgetConfig] = None
 
     def __post_init__(self) -> None:
         if not (isinstance(self.threads, int) and self.threads >= 1):
             raise ValueError(f"PlannerSpec.threads must be an int >= 1, got {self.threads!r}")
+        if self.sample_budget is not None:
+            if not isinstance(self.sample_budget, SampleBudgetConfig):
+                raise ValueError(f"PlannerSpec.sample_budget must be a SampleBudgetConfig or None, "
+                                 f"got {self.sample_budget!r}")
+            k = self.config.smppi.num_samples
+            if k < self.sample_budget.min_samples:
+                raise ValueError(f"PlannerSpec.sample_budget.min_samples ({self.sample_budget.min_samples}) "
+                                 f"exceeds the configured K ({k})")
 
 
 def build_controller(spec: PlannerSpec) -> SMPPIController:
@@ -105,6 +117,8 @@ def _serve(spec: PlannerSpec, layout: Layout, buffers: list, conn) -> None:
     torch.set_num_threads(spec.threads)
     slots = _Slots(layout, buffers)
     controller = build_controller(spec)
+    budget = (SampleBudget(spec.config.smppi.num_samples, spec.sample_budget)
+              if spec.sample_budget is not None else None)
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -126,11 +140,18 @@ def _serve(spec: PlannerSpec, layout: Layout, buffers: list, conn) -> None:
             continue
         _, seq, slot = request
         obs = {k: v.copy() for k, v in slots.views[slot].items()}
+        samples = controller.optimizer.config.num_samples
+        if budget is not None:
+            samples = budget.samples
+            controller.optimizer.set_num_samples(samples)
         t0 = time.perf_counter()
         try:
             action = controller.act(obs)
             plan = controller.optimizer.A.detach().cpu().numpy().astype(np.float32)
-            conn.send(("plan", seq, action, plan, time.perf_counter() - t0))
+            secs = time.perf_counter() - t0
+            if budget is not None:
+                budget.observe(secs)
+            conn.send(("plan", seq, action, plan, secs, samples))
         except Exception as exc:  # noqa: BLE001  reported to the parent, which falls back
             conn.send(("error", seq, f"{type(exc).__name__}: {exc}"))
 
@@ -143,6 +164,7 @@ class PlannerStats:
     restarts: int = 0  # planner processes started again after one died
     errors: list[str] = field(default_factory=list)  # exceptions the planner reported
     compute_s: list[float] = field(default_factory=list)  # planner-side act() time of each answer
+    samples: list[int] = field(default_factory=list)  # K each answer was planned with
 
     @property
     def late_share(self) -> float:
@@ -227,8 +249,9 @@ class PlannerProcess:
         if msg[0] == "ready":
             self._ready = True
         elif msg[0] == "plan":
-            _, seq, action, plan, secs = msg
+            _, seq, action, plan, secs, samples = msg
             self.stats.compute_s.append(float(secs))
+            self.stats.samples.append(int(samples))
             if seq > self._reset_seq:
                 # entry j of the plan is for the j-th step after the request it answers
                 self._plan = np.concatenate([np.asarray(action, np.float32)[None], plan]).astype(np.float32)

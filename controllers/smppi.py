@@ -132,6 +132,14 @@ class SMPPI:
         self.a_prev = a0.clamp(self.amin, self.amax)
         self.A = self.a_prev.expand(T, 2).clone()
 
+    def set_num_samples(self, num_samples: int) -> None:
+        """Use ``num_samples`` (K) sampled sequences from the next call on (a real-time planner
+        fitting K to its deadline: :mod:`controllers.sample_budget`); the plans are kept."""
+        if not (isinstance(num_samples, int) and num_samples >= 1):
+            raise ValueError(f"num_samples must be an int >= 1, got {num_samples!r}")
+        if num_samples != self.config.num_samples:
+            self.config = replace(self.config, num_samples=num_samples)
+
     # ------------------------------------------------------------------ pieces of one call
     def _action_step(self, a: list[float], v: list[float]) -> list[float]:
         """One saturated-integration step on host floats: ``clip(a + dt v, a_min, a_max)``."""

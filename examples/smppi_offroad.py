@@ -54,17 +54,27 @@ def parse_spec(argv: list[str] | None = None) -> tuple[AttemptSpec, str]:
                    help="comma-separated speeds [m/s]: the map is also predicted at these and SMPPI's Stable "
                         "term reads each sample at its own speed, e.g. 1,3,5,7,9 (default: one map)")
     p.add_argument("--device", default="cpu", help="torch device of the controller and its dynamics (e.g. cuda)")
+    p.add_argument("--sample-budget-ms", type=float, default=None, metavar="MS",
+                   help="with --planner process: fit K (at most --samples) to this act() time, e.g. 80, so that a "
+                        "slower host still plans every period (default: --samples on every call)")
+    p.add_argument("--map-device", default=None,
+                   help="torch device of the learned map's network and its online adaptation (e.g. cuda; "
+                        "default: the provider's, cpu); the same as --provider-options '{\"device\": ...}'")
     p.add_argument("--lidar-rate", type=float, default=None,
                    help="LiDAR sweeps per second (the 10 Hz control rate divided by a whole number; default: "
                         "the preset's 10 Hz); the map carries itself between sweeps")
     p.add_argument("--stall-seconds", type=float, default=30.0,
                    help="end the attempt as failed ('stalled') after this long with < 1 m of progress")
     a = p.parse_args(argv)
-    spec = AttemptSpec(env_id=a.env, preset=a.preset, provider=a.provider, provider_options=a.provider_options or {},
+    options = dict(a.provider_options or {})
+    if a.map_device is not None:
+        options["device"] = a.map_device
+    spec = AttemptSpec(env_id=a.env, preset=a.preset, provider=a.provider, provider_options=options,
                        map_speeds=a.map_speeds, lidar_rate=a.lidar_rate, max_steps=a.max_steps,
                        stall_seconds=a.stall_seconds, seed=a.seed, controller_seed=a.controller_seed,
                        dynamics=a.dynamics, samples=a.samples, planner=a.planner, overlap=a.overlap,
-                       threads=a.threads, device=a.device, video=not a.no_video)
+                       threads=a.threads, device=a.device, sample_budget_ms=a.sample_budget_ms,
+                       video=not a.no_video)
     return spec, a.out
 
 

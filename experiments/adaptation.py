@@ -117,14 +117,15 @@ def plot_figures(out: Path, seed: int, preset: str, control_rate: float = 10.0) 
 
 def run_adaptation(out: str | Path, seeds: tuple[int, ...] = (2000, 2001, 2002, 2003, 2004), samples: int = 2000,
                    workers: int = 2, quick: bool = False, force: bool = False, planner: str = "inline",
-                   ray: str | None = None) -> dict:
+                   ray: str | None = None, sample_budget_ms: float | None = None) -> dict:
     """Both settings on the adaptation worlds ``seeds`` (``quick``: the tiny scene, the first seed,
-    100 steps, K = 500), the per-bump-type table and the Fig. 6 plots; the summary."""
+    100 steps, K = 500), the per-bump-type table and the Fig. 6 plots; the summary.
+    ``sample_budget_ms``: the process planner's K fitted to that act() time (NavigationRun's)."""
     preset, max_steps = ("tiny-adaptation", 100) if quick else ("adaptation", 1500)
     seeds, samples = (tuple(seeds[:1]), 500) if quick else (tuple(seeds), samples)
     result = run_navigation(NavigationRun(rows=tuple(SETTINGS), preset=preset, seeds=seeds, samples=samples,
                                           max_steps=max_steps, workers=workers, out=str(out), force=force,
-                                          planner=planner, quick=quick, ray=ray))
+                                          planner=planner, quick=quick, ray=ray, sample_budget_ms=sample_budget_ms))
     out = Path(out)
     table = bump_table(out, result["rows"])
     plot_figures(out, seeds[0], preset)

@@ -35,6 +35,7 @@ from controllers import planner_process
 from controllers.costs import CostConfig
 from controllers.dynamics.bicycle import BicycleConfig
 from controllers.planner_process import PlannerSpec
+from controllers.sample_budget import SampleBudgetConfig
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig
 from offroad_env.costmaps import CostMapSpec
@@ -68,6 +69,9 @@ class AttemptSpec:
     overlap: bool = False  # plan a_{k+1} on o_k while the simulator applies a_k (one period of latency)
     threads: int = 1  # torch threads of the controller
     device: str = "cpu"  # torch device of the controller and its dynamics
+    # process planner: K fitted to this act() time [ms] (controllers.sample_budget), ``samples`` its
+    # ceiling; None: ``samples`` on every call however long it takes
+    sample_budget_ms: float | None = None
     video: bool = False  # render frames for lap.mp4 (needs ``out``)
     progress_every: int = 50  # steps between progress lines on stderr; 0: silent
 
@@ -82,6 +86,10 @@ class AttemptSpec:
         for name in ("max_steps", "samples", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"AttemptSpec.{name} must be >= 1, got {getattr(self, name)}")
+        if self.sample_budget_ms is not None:
+            if self.planner != "process":
+                raise ValueError("AttemptSpec.sample_budget_ms needs planner='process' (the loop with a deadline)")
+            SampleBudgetConfig(budget_s=self.sample_budget_ms / 1e3)  # ValueError naming the field if bad
         if not (math.isfinite(self.stall_seconds) and self.stall_seconds >= 0):
             raise ValueError(f"AttemptSpec.stall_seconds must be finite and >= 0, got {self.stall_seconds}")
         object.__setattr__(self, "provider_options", dict(self.provider_options or {}))
@@ -142,7 +150,10 @@ def controller_spec(env: gym.Env, spec: AttemptSpec) -> PlannerSpec:
     smppi = SMPPIConfig(num_samples=spec.samples) if spec.samples != SMPPIConfig().num_samples else SMPPIConfig()
     return PlannerSpec(ControllerConfig(smppi=smppi, cost=cost),
                        dynamics=str(ENSEMBLE_WEIGHTS) if dynamics == "ensemble" else "bicycle",
-                       bicycle=bicycle, seed=spec.sampler_seed, threads=spec.threads, device=spec.device)
+                       bicycle=bicycle, seed=spec.sampler_seed, threads=spec.threads, device=spec.device,
+                       sample_budget=None if spec.sample_budget_ms is None else SampleBudgetConfig(
+                           budget_s=spec.sample_budget_ms / 1e3, min_samples=min(500, spec.samples),
+                           quantum=min(100, spec.samples)))
 
 
 def controller_for(env: gym.Env, spec: AttemptSpec):

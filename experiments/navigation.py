@@ -32,6 +32,7 @@ import argparse
 import dataclasses
 from dataclasses import dataclass, field, replace
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -92,7 +93,8 @@ def smppi_spec(args: argparse.Namespace, provider: str, options: dict, seed: int
     return AttemptSpec(preset=args.preset, provider=provider, provider_options=options, seed=seed,
                        controller_seed=controller_seed, samples=args.samples, max_steps=args.max_steps,
                        dynamics=args.dynamics, threads=1, overlap=args.overlap, planner=args.planner,
-                       map_speeds=tuple(args.map_speeds), cost_options=dict(args.cost_options), progress_every=0)
+                       map_speeds=tuple(args.map_speeds), cost_options=dict(args.cost_options), progress_every=0,
+                       sample_budget_ms=getattr(args, "sample_budget_ms", None))
 
 
 def merged_options(base: dict, extra: dict) -> dict:
@@ -178,6 +180,34 @@ def write_tables(rows: dict[str, dict], out: Path) -> None:
                    + ",".join(f"{v:.6g}" for v in vals))
     for name, lines in (("table.md", md), ("table.csv", csv)):
         atomic_write_text(out / name, "\n".join(lines) + "\n")
+    timing = timing_lines(rows)
+    if timing:
+        atomic_write_text(out / "timing.md", "\n".join(timing) + "\n")
+
+
+def timing_lines(rows: dict[str, dict]) -> list[str]:
+    """``timing.md``: per SMPPI row of the real-time loop, the share of plans late, the planner's
+    act() time, the K it planned with and wall / simulated time; [] when no row used that loop."""
+    lines = []
+    for row, r in rows.items():
+        stats = [t.get("planner_stats") for t in r["runs"]]
+        stats = [st for st in stats if st and st.get("requests")]
+        if not stats:
+            continue
+        late, req = sum(st["late"] for st in stats), sum(st["requests"] for st in stats)
+        act = [t["act_ms_median"] for t in r["runs"] if t.get("act_ms_median") is not None]
+        p99 = [st["act_ms_p99"] for st in stats if st.get("act_ms_p99") is not None]
+        ks = [st["samples_median"] for st in stats if st.get("samples_median") is not None]
+        kmin = [st["samples_min"] for st in stats if st.get("samples_min") is not None]
+        wall, sim = sum(t["wall_s"] for t in r["runs"]), sum(t.get("simulated_s") or 0.0 for t in r["runs"])
+        k = f"{np.median(ks):.0f} (min {min(kmin):.0f})" if ks else "-"
+        lines.append(f"| {ROW_TITLES.get(row, row)} | {late} of {req} ({late / req:.1%}) | "
+                     f"{np.median(act):.0f} ms / {np.median(p99):.0f} ms | {k} | "
+                     f"{wall / sim if sim else math.nan:.2f} |")
+    if not lines:
+        return []
+    return ["| Method | plans late | act() median / p99 (median over trials) | K median (min) | wall / simulated |",
+            "|---|---|---|---|---|", *lines]
 
 
 def world_background(preset: str, seed: int) -> tuple[np.ndarray, float]:
@@ -254,6 +284,7 @@ class NavigationRun:
     ray: str | None = None  # a Ray cluster's address ("auto", "host:port", "local"): the trials run there
     provider_options: dict = field(default_factory=dict)  # merged into every SMPPI row's own (nested dicts key by key)
     cost_options: dict = field(default_factory=dict)  # CostConfig fields of every SMPPI row's controller (AttemptSpec.cost_options)
+    sample_budget_ms: float | None = None  # ms, process planner: K fitted to this act() time (AttemptSpec.sample_budget_ms)
 
     def quick_form(self) -> "NavigationRun":
         """The smoke run (<= 3 min on 2 cores): the tiny evaluation world, one seed, 30 steps, K = 500."""
@@ -271,6 +302,8 @@ class NavigationRun:
                 raise ValueError(f"row {row}: no policy given (sb3 {row[4:]}=path.zip)")
             if not row.startswith("sb3:") and row not in SMPPI_ROWS:
                 raise ValueError(f"unknown row {row!r}; known: {list(SMPPI_ROWS)} and sb3:<name>")
+        if self.sample_budget_ms is not None and self.planner != "process":
+            raise ValueError("NavigationRun.sample_budget_ms (--sample-budget-ms) needs planner 'process'")
 
 
 def run_navigation(run: NavigationRun) -> dict:
@@ -301,6 +334,7 @@ def run_navigation(run: NavigationRun) -> dict:
             "max_steps": run.max_steps, "controller_seeds": list(run.controller_seeds) or None,
             "overlap": run.overlap, "planner": run.planner, "wall_s_this_call": time.perf_counter() - t0,
             "quick": run.quick, "sb3": sb3, "provider_options": run.provider_options, "cost_options": run.cost_options,
+            "sample_budget_ms": run.sample_budget_ms,
             "tuned_options": TUNED_OPTIONS, "date": time.strftime("%Y-%m-%d")}
     atomic_write_json(out / "results.json", {"meta": meta, "rows": rows})
     write_tables(rows, out)
@@ -340,6 +374,9 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
                         help="CostConfig fields of every SMPPI row's running cost, e.g. '{\"alpha_speed\": 5.0}'")
     parser.add_argument("--ray", default=None, metavar="ADDRESS",
                         help="run the trials on a Ray cluster (auto, host:port, or local); outputs come back here")
+    parser.add_argument("--sample-budget-ms", type=float, default=None, metavar="MS",
+                        help="with --planner process: fit SMPPI's K (at most --samples) to this act() time, e.g. 80 "
+                             "(AttemptSpec.sample_budget_ms; default: --samples on every call)")
     a = parser.parse_args(argv)
     sb3 = [s.split("=", 1) for s in a.sb3] if a.sb3 is not None else (
         [("ppo_fast", str(DEFAULT_SB3))] if DEFAULT_SB3.exists() else [])
@@ -347,7 +384,8 @@ def parse_run(argv: list[str] | None = None) -> NavigationRun:
                         controller_seeds=tuple(a.controller_seeds), overlap=a.overlap, planner=a.planner,
                         map_speeds=a.map_speeds, preset=a.preset, samples=a.samples, dynamics=a.dynamics,
                         max_steps=a.max_steps, workers=a.workers, out=a.out or d.out, force=a.force, ray=a.ray,
-                        provider_options=a.provider_options, cost_options=a.cost_options)
+                        provider_options=a.provider_options, cost_options=a.cost_options,
+                        sample_budget_ms=a.sample_budget_ms)
     if a.quick:
         run = replace(run.quick_form(), out=a.out or "outputs/navigation_quick")
     try:

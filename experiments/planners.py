@@ -132,7 +132,9 @@ class ProcessPlanner:
         act_ms = [1e3 * c for c in st.compute_s]
         return {"requests": st.requests, "on_time": st.on_time, "late": st.late, "late_share": st.late_share,
                 "restarts": st.restarts, "errors": st.errors[:5],
-                "act_ms_p99": float(np.percentile(act_ms, 99)) if act_ms else None}
+                "act_ms_p99": float(np.percentile(act_ms, 99)) if act_ms else None,
+                "samples_median": float(np.median(st.samples)) if st.samples else None,
+                "samples_min": int(min(st.samples)) if st.samples else None}
 
     def _restore_affinity(self) -> None:
         if len(self._cpus) >= 2:

@@ -57,6 +57,9 @@ class ReproduceConfig:
     heldout: str = "data/heldout"  # Table II's held-out collection
     force: bool = False
     ray: str | None = None  # a Ray cluster's address: Tables III and IV's trials run there
+    # ms, process planner: K (at most ``samples``) fitted to this act() time, for a host where
+    # K = 5000 does not fit the 100 ms period (controllers.sample_budget); None: K on every call
+    sample_budget_ms: float | None = None
 
     def __post_init__(self) -> None:
         bad = [s for s in self.stages if s not in STAGES]
@@ -108,9 +111,9 @@ def run_table3(cfg: ReproduceConfig) -> dict:
 
     run = NavigationRun(rows=TABLE3_ROWS, sb3=POLICIES, seeds=cfg.nav_seeds, samples=cfg.samples,
                         planner=cfg.planner, workers=cfg.workers, out=str(Path(cfg.out) / "table3"), force=cfg.force,
-                        ray=cfg.ray)
+                        ray=cfg.ray, sample_budget_ms=cfg.sample_budget_ms)
     if cfg.quick:  # inline, two trials at a time: no deadline to meet on a busy machine
-        run = replace(run.quick_form(), planner="inline", workers=2)
+        run = replace(run.quick_form(), planner="inline", workers=2, sample_budget_ms=None)
     return run_navigation(run)
 
 
@@ -119,7 +122,8 @@ def run_table4(cfg: ReproduceConfig) -> dict:
 
     planner, workers = ("inline", 2) if cfg.quick else (cfg.planner, cfg.workers)
     return run_adaptation(Path(cfg.out) / "table4", cfg.adapt_seeds, cfg.samples, workers, quick=cfg.quick,
-                          force=cfg.force, planner=planner, ray=cfg.ray)
+                          force=cfg.force, planner=planner, ray=cfg.ray,
+                          sample_budget_ms=None if cfg.quick else cfg.sample_budget_ms)
 
 
 def host_cpu() -> str:
@@ -224,10 +228,13 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--heldout", default=d.heldout)
     ap.add_argument("--force", action="store_true")
     ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run the trials on a Ray cluster (auto, host:port, local)")
+    ap.add_argument("--sample-budget-ms", type=float, default=None, metavar="MS",
+                    help="fit the process planner's K (at most --samples) to this act() time, e.g. 80, on a host "
+                         "where K = 5000 misses the 100 ms period (default: K on every call)")
     a = ap.parse_args(argv)
     cfg = ReproduceConfig(out=a.out or ("outputs/results_quick" if a.quick else d.out), stages=tuple(a.stages),
                           quick=a.quick, samples=a.samples, planner=a.planner, workers=a.workers, heldout=a.heldout,
-                          force=a.force, ray=a.ray)
+                          force=a.force, ray=a.ray, sample_budget_ms=a.sample_budget_ms)
     summary = reproduce(cfg, "python -m experiments.reproduce " + shlex.join(argv if argv is not None else sys.argv[1:]))
     print(Path(summary["report"]).read_text())
     return summary

@@ -102,3 +102,13 @@ def test_smppi_with_the_planner_in_its_own_process(tmp_path) -> None:
     assert st["requests"] == summary["steps"] + 1 and st["on_time"] + st["late"] == st["requests"]
     assert st["on_time"] >= 10 and st["restarts"] == 0 and not st["errors"]
     assert not [p for p in multiprocessing.active_children() if p.name == "smppi-planner"]
+
+
+def test_map_device_goes_into_the_learned_maps_options_beside_the_others() -> None:
+    """``--map-device`` puts the map's network (and its adaptation) on that device, keeping the
+    other provider options; without it the provider's own default (cpu) stands."""
+    import smppi_offroad
+
+    spec, _ = smppi_offroad.parse_spec(["--map-device", "cpu", "--provider-options", '{"blend": 0.7}'])
+    assert spec.provider_options == {"blend": 0.7, "device": "cpu"}
+    assert "device" not in smppi_offroad.parse_spec([])[0].provider_options
