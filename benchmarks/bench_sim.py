@@ -53,6 +53,15 @@ def main() -> None:
 
     plain_t = median_seconds(plain, args.repeats)
     n = cfg.lidar.n_rays
+    lidar = world.lidar
+    if lidar.ground is not None:  # the scan's two parts: the base ground in numpy, the rest in Bullet
+        dirs = lidar.directions @ state.rotation.T
+        ground_t = median_seconds(lambda: lidar.ground.fractions(origin, dirs, cfg.lidar.max_range), args.repeats)
+        reach = np.minimum(lidar.ground.fractions(origin, dirs, cfg.lidar.max_range) + 1e-6, 1.0)
+        short = origin + dirs * (cfg.lidar.max_range * reach)[:, None]
+        rest_t = median_seconds(lambda: lidar.cast(origins, short, client=lidar.sweep_client), args.repeats)
+        print(f"lidar parts: base ground in numpy {ground_t * 1e3:.1f} ms, features in Bullet (rays ending at the "
+              f"ground) {rest_t * 1e3:.1f} ms")
     print(f"world build (default, {cfg.terrain.size:.0f} m, {len(world.plan.features)} bodies): {build:.2f} s")
     print(f"physics: {physics * 1e3:.2f} ms per 0.1 s simulated ({steps_per_call} steps, "
           f"{steps_per_call / physics:.0f} steps/s incl. vehicle, sensors, bookkeeping); "

@@ -32,6 +32,7 @@ class HeightfieldRays:
             raise ValueError(f"resolution must be > 0, got {resolution!r}")
         self.h, self.res = h, float(resolution)
         self.rows, self.cols = h.shape
+        self._flat = np.ascontiguousarray(h).ravel()  # h[j, i] = _flat[j * cols + i]
         self.lo, self.hi = float(h.min()), float(h.max())
         self.step = min(0.5 * self.res, step) if step else 0.5 * self.res
         self.tolerance = float(tolerance)
@@ -52,18 +53,26 @@ class HeightfieldRays:
 
     def height(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Ground height [m] at world (x, y) on the triangulated grid; NaN off the grid."""
+        return self._surface(x, y, np.nan)
+
+    def _surface(self, x: np.ndarray, y: np.ndarray, off: float) -> np.ndarray:
+        """:meth:`height` with ``off`` off the grid (one gather per corner from the flat grid)."""
         fx = x / self.res + (self.cols - 1) / 2
         fy = y / self.res + (self.rows - 1) / 2
         inside = (fx >= 0) & (fx <= self.cols - 1) & (fy >= 0) & (fy <= self.rows - 1)
         ix = np.clip(np.floor(fx).astype(np.int64), 0, self.cols - 2)
         iy = np.clip(np.floor(fy).astype(np.int64), 0, self.rows - 2)
         tx, ty = fx - ix, fy - iy
-        h = self.h
-        h10, h01 = h[iy, ix + 1], h[iy + 1, ix]
+        k = iy * self.cols + ix
+        f = self._flat
+        h00, h10 = f.take(k), f.take(k + 1)
+        k += self.cols
+        h01, h11 = f.take(k), f.take(k + 1)
         lower = tx + ty <= 1.0
-        z = np.where(lower, h[iy, ix] + tx * (h10 - h[iy, ix]) + ty * (h01 - h[iy, ix]),
-                     h[iy + 1, ix + 1] + (1 - tx) * (h01 - h[iy + 1, ix + 1]) + (1 - ty) * (h10 - h[iy + 1, ix + 1]))
-        return np.where(inside, z, np.nan)
+        z = np.where(lower, h00 + tx * (h10 - h00) + ty * (h01 - h00),
+                     h11 + (1 - tx) * (h01 - h11) + (1 - ty) * (h10 - h11))
+        z[~inside] = off
+        return z
 
     def fractions(self, origin: np.ndarray, directions: np.ndarray, max_range: float) -> np.ndarray:
         """Hit fraction of ``max_range`` (1 = no hit) of rays from ``origin`` (3,) along unit
@@ -109,10 +118,9 @@ class HeightfieldRays:
         """Per ray, the start of the first coarse step after which the ray is at or under the
         dilated block maximum where the step began (``t1`` where there is none)."""
         which, k, t, first = self._ragged(t0, t1, self.coarse)
-        p = o + d[which] * t[:, None]
-        top = self._block_max(p[:, 0], p[:, 1])
+        top = self._block_max(o[0] + d[which, 0] * t, o[1] + d[which, 1] * t)
         z_next = np.empty_like(t)  # ray height at the end of each coarse step
-        z_next[:-1] = p[1:, 2]
+        z_next[:-1] = (o[2] + d[which, 2] * t)[1:]
         last = np.append(first[1:], which.size) - 1
         z_next[last] = o[2] + d[:, 2] * t1
         cand = np.where(z_next <= top, np.arange(which.size), which.size)
@@ -170,8 +178,9 @@ class HeightfieldRays:
 
     def _gap(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Ray height minus ground height [m] at ``t`` (+inf off the grid)."""
-        p = o + d * t[:, None]
-        return p[:, 2] - np.nan_to_num(self.height(p[:, 0], p[:, 1]), nan=-np.inf)
+        # per coordinate (the same arithmetic as o + d * t, without the (n, 3) temporaries)
+        x, y, z = o[0] + d[:, 0] * t, o[1] + d[:, 1] * t, o[2] + d[:, 2] * t
+        return z - self._surface(x, y, -np.inf)
 
     def _below(self, o: np.ndarray, d: np.ndarray, t: np.ndarray) -> np.ndarray:
         return self._gap(o, d, t) <= 0
