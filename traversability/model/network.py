@@ -168,13 +168,15 @@ class MetaVerseNet(nn.Module):
         above its local ground (:func:`cell_step`) gets :data:`FLAT_LOGIT` (traversable) whatever
         the branch says; the branch judges the cells where something stands (docs/METAVERSE.md)."""
         was = self.training
-        self.eval()
+        if was:  # eval() and train() walk every submodule: ~1 ms a call on a 2-core CPU, skipped when in eval
+            self.eval()
         try:
             p = self.pillarize(clouds)
             dense, nt = self.shared_maps(p)
             mu, sigma, mu_at = self.head_maps(p, speed, dense, speeds, sigma_params)
         finally:
-            self.train(was)
+            if was:
+                self.train(True)
         return Prediction(mu, sigma, nt, p.occupied, mu_at).cpu()
 
     @property
