@@ -119,6 +119,7 @@ def _serve(spec: PlannerSpec, layout: Layout, buffers: list, conn) -> None:
     controller = build_controller(spec)
     budget = (SampleBudget(spec.config.smppi.num_samples, spec.sample_budget)
               if spec.sample_budget is not None else None)
+    warm = False  # the first call allocates the samples' buffers: its time says nothing of the host
     conn.send(("ready", os.getpid()))
     while True:
         try:
@@ -149,8 +150,9 @@ def _serve(spec: PlannerSpec, layout: Layout, buffers: list, conn) -> None:
             action = controller.act(obs)
             plan = controller.optimizer.A.detach().cpu().numpy().astype(np.float32)
             secs = time.perf_counter() - t0
-            if budget is not None:
+            if budget is not None and warm:
                 budget.observe(secs)
+            warm = True
             conn.send(("plan", seq, action, plan, secs, samples))
         except Exception as exc:  # noqa: BLE001  reported to the parent, which falls back
             conn.send(("error", seq, f"{type(exc).__name__}: {exc}"))

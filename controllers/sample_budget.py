@@ -87,7 +87,3 @@ class SampleBudget:
         else:
             self._fast_calls = 0
         return self.samples
-
-    def reset(self) -> None:
-        """Keep the learnt K (the host has not changed); forget the streak of fast calls."""
-        self._fast_calls = 0

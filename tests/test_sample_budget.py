@@ -58,8 +58,9 @@ def test_bad_settings_and_times_are_refused_naming_the_field():
 
 
 def test_the_planner_process_plans_with_fewer_samples_when_its_budget_is_short():
-    """A budget no call can meet drops K to its floor after the first answer; an ample one keeps
-    the configured K; the answers say which K planned them."""
+    """A budget no call can meet drops K to its floor after the first timed answer (the first,
+    a warm-up, is not timed); an ample one keeps the configured K; the answers say which K
+    planned them."""
     course = ToyCourse.straight_with_blob()
     obs = [course.observe(np.array([0.5 * k, 0.0, 0.0]), 6.0, 0.0, np.zeros(2)) for k in range(6)]
     base = PlannerSpec(ControllerConfig(smppi=SMPPIConfig(num_samples=1000, horizon=20),
@@ -70,7 +71,7 @@ def test_the_planner_process_plans_with_fewer_samples_when_its_budget_is_short()
             for o in obs:
                 assert np.isfinite(planner.act(o)).all()
             st = planner.stats
-        assert st.samples[0] == 1000 and st.samples[-1] == expect and st.late == 0, st.samples
+        assert st.samples[:2] == [1000, 1000] and st.samples[-1] == expect and st.late == 0, st.samples
 
 
 def test_the_timing_table_sums_late_plans_over_a_rows_trials_and_skips_inline_rows():
