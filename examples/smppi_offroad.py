@@ -69,18 +69,34 @@ def parse_spec(argv: list[str] | None = None) -> tuple[AttemptSpec, str]:
     options = dict(a.provider_options or {})
     if a.map_device is not None:
         options["device"] = a.map_device
-    spec = AttemptSpec(env_id=a.env, preset=a.preset, provider=a.provider, provider_options=options,
-                       map_speeds=a.map_speeds, lidar_rate=a.lidar_rate, max_steps=a.max_steps,
-                       stall_seconds=a.stall_seconds, seed=a.seed, controller_seed=a.controller_seed,
-                       dynamics=a.dynamics, samples=a.samples, planner=a.planner, overlap=a.overlap,
-                       threads=a.threads, device=a.device, sample_budget_ms=a.sample_budget_ms,
-                       video=not a.no_video)
+    try:
+        spec = AttemptSpec(env_id=a.env, preset=a.preset, provider=a.provider, provider_options=options,
+                           map_speeds=a.map_speeds, lidar_rate=a.lidar_rate, max_steps=a.max_steps,
+                           stall_seconds=a.stall_seconds, seed=a.seed, controller_seed=a.controller_seed,
+                           dynamics=a.dynamics, samples=a.samples, planner=a.planner, overlap=a.overlap,
+                           threads=a.threads, device=a.device, sample_budget_ms=a.sample_budget_ms,
+                           video=not a.no_video)
+    except ValueError as e:  # a field the spec refuses, named by its message
+        p.error(str(e))
     return spec, a.out
+
+
+def late_hint(summary: dict, spec: AttemptSpec) -> str | None:
+    """A line for a real-time run whose planner missed more than 5 % of its deadlines at a fixed
+    K: the share, and the option that fits K to the deadline instead (None otherwise)."""
+    st = summary.get("planner_stats") or {}
+    if spec.sample_budget_ms is not None or not st.get("requests") or st.get("late_share", 0.0) <= 0.05:
+        return None
+    return (f"{st['late_share']:.0%} of the plans missed their deadline at K = {spec.samples} on this host "
+            f"(a late step applies the previous plan's next action); --sample-budget-ms 80 fits K to the deadline")
 
 
 def main(argv: list[str] | None = None) -> dict:
     spec, out = parse_spec(argv)
     summary = run_attempt(spec, out=out)
+    hint = late_hint(summary, spec)
+    if hint:
+        print(hint, file=sys.stderr)
     print(format_header())
     print(format_row(summary["motion"], float(summary["success"]), name=f"SMPPI/{spec.dynamics}"))
     print(f"success={summary['success']} progress={summary['progress_m']:.0f}/{summary['course_length_m']:.0f} m "

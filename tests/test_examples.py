@@ -112,3 +112,15 @@ def test_map_device_goes_into_the_learned_maps_options_beside_the_others() -> No
     spec, _ = smppi_offroad.parse_spec(["--map-device", "cpu", "--provider-options", '{"blend": 0.7}'])
     assert spec.provider_options == {"blend": 0.7, "device": "cpu"}
     assert "device" not in smppi_offroad.parse_spec([])[0].provider_options
+
+
+def test_a_real_time_run_that_misses_deadlines_points_to_the_sample_budget() -> None:
+    import smppi_offroad
+
+    spec, _ = smppi_offroad.parse_spec(["--planner", "process"])
+    late = {"planner_stats": {"requests": 100, "late": 40, "late_share": 0.4}}
+    assert "--sample-budget-ms" in smppi_offroad.late_hint(late, spec) and "40%" in smppi_offroad.late_hint(late, spec)
+    assert smppi_offroad.late_hint({"planner_stats": {"requests": 100, "late_share": 0.01}}, spec) is None
+    assert smppi_offroad.late_hint({"planner_stats": None}, spec) is None  # the inline planner has no deadline
+    budgeted, _ = smppi_offroad.parse_spec(["--planner", "process", "--sample-budget-ms", "80"])
+    assert smppi_offroad.late_hint(late, budgeted) is None
