@@ -57,9 +57,8 @@ def main() -> None:
     if lidar.ground is not None:  # the scan's two parts: the base ground in numpy, the rest in Bullet
         dirs = lidar.directions @ state.rotation.T
         ground_t = median_seconds(lambda: lidar.ground.fractions(origin, dirs, cfg.lidar.max_range), args.repeats)
-        reach = np.minimum(lidar.ground.fractions(origin, dirs, cfg.lidar.max_range) + 1e-6, 1.0)
-        short = origin + dirs * (cfg.lidar.max_range * reach)[:, None]
-        rest_t = median_seconds(lambda: lidar.cast(origins, short, client=lidar.sweep_client), args.repeats)
+        rays, short, _ = lidar.bullet_rays(origin, dirs, lidar.ground.fractions(origin, dirs, cfg.lidar.max_range))
+        rest_t = median_seconds(lambda: lidar.cast(rays, short, client=lidar.sweep_client), args.repeats)
         print(f"lidar parts: base ground in numpy {ground_t * 1e3:.1f} ms, features in Bullet (rays ending at the "
               f"ground) {rest_t * 1e3:.1f} ms")
     print(f"world build (default, {cfg.terrain.size:.0f} m, {len(world.plan.features)} bodies): {build:.2f} s")

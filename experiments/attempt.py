@@ -89,11 +89,19 @@ class AttemptSpec:
         if self.sample_budget_ms is not None:
             if self.planner != "process":
                 raise ValueError("AttemptSpec.sample_budget_ms needs planner='process' (the loop with a deadline)")
-            SampleBudgetConfig(budget_s=self.sample_budget_ms / 1e3)  # ValueError naming the field if bad
+            self.sample_budget  # noqa: B018  a ValueError naming the field if the budget is bad
         if not (math.isfinite(self.stall_seconds) and self.stall_seconds >= 0):
             raise ValueError(f"AttemptSpec.stall_seconds must be finite and >= 0, got {self.stall_seconds}")
         object.__setattr__(self, "provider_options", dict(self.provider_options or {}))
         object.__setattr__(self, "map_speeds", tuple(float(v) for v in self.map_speeds))
+
+    @property
+    def sample_budget(self) -> SampleBudgetConfig | None:
+        """The planner's :class:`SampleBudgetConfig` for ``sample_budget_ms`` (None: fixed K)."""
+        if self.sample_budget_ms is None:
+            return None
+        return SampleBudgetConfig(budget_s=self.sample_budget_ms / 1e3, min_samples=min(500, self.samples),
+                                  quantum=min(100, self.samples))
 
     @property
     def sampler_seed(self) -> int:
@@ -151,9 +159,7 @@ def controller_spec(env: gym.Env, spec: AttemptSpec) -> PlannerSpec:
     return PlannerSpec(ControllerConfig(smppi=smppi, cost=cost),
                        dynamics=str(ENSEMBLE_WEIGHTS) if dynamics == "ensemble" else "bicycle",
                        bicycle=bicycle, seed=spec.sampler_seed, threads=spec.threads, device=spec.device,
-                       sample_budget=None if spec.sample_budget_ms is None else SampleBudgetConfig(
-                           budget_s=spec.sample_budget_ms / 1e3, min_samples=min(500, spec.samples),
-                           quantum=min(100, spec.samples)))
+                       sample_budget=spec.sample_budget)
 
 
 def controller_for(env: gym.Env, spec: AttemptSpec):

@@ -94,7 +94,7 @@ def smppi_spec(args: argparse.Namespace, provider: str, options: dict, seed: int
                        controller_seed=controller_seed, samples=args.samples, max_steps=args.max_steps,
                        dynamics=args.dynamics, threads=1, overlap=args.overlap, planner=args.planner,
                        map_speeds=tuple(args.map_speeds), cost_options=dict(args.cost_options), progress_every=0,
-                       sample_budget_ms=getattr(args, "sample_budget_ms", None))
+                       sample_budget_ms=args.sample_budget_ms)
 
 
 def merged_options(base: dict, extra: dict) -> dict:

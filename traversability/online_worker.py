@@ -238,8 +238,7 @@ class OnlineAdapter:
         """Adapted weights (or None if rejected) and eq. 3 before / after on the batch."""
         c, m = self.cfg, self._worker_model
         params = self.meta_params
-        if m.device.type != "cpu":  # the labels are built on the CPU; the inner loop runs where the network is
-            batch = batch.to(m.device)
+        batch = batch.to(m.device)  # the labels are built on the CPU; the inner loop runs where the network is
         with torch.no_grad():
             before = float(frame_loss(m, params, batch, self.loss_cfg, nontrav=False))
         try:

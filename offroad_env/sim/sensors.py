@@ -75,13 +75,19 @@ class Lidar:
         at ``position`` (world) with body-to-world ``rotation``."""
         origin = position + rotation @ self.mount
         dirs_world = self.directions @ rotation.T
-        # with a numpy ground: the ground first, and the features' rays end where it stops them
-        # (shorter rays pass fewer bodies' bounding boxes); reach is the fraction each ray is cast
         ground = None if self.ground is None else self.ground.fractions(origin, dirs_world, self.cfg.max_range)
+        origins, ends, reach = self.bullet_rays(origin, dirs_world, ground)
+        frac, _ = self.cast(origins, ends, client=self.sweep_client)
+        return frac if ground is None else np.where(frac < 1.0, frac * reach, ground)
+
+    def bullet_rays(self, origin: np.ndarray, dirs_world: np.ndarray,
+                    ground: np.ndarray | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The rays a sweep casts in Bullet: ``(origins, ends, reach)``, world frame. With a numpy
+        ground (``ground``: its hit fractions) each ray ends where the ground stops it (shorter rays
+        pass fewer bodies' bounding boxes); ``reach`` is the fraction of ``max_range`` it is cast."""
         reach = np.ones(len(dirs_world)) if ground is None else np.minimum(ground + 1e-6, 1.0)
         ends = origin + dirs_world * (self.cfg.max_range * reach)[:, None]
-        frac, _ = self.cast(np.ascontiguousarray(np.broadcast_to(origin, ends.shape)), ends, client=self.sweep_client)
-        return frac if ground is None else np.where(frac < 1.0, frac * reach, ground)
+        return np.ascontiguousarray(np.broadcast_to(origin, ends.shape)), ends, reach
 
     def scan(self, position: np.ndarray, rotation: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One sweep from the vehicle at ``position`` (world) with body-to-world ``rotation``."""

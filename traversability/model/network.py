@@ -186,9 +186,7 @@ class MetaVerseNet(nn.Module):
 
     def pillarize(self, clouds) -> PillarInput:
         """:func:`pillarize` on the CPU, the result on this network's :attr:`device`."""
-        p = pillarize(clouds, self.cfg)
-        dev = self.device
-        return p if dev.type == "cpu" else p.to(dev)
+        return pillarize(clouds, self.cfg).to(self.device)  # on the same device .to() copies nothing
 
     @torch.no_grad()
     def shared_maps(self, p: PillarInput) -> tuple[torch.Tensor, torch.Tensor]:
