@@ -161,11 +161,16 @@ def test_ensemble_steps_batches_smaller_than_or_not_divisible_by_the_members(bat
 
 @pytest.mark.parametrize("activation", ["silu", "hardswish", "relu"])
 @pytest.mark.parametrize("batch", [2, 7, 64])
-def test_ensemble_fast_rollout_matches_steps(activation, batch):
-    """The vectorised ts_inf rollout (folded normalisers, feature buffer) equals stepping."""
+@pytest.mark.parametrize("layers_history", [(4, 4), (2, 1)])
+def test_ensemble_fast_rollout_matches_steps(activation, batch, layers_history):
+    """The vectorised ts_inf rollout (folded normalisers, feature-major buffer) equals stepping,
+    with and without hidden-to-hidden layers and with one history entry."""
     g = torch.Generator().manual_seed(1)
-    model = ProbabilisticEnsemble(EnsembleConfig(hidden=16, activation=activation), generator=g)
-    model.set_normalisers(torch.rand(16, generator=g), 0.5 + torch.rand(16, generator=g),
+    n_layers, history = layers_history
+    model = ProbabilisticEnsemble(EnsembleConfig(hidden=16, activation=activation, n_layers=n_layers,
+                                                 history=history), generator=g)
+    d = 4 * history
+    model.set_normalisers(torch.rand(d, generator=g), 0.5 + torch.rand(d, generator=g),
                           0.1 * torch.randn(4, generator=g), 0.05 + 0.1 * torch.rand(4, generator=g))
     past = PastContext(torch.tensor([3.0, 3.5, 3.8, 4.0]), torch.tensor([0.1, -0.2, 0.1, 0.05]),
                        torch.rand(4, 2, generator=g) * 2 - 1)

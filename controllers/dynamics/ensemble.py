@@ -226,12 +226,16 @@ class ProbabilisticEnsemble(nn.Module):
 
         * particles are laid out as (E, B/E) from the start (member ``k // ceil(B/E)``, as in
           ``step``), so no per-step reshuffle;
+        * feature-major: every activation is stored (E, features, B/E), so each layer is
+          ``W^T (E, d_out, d_in) @ h (E, d_in, B/E)``.  The particles are the long side of every
+          product; the mean head's 4 outputs make a short side that x86 BLAS handles several
+          times faster than as a 4-column result (docs/PERFORMANCE.md, "Controller");
         * the input normaliser is folded into the first layer and the output normaliser into
           the mean head (``W' = W / std_in``, ``b' = b - (mean_in / std_in) W``, ...);
-        * the features of all steps live in one buffer (E, B/E, H + T, 4): the network
-          input of step t is the window ``[t, t + H)`` of it, a strided view, and each step
-          writes only its new speed and yaw increment; the yaw-rate feature is stored as
-          ``omega dt`` (its first-layer rows are scaled by ``1 / dt`` to match);
+        * the features of all steps live in one buffer (E, H + T, 4, B/E): the network input of
+          step t is the window ``[t, t + H)`` of it, a contiguous view, and each step writes only
+          its new speed and yaw increment; the yaw-rate feature is stored as ``omega dt`` (its
+          first-layer columns are scaled by ``1 / dt`` to match);
         * positions are integrated after the loop from the body-frame increments (cumsum).
         """
         cfg = self.config
@@ -244,43 +248,48 @@ class ProbabilisticEnsemble(nn.Module):
         s0 = state0.reshape(-1, 4).to(device=dev, dtype=torch.float32).expand(B, 4)
         rows = torch.arange(Bp, device=dev) % B  # padding repeats rows cyclically, as ``step``
         hist = self.init_history(1, past, dev)
-        buf = torch.empty(E, per, H + T, FEAT_DIM, device=dev)  # slot H - 1 + t: step t's features
+        buf = torch.empty(E, H + T, FEAT_DIM, per, device=dev)  # slot H - 1 + t: step t's features
         if H > 1:
             old = hist.past[0].clone()  # (H - 1, 4)
             old[:, 1] *= dt
-            buf[:, :, :H - 1] = old
-        act = actions[:, rows] if Bp != B else actions
-        buf[:, :, H - 1:-1, 2:] = act.reshape(T, E, per, 2).permute(1, 2, 0, 3)
-        buf[:, :, H - 1, 0] = s0[rows, 3].reshape(E, per)
-        buf[:, :, H - 1, 1] = float(hist.omega[0]) * dt
-        # folded first layer and mean head
+            buf[:, :H - 1] = old.view(1, H - 1, FEAT_DIM, 1)
+        act = actions.permute(0, 2, 1)  # (T, 2, B)
+        if Bp != B:
+            act = act[:, :, rows]
+        buf[:, H - 1:-1, 2:] = act.reshape(T, 2, E, per).permute(2, 0, 1, 3)
+        buf[:, H - 1, 0] = s0[rows, 3].reshape(E, per)
+        buf[:, H - 1, 1] = float(hist.omega[0]) * dt
+        # folded first layer and mean head, transposed: (E, d_out, d_in), biases (E, d_out, 1)
         scale = torch.ones(FEAT_DIM, device=dev)
         scale[1] = 1.0 / dt
-        w_in = self.weights[0] * (scale.repeat(H) / self.in_std).view(1, -1, 1)
-        b_in = self.biases[0] - torch.einsum("d,edh->eh", self.in_mean / self.in_std, self.weights[0]).unsqueeze(1)
-        w_out = self.weights[-1][..., :OUT_DIM] * self.out_std
-        b_out = self.biases[-1][..., :OUT_DIM] * self.out_std + self.out_mean
-        inc = torch.empty(T, E, per, OUT_DIM, device=dev)  # [dx_b, dy_b, dyaw, dv] per step
-        hid = [torch.empty(E, per, self.config.hidden, device=dev) for _ in range(2)]
-        act = self._act
+        w_in = (self.weights[0] * (scale.repeat(H) / self.in_std).view(1, -1, 1)).transpose(1, 2).contiguous()
+        b_in = (self.biases[0] - torch.einsum("d,edh->eh", self.in_mean / self.in_std,
+                                              self.weights[0]).unsqueeze(1)).transpose(1, 2)
+        hidden = [(w.transpose(1, 2).contiguous(), b.transpose(1, 2)) for w, b in
+                  zip(self.weights[1:-1], self.biases[1:-1])]
+        w_out = (self.weights[-1][..., :OUT_DIM] * self.out_std).transpose(1, 2).contiguous()
+        b_out = (self.biases[-1][..., :OUT_DIM] * self.out_std + self.out_mean).transpose(1, 2)
+        inc = torch.empty(T, E, OUT_DIM, per, device=dev)  # [dx_b, dy_b, dyaw, dv] per step
+        hid = [torch.empty(E, cfg.hidden, per, device=dev) for _ in range(2)]
+        act_fn = self._act
         for t in range(T):
-            x = buf[:, :, t:t + H].reshape(E, per, H * FEAT_DIM)
-            h = act(torch.baddbmm(b_in, x, w_in, out=hid[0]), inplace=True)
-            for i, (w, b) in enumerate(zip(self.weights[1:-1], self.biases[1:-1])):
-                h = act(torch.baddbmm(b, h, w, out=hid[(i + 1) % 2]), inplace=True)
-            d = torch.baddbmm(b_out, h, w_out, out=inc[t])
-            nxt = buf[:, :, H + t]  # the last step's slot only holds v_T
-            torch.add(buf[:, :, H - 1 + t, 0], d[..., 3], out=nxt[..., 0]).clamp_min_(0.0)
-            nxt[..., 1] = d[..., 2]
-        inc = inc.reshape(T, Bp, OUT_DIM)[:, :B]
+            x = buf[:, t:t + H].reshape(E, H * FEAT_DIM, per)  # a view: the window is contiguous
+            h = act_fn(torch.baddbmm(b_in, w_in, x, out=hid[0]), inplace=True)
+            for i, (w, b) in enumerate(hidden):
+                h = act_fn(torch.baddbmm(b, w, h, out=hid[(i + 1) % 2]), inplace=True)
+            d = torch.baddbmm(b_out, w_out, h, out=inc[t])
+            nxt = buf[:, H + t]  # the last step's slot only holds v_T
+            torch.add(buf[:, H - 1 + t, 0], d[:, 3], out=nxt[:, 0]).clamp_min_(0.0)
+            nxt[:, 1] = d[:, 2]
+        inc = inc.permute(0, 2, 1, 3).reshape(T, OUT_DIM, Bp)[..., :B]
         out = torch.empty(T, 4, B, device=dev)
-        out[:, 3] = buf[:, :, H:, 0].permute(2, 0, 1).reshape(T, Bp)[:, :B]  # v_1 .. v_T
-        dyaw = inc[..., 2]
+        out[:, 3] = buf[:, H:, 0].permute(1, 0, 2).reshape(T, Bp)[:, :B]  # v_1 .. v_T
+        dyaw = inc[:, 2]
         yaw = torch.cumsum(dyaw, 0).add_(s0[:, 2])
         out[:, 2] = yaw
         start_yaw = yaw - dyaw
         c, s = torch.cos(start_yaw), torch.sin(start_yaw)
-        dxb, dyb = inc[..., 0], inc[..., 1]
+        dxb, dyb = inc[:, 0], inc[:, 1]
         out[:, 0] = torch.cumsum((c * dxb).addcmul_(s, dyb, value=-1.0), 0).add_(s0[:, 0])
         out[:, 1] = torch.cumsum((s * dxb).addcmul_(c, dyb), 0).add_(s0[:, 1])
         return out.transpose(1, 2)
