@@ -3,7 +3,7 @@ the weights as loaded (subnormals flushed) against the same weights as stored in
 cost's three footprint points (``CostConfig.footprint_offsets=(-1.6, 0.0, 1.6)``) against the
 default one.
 
-    .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N] [--tables weights footprint]
+    .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N] [--tables weights footprint] [--keep-freed-memory on|off]
 
 The observation is the toy course's (controllers/toy_course.py), the cost configuration the
 example's defaults; each configuration runs ``--repeats`` calls after 5 warm-up calls, all in one
@@ -28,6 +28,7 @@ from controllers.dynamics.checkpoint import load_ensemble
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from controllers.toy_course import ToyCourse
+from traversability.process_memory import keep_freed_memory
 
 SHIPPED = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
 
@@ -59,11 +60,18 @@ def main() -> None:
     ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
     ap.add_argument("--weights", type=Path, default=SHIPPED)
     ap.add_argument("--tables", nargs="+", choices=("weights", "footprint"), default=["weights", "footprint"])
+    ap.add_argument("--keep-freed-memory", choices=("on", "off"), default="on",
+                    help="traversability.process_memory's allocator setting, as the planner process "
+                         "makes it by default (PlannerSpec.keep_freed_memory); process-wide once on, so "
+                         "compare 'on' and 'off' in separate runs")
     args = ap.parse_args()
     if args.cpu is not None:
         os.sched_setaffinity(0, [args.cpu])
+    if args.keep_freed_memory == "on":
+        keep_freed_memory()
     torch.set_num_threads(args.threads)
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {args.repeats} calls each")
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {args.repeats} calls each, "
+          f"freed memory kept: {args.keep_freed_memory}")
     loaded = load_ensemble(args.weights)
     if "weights" in args.tables:
         models = {"loaded (subnormals flushed)": loaded, "as stored in the file": unflushed(args.weights)}

@@ -13,6 +13,10 @@ rolling raster, the reward's streaming wavelet cost, and the rest.  Rows (all in
 - ``numpy-5hz``: the same with one sweep every 2 steps
 - ``learned-fast``: OffRoad-learned-fast-v0's settings (2.5 Hz sweeps, 100 Hz physics, rms cost)
 
+``--keep-freed-memory off`` builds the maps without :mod:`traversability.process_memory`'s
+allocator setting (on by default); the setting is process-wide once made, so compare the two in
+separate runs, one after the other.
+
 Reported: mean ms per step of each piece (over the steps after ``--warmup``), the whole step's
 median and mean, steps/s, and each row's mean step time as a ratio of the first row's.
 """
@@ -37,14 +41,16 @@ from offroad_env import env_preset
 ROWS = ("bullet", "numpy", "numpy-5hz", "learned-fast")
 
 
-def config_for(row: str):
+def config_for(row: str, keep_freed_memory: bool = True):
     if row == "learned-fast":
-        return env_preset("learned-fast").with_overrides(world_mode="reuse")
-    base = env_preset("default")
-    sim = replace(base.sim, numpy_ground_rays=row != "bullet")
-    if row == "numpy-5hz":
-        sim = replace(sim, lidar=replace(sim.lidar, rate=5.0))
-    return base.with_overrides(sim=sim)
+        cfg = env_preset("learned-fast").with_overrides(world_mode="reuse")
+    else:
+        base = env_preset("default")
+        sim = replace(base.sim, numpy_ground_rays=row != "bullet")
+        if row == "numpy-5hz":
+            sim = replace(sim, lidar=replace(sim.lidar, rate=5.0))
+        cfg = base.with_overrides(sim=sim)
+    return cfg.with_overrides(provider_options={**dict(cfg.provider_options or {}), "keep_freed_memory": keep_freed_memory})
 
 
 def timed(obj, name: str, bucket: dict, key: str) -> None:
@@ -60,8 +66,8 @@ def timed(obj, name: str, bucket: dict, key: str) -> None:
     setattr(obj, name, wrapper)
 
 
-def run(row: str, steps: int, warmup: int, seed: int) -> dict:
-    env = gym.make("OffRoad-v0", config=config_for(row))
+def run(row: str, steps: int, warmup: int, seed: int, keep_freed_memory: bool = True) -> dict:
+    env = gym.make("OffRoad-v0", config=config_for(row, keep_freed_memory))
     obs, _ = env.reset(seed=seed)
     u = env.unwrapped
     acc: dict = defaultdict(float)
@@ -88,11 +94,14 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU (default: no pinning)")
     ap.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS)
+    ap.add_argument("--keep-freed-memory", choices=("on", "off"), default="on",
+                    help="the map's MetaverseMapConfig.keep_freed_memory; process-wide once on, so compare "
+                         "'on' and 'off' in separate runs")
     args = ap.parse_args()
     if args.cpu is not None:
         os.sched_setaffinity(0, [args.cpu])
     torch.set_num_threads(1)
-    results = [run(r, args.steps, args.warmup, args.seed) for r in args.rows]
+    results = [run(r, args.steps, args.warmup, args.seed, args.keep_freed_memory == "on") for r in args.rows]
     keys = list(dict.fromkeys(k for r in results for k in r["pieces"]))
     print("| piece (mean ms / step) | " + " | ".join(r["row"] for r in results) + " |")
     print("|---|" + "---|" * len(results))

@@ -50,10 +50,15 @@ class PlannerSpec:
     # K fitted to an act() time budget (controllers.sample_budget), the configured K its ceiling;
     # None: the configured K on every call, however long it takes
     sample_budget: Optional[SampleBudgetConfig] = None
+    # keep freed memory in the planner process (traversability.process_memory); act()'s gain was
+    # not told from the measured host's noise (docs/PERFORMANCE.md)
+    keep_freed_memory: bool = True
 
     def __post_init__(self) -> None:
         if not (isinstance(self.threads, int) and self.threads >= 1):
             raise ValueError(f"PlannerSpec.threads must be an int >= 1, got {self.threads!r}")
+        if not isinstance(self.keep_freed_memory, bool):
+            raise ValueError(f"PlannerSpec.keep_freed_memory must be a bool, got {self.keep_freed_memory!r}")
         if self.sample_budget is not None:
             if not isinstance(self.sample_budget, SampleBudgetConfig):
                 raise ValueError(f"PlannerSpec.sample_budget must be a SampleBudgetConfig or None, "
@@ -112,6 +117,10 @@ def _serve(spec: PlannerSpec, layout: Layout, buffers: list, conn) -> None:
     """The child: build the controller, then answer requests until told to stop."""
     if spec.cpus and hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, spec.cpus)
+    if spec.keep_freed_memory:
+        from traversability.process_memory import keep_freed_memory
+
+        keep_freed_memory()
     import torch
 
     torch.set_num_threads(spec.threads)

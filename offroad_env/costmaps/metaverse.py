@@ -84,6 +84,10 @@ class MetaverseMapConfig:
     # torch device of the network and of its online adaptation ("cpu", "cuda", "cuda:1"); the
     # clouds are pillarised and the labels built on the CPU, the maps come back to it
     device: str = "cpu"
+    # keep freed memory in the process (glibc's mmap / trim thresholds, set when the map is built;
+    # traversability.process_memory): the network's MB-sized activations reuse their pages instead
+    # of faulting them in every frame (0.75x a frame's inference); process-wide, not undone
+    keep_freed_memory: bool = True
 
     def __post_init__(self) -> None:
         if not 0.0 < self.nontrav_threshold <= 1.0:
@@ -101,6 +105,8 @@ class MetaverseMapConfig:
             raise ValueError(f"MetaverseMapConfig.torch_threads must be None or an int >= 1, got {self.torch_threads!r}")
         if not isinstance(self.device, str):
             raise ValueError(f"MetaverseMapConfig.device must be a torch device name, got {self.device!r}")
+        if not isinstance(self.keep_freed_memory, bool):
+            raise ValueError(f"MetaverseMapConfig.keep_freed_memory must be a bool, got {self.keep_freed_memory!r}")
 
 
 class MetaverseProvider(CostMapProvider):
@@ -115,6 +121,10 @@ class MetaverseProvider(CostMapProvider):
 
         cfg = replace(config or MetaverseMapConfig(), **overrides)
         self.spec, self.config = spec, cfg
+        if cfg.keep_freed_memory:
+            from traversability.process_memory import keep_freed_memory
+
+            keep_freed_memory()
         if cfg.torch_threads is not None:
             import torch
 
