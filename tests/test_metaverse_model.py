@@ -423,3 +423,29 @@ def test_frame_stats_give_each_frame_of_a_batch_its_single_frame_maps():
     for i in range(3):  # mu, sigma, non-traversability logit
         torch.testing.assert_close(per_frame[i], torch.cat([a[i] for a in alone]), atol=1e-4, rtol=1e-4)
     assert (pooled[0] - torch.cat([a[0] for a in alone])).abs().max() > 1e-3  # the batch's statistics differ
+
+
+@pytest.mark.parametrize("frames", [1, 3])
+def test_inference_layout_computes_the_training_paths_function(frames):
+    """Without autograd the canvas is scattered cell-major (channels-last) and the head runs as
+    batched products with its 2-output layer transposed; with autograd's code paths (a grad-enabled
+    pass in which nothing requires a gradient) the same network gives the same maps to float
+    rounding, the training path's canvas being channel-major."""
+    torch.manual_seed(0)
+    model = MetaVerseNet(model_preset("tiny")).eval()
+    rng = np.random.default_rng(3)
+    clouds = [np.column_stack([rng.uniform(0, 40, 900), rng.uniform(-20, 20, 900),
+                               rng.normal(0.0, 0.4, 900)]).astype(np.float32) for _ in range(frames)]
+    p, speed = pillarize(clouds, model.cfg), torch.linspace(2.0, 8.0, frames)
+    model.requires_grad_(False)
+    with torch.no_grad():
+        canvas_fast = model.pillar_net(p, True)
+        fast = model(p, speed, frame_stats=True)
+    with torch.enable_grad():
+        canvas_ref = model.pillar_net(p, True)
+        ref = model(p, speed, frame_stats=True)
+    assert canvas_fast.is_contiguous(memory_format=torch.channels_last) and canvas_ref.is_contiguous()
+    assert torch.equal(canvas_fast, canvas_ref)  # a max per pillar: the same values in another layout
+    for a, b in zip(fast, ref):  # mu, sigma, non-traversability logit
+        torch.testing.assert_close(a, b, atol=1e-5, rtol=1e-5)
+    assert fast[0].std() > 0  # a map, not a constant

@@ -125,13 +125,32 @@ class MetaVerseNet(nn.Module):
         ff = fourier_features(speed.to(dense.dtype), self.fourier_b, self.cfg.speed_scale)  # (B, 2P), eq. 2
         w = self.head_in.weight
         frame_bias = nn.functional.linear(ff, w[:, D:], self.head_in.bias)  # (B, hidden)
-        cells = dense.permute(0, 2, 3, 1)  # (B, H, W, D)
-        h = torch.relu(nn.functional.linear(cells, w[:, :D]) + frame_bias[:, None, None, :])
-        out = self.head_out(torch.relu(self.head_mid(h)))  # (B, H, W, 2)
-        sigma = nn.functional.softplus(out[..., 1]) + self.cfg.sigma_floor
+        if torch.is_grad_enabled():
+            cells = dense.permute(0, 2, 3, 1)  # (B, H, W, D)
+            h = torch.relu(nn.functional.linear(cells, w[:, :D]) + frame_bias[:, None, None, :])
+            out = self.head_out(torch.relu(self.head_mid(h)))  # (B, H, W, 2)
+            mu, raw = out[..., 0], out[..., 1]
+        else:
+            mu, raw = self._head_inference(dense, w[:, :D], frame_bias)
+        sigma = nn.functional.softplus(raw) + self.cfg.sigma_floor
         if not with_nontrav:
-            return out[..., 0], sigma, None
-        return out[..., 0], sigma, self.nontrav_logits(pillars, frame_stats)
+            return mu, sigma, None
+        return mu, sigma, self.nontrav_logits(pillars, frame_stats)
+
+    def _head_inference(self, dense: torch.Tensor, w_cells: torch.Tensor,
+                        frame_bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The head of :meth:`forward` without autograd, as batched products on the cells: the
+        same function to float rounding (~1e-7), about half the time a frame on a 2-core CPU
+        (docs/PERFORMANCE.md). The activations are made and rectified in place; the 2-output
+        layer runs transposed, ``(2, hidden) @ h^T``: on x86 BLAS a 2-column product over 16k
+        cells is slower than the 32 x 32 layer before it. Returns ``(mu, raw sigma)``, each (B, H, W)."""
+        B, D, H, W = dense.shape
+        cells = dense.permute(0, 2, 3, 1).reshape(B, H * W, D)  # a view of a channels-last map
+        h = torch.baddbmm(frame_bias[:, None, :], cells, w_cells.t().expand(B, -1, -1)).relu_()
+        h = torch.baddbmm(self.head_mid.bias.expand(B, 1, -1), h, self.head_mid.weight.t().expand(B, -1, -1)).relu_()
+        out = torch.baddbmm(self.head_out.bias.view(1, -1, 1).expand(B, -1, -1),
+                            self.head_out.weight.expand(B, -1, -1), h.transpose(1, 2))  # (B, 2, H W)
+        return out[:, 0].view(B, H, W), out[:, 1].view(B, H, W)
 
     def _sigma_with(self, params: dict[str, torch.Tensor], p: PillarInput, sp: torch.Tensor,
                     dense: torch.Tensor) -> torch.Tensor:

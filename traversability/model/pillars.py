@@ -145,6 +145,13 @@ class PillarFeatureNet(nn.Module):
         else:
             h = self.norm(h) if h.shape[0] > 1 else h - h  # one point: batch statistics are undefined
         h = torch.relu(h)
+        if not torch.is_grad_enabled():
+            # inference: a cell-major canvas, i.e. the channels-last (NHWC) layout the network's
+            # inference convolutions take (MetaVerseNet.dense_features), without a transposing copy;
+            # the same values (a max is exact), another memory layout
+            canvas = torch.zeros(cells, C, dtype=h.dtype, device=h.device)
+            canvas = canvas.scatter_reduce(0, inp.index.unsqueeze(1).expand(-1, C), h, "amax", include_self=True)
+            return canvas.view(inp.batch_size, g.H, g.W, C).permute(0, 3, 1, 2)
         # channel-major canvas: for one frame the (C, H, W) view needs no copy
         canvas = torch.zeros(C, cells, dtype=h.dtype, device=h.device)
         canvas = canvas.scatter_reduce(1, inp.index.unsqueeze(0).expand(C, -1), h.t(), "amax", include_self=True)

@@ -1,0 +1,98 @@
+"""One frame of the shipped METAVerse map's inference (pillars, U-Net, head, non-traversability)
+against the same network run the way training lays it out, in one process, rounds alternating.
+
+    .venv/bin/python benchmarks/bench_map_inference.py [--data data/heldout] [--frames 20] [--rounds 5] [--cpu N] [--keep-freed-memory on|off]
+
+"inference": what the env runs (``MetaVerseNet.pillarize``, ``shared_maps``, ``head_maps``): the
+canvas scattered cell-major (channels-last), the head as batched products with its 2-output layer
+transposed.  "training layout": the same weights and frames with autograd's code paths (the
+channel-major canvas, then a copy to channels-last for the U-Net; the head as ``nn.Linear`` on the
+permuted cells), run with no parameter requiring a gradient so that autograd records nothing.
+Prints the median ms a frame of each, their ratio and the largest difference of the maps.
+Frames: real clouds of the first episode of ``--data``, else uniform synthetic clouds.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+
+import numpy as np
+import torch
+
+from _timing import sample_seconds
+
+from traversability.model.checkpoint import load_shipped
+from traversability.model.network import FLAT_LOGIT, cell_step
+from traversability.process_memory import keep_freed_memory
+
+
+def frames(data: str | None, n: int) -> list[np.ndarray]:
+    if data:
+        from traversability.dataset import open_dataset
+
+        ep = open_dataset(data).episodes[0]
+        return [ep.points(k * max(1, ep.n_frames // n) % ep.n_frames) for k in range(n)]
+    rng = np.random.default_rng(0)
+    return [rng.uniform([-2, -30, -2], [55, 30, 2], (5000, 3)).astype(np.float32) for _ in range(n)]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", default=None)
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
+    ap.add_argument("--keep-freed-memory", choices=("on", "off"), default="on",
+                    help="traversability.process_memory's allocator setting, as the env's map makes it by "
+                         "default; process-wide once on, so compare 'on' and 'off' in separate runs")
+    args = ap.parse_args()
+    if args.cpu is not None:
+        os.sched_setaffinity(0, [args.cpu])
+    if args.keep_freed_memory == "on":
+        keep_freed_memory()
+    torch.set_num_threads(args.threads)
+    model = load_shipped("metaverse")[0].eval()
+    model.requires_grad_(False)
+    clouds = frames(args.data, args.frames)
+    speed = torch.tensor([6.0])
+
+    def inference(c):
+        with torch.no_grad():
+            p = model.pillarize([c])
+            dense, nt = model.shared_maps(p)
+            mu, sigma, _ = model.head_maps(p, speed, dense)
+        return mu, sigma, nt
+
+    def training_layout(c):
+        p = model.pillarize([c])
+        with torch.enable_grad():  # autograd's code paths; nothing requires a gradient
+            canvas = model.pillar_net(p, True)
+        with torch.no_grad():
+            dense = model.unet(canvas.contiguous(memory_format=torch.channels_last))
+            flat = cell_step(p, model.cfg.grid.shape) < model.cfg.nontrav_min_step  # the gate, as in inference
+        with torch.enable_grad():
+            mu, sigma, _ = model(p, speed, dense=dense, with_nontrav=False)
+            nt = model.nontrav_logits(p, True).masked_fill(flat, FLAT_LOGIT)
+        return mu, sigma, nt
+
+    diff = 0.0
+    for c in clouds[:3]:
+        a, b = inference(c), training_layout(c)
+        diff = max(diff, *(float((x - y).abs().max()) for x, y in zip(a, b)))
+    times = {"inference": [], "training layout": []}
+    for _ in range(args.rounds):
+        for name, fn in (("inference", inference), ("training layout", training_layout)):
+            k = iter(range(10 ** 9))
+            times[name] += sample_seconds(lambda: fn(clouds[next(k) % len(clouds)]), repeats=len(clouds), warmup=2)
+    med = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
+    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {len(clouds)} frames x {args.rounds} rounds, "
+          f"freed memory kept: {args.keep_freed_memory}")
+    print("| path | median ms a frame | ratio |\n|---|---|---|")
+    for name, m in med.items():
+        print(f"| {name} | {m:.1f} | {m / med['training layout']:.2f} |")
+    print(f"largest difference of mu, sigma, non-traversability logit: {diff:.1e}")
+
+
+if __name__ == "__main__":
+    main()
