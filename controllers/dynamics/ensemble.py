@@ -229,7 +229,8 @@ class ProbabilisticEnsemble(nn.Module):
         * feature-major: every activation is stored (E, features, B/E), so each layer is
           ``W^T (E, d_out, d_in) @ h (E, d_in, B/E)``.  The particles are the long side of every
           product; the mean head's 4 outputs make a short side that x86 BLAS handles several
-          times faster than as a 4-column result (docs/PERFORMANCE.md, "Controller");
+          times faster than as a 4-column result (docs/PERFORMANCE.md, "Faster planning and map
+          inference");
         * the input normaliser is folded into the first layer and the output normaliser into
           the mean head (``W' = W / std_in``, ``b' = b - (mean_in / std_in) W``, ...);
         * the features of all steps live in one buffer (E, H + T, 4, B/E): the network input of
