@@ -14,12 +14,12 @@ many times, which is what those rows show.
 from __future__ import annotations
 
 import argparse
-import os
 from pathlib import Path
 
 import numpy as np
 import torch
 
+from _process import add_process_options, apply_process_options
 from _timing import sample_seconds
 
 from controllers.costs import CostConfig
@@ -28,7 +28,6 @@ from controllers.dynamics.checkpoint import load_ensemble
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig, SMPPIController
 from controllers.toy_course import ToyCourse
-from traversability.process_memory import keep_freed_memory
 
 SHIPPED = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
 
@@ -56,20 +55,11 @@ def latency(model, samples: int, repeats: int, footprint: tuple[float, ...] | No
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=60)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
     ap.add_argument("--weights", type=Path, default=SHIPPED)
     ap.add_argument("--tables", nargs="+", choices=("weights", "footprint"), default=["weights", "footprint"])
-    ap.add_argument("--keep-freed-memory", choices=("on", "off"), default="on",
-                    help="traversability.process_memory's allocator setting, as the planner process "
-                         "makes it by default (PlannerSpec.keep_freed_memory); process-wide once on, so "
-                         "compare 'on' and 'off' in separate runs")
+    add_process_options(ap, "the planner process, PlannerSpec.keep_freed_memory")
     args = ap.parse_args()
-    if args.cpu is not None:
-        os.sched_setaffinity(0, [args.cpu])
-    if args.keep_freed_memory == "on":
-        keep_freed_memory()
-    torch.set_num_threads(args.threads)
+    apply_process_options(args)
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {args.repeats} calls each, "
           f"freed memory kept: {args.keep_freed_memory}")
     loaded = load_ensemble(args.weights)

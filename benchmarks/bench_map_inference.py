@@ -14,16 +14,15 @@ Frames: real clouds of the first episode of ``--data``, else uniform synthetic c
 from __future__ import annotations
 
 import argparse
-import os
 
 import numpy as np
 import torch
 
+from _process import add_process_options, apply_process_options
 from _timing import sample_seconds
 
 from traversability.model.checkpoint import load_shipped
 from traversability.model.network import FLAT_LOGIT, cell_step
-from traversability.process_memory import keep_freed_memory
 
 
 def frames(data: str | None, n: int) -> list[np.ndarray]:
@@ -41,17 +40,9 @@ def main() -> None:
     ap.add_argument("--data", default=None)
     ap.add_argument("--frames", type=int, default=20)
     ap.add_argument("--rounds", type=int, default=5)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
-    ap.add_argument("--keep-freed-memory", choices=("on", "off"), default="on",
-                    help="traversability.process_memory's allocator setting, as the env's map makes it by "
-                         "default; process-wide once on, so compare 'on' and 'off' in separate runs")
+    add_process_options(ap, "the env's learned map")
     args = ap.parse_args()
-    if args.cpu is not None:
-        os.sched_setaffinity(0, [args.cpu])
-    if args.keep_freed_memory == "on":
-        keep_freed_memory()
-    torch.set_num_threads(args.threads)
+    apply_process_options(args)
     model = load_shipped("metaverse")[0].eval()
     model.requires_grad_(False)
     clouds = frames(args.data, args.frames)

@@ -2,7 +2,7 @@
 revision, in one process: the same shipped weights, the same inputs, rounds alternating between
 the two so that the host's drift falls on both.
 
-    .venv/bin/python benchmarks/bench_rollout.py --against REV [--repeats 30] [--threads 1] [--cpu N]
+    .venv/bin/python benchmarks/bench_rollout.py --against REV [--repeats 30] [--threads 1] [--cpu N] [--keep-freed-memory on|off]
 
 ``REV`` is any git revision whose ``controllers/dynamics/ensemble.py`` defines
 ``ProbabilisticEnsemble`` with the same state dict (e.g. the commit before a change to the
@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
-import os
 import subprocess
 import sys
 import tempfile
@@ -23,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from _process import add_process_options, apply_process_options
 from _timing import sample_seconds
 
 from controllers.costs import CostConfig
@@ -69,12 +69,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--against", required=True, help="git revision to compare with")
     ap.add_argument("--repeats", type=int, default=30)
-    ap.add_argument("--threads", type=int, default=1)
-    ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU")
+    add_process_options(ap, "the planner process, PlannerSpec.keep_freed_memory")
     args = ap.parse_args()
-    if args.cpu is not None:
-        os.sched_setaffinity(0, [args.cpu])
-    torch.set_num_threads(args.threads)
+    apply_process_options(args)
     new = load_ensemble(SHIPPED)
     models = {"this tree": new, args.against: ensemble_at(args.against, new)}
     course = ToyCourse.straight_with_blob()

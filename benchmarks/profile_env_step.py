@@ -23,7 +23,6 @@ median and mean, steps/s, and each row's mean step time as a ratio of the first 
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from collections import defaultdict
 from dataclasses import replace
@@ -32,6 +31,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
+from _process import add_process_options, apply_process_options
 from _timing import drive_step_seconds
 
 import offroad_env  # noqa: F401
@@ -92,15 +92,10 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=150)
     ap.add_argument("--warmup", type=int, default=10)
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--cpu", type=int, default=None, help="pin the process to this CPU (default: no pinning)")
     ap.add_argument("--rows", nargs="+", default=list(ROWS), choices=ROWS)
-    ap.add_argument("--keep-freed-memory", choices=("on", "off"), default="on",
-                    help="the map's MetaverseMapConfig.keep_freed_memory; process-wide once on, so compare "
-                         "'on' and 'off' in separate runs")
+    add_process_options(ap, "the map, MetaverseMapConfig.keep_freed_memory", threads=None)
     args = ap.parse_args()
-    if args.cpu is not None:
-        os.sched_setaffinity(0, [args.cpu])
-    torch.set_num_threads(1)
+    apply_process_options(args, keep_memory_here=False)  # the map makes it, as configured
     results = [run(r, args.steps, args.warmup, args.seed, args.keep_freed_memory == "on") for r in args.rows]
     keys = list(dict.fromkeys(k for r in results for k in r["pieces"]))
     print("| piece (mean ms / step) | " + " | ".join(r["row"] for r in results) + " |")

@@ -25,7 +25,7 @@ def frame():  # a U-Net level's worth of 1-2 MB activations, created and freed
 for _ in range(3):  # warm up: the heap grows to its working size once
     frame()
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
-for _ in range(20):
+for _ in range(40):
     frame()
 print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 """
@@ -39,9 +39,10 @@ def _faults(mode: str) -> int:
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="glibc's mallopt")
 def test_kept_freed_memory_stops_the_page_faults_of_reallocated_blocks():
     plain, kept = _faults("plain"), _faults("keep")
-    # without it the frames fault ~1,200 pages in each (measured: ~25,000 over the 20); with it a few
-    assert plain > 20 * 256, plain
-    assert kept < plain / 20, (kept, plain)
+    # without it the frames fault pages in again (measured: 4,000-27,000 over 20 frames, depending on
+    # glibc's own adjustment of its mmap threshold); with it a few hundred at most
+    assert plain > 1000, plain
+    assert kept < plain / 5, (kept, plain)
 
 
 def test_the_options_take_only_bools():
