@@ -14,6 +14,7 @@ Frames: real clouds of the first episode of ``--data``, else uniform synthetic c
 from __future__ import annotations
 
 import argparse
+import itertools
 
 import numpy as np
 import torch
@@ -22,7 +23,6 @@ from _process import add_process_options, apply_process_options
 from _timing import sample_seconds
 
 from traversability.model.checkpoint import load_shipped
-from traversability.model.network import FLAT_LOGIT, cell_step
 
 
 def frames(data: str | None, n: int) -> list[np.ndarray]:
@@ -61,11 +61,10 @@ def main() -> None:
             canvas = model.pillar_net(p, True)
         with torch.no_grad():
             dense = model.unet(canvas.contiguous(memory_format=torch.channels_last))
-            flat = cell_step(p, model.cfg.grid.shape) < model.cfg.nontrav_min_step  # the gate, as in inference
         with torch.enable_grad():
             mu, sigma, _ = model(p, speed, dense=dense, with_nontrav=False)
-            nt = model.nontrav_logits(p, True).masked_fill(flat, FLAT_LOGIT)
-        return mu, sigma, nt
+            nt = model.nontrav_logits(p, True)
+        return mu, sigma, model.gate_flat_cells(p, nt)
 
     diff = 0.0
     for c in clouds[:3]:
@@ -74,8 +73,8 @@ def main() -> None:
     times = {"inference": [], "training layout": []}
     for _ in range(args.rounds):
         for name, fn in (("inference", inference), ("training layout", training_layout)):
-            k = iter(range(10 ** 9))
-            times[name] += sample_seconds(lambda: fn(clouds[next(k) % len(clouds)]), repeats=len(clouds), warmup=2)
+            frame = itertools.cycle(clouds)
+            times[name] += sample_seconds(lambda: fn(next(frame)), repeats=len(clouds), warmup=2)
     med = {k: 1e3 * float(np.median(v)) for k, v in times.items()}
     print(f"torch {torch.__version__}, threads {torch.get_num_threads()}, {len(clouds)} frames x {args.rounds} rounds, "
           f"freed memory kept: {args.keep_freed_memory}")

@@ -63,10 +63,10 @@ class PlannerSpec:
             if not isinstance(self.sample_budget, SampleBudgetConfig):
                 raise ValueError(f"PlannerSpec.sample_budget must be a SampleBudgetConfig or None, "
                                  f"got {self.sample_budget!r}")
-            k = self.config.smppi.num_samples
-            if k < self.sample_budget.min_samples:
-                raise ValueError(f"PlannerSpec.sample_budget.min_samples ({self.sample_budget.min_samples}) "
-                                 f"exceeds the configured K ({k})")
+            try:  # the budget's own rule, checked here so that the parent, not the child, refuses it
+                SampleBudget(self.config.smppi.num_samples, self.sample_budget)
+            except ValueError as e:
+                raise ValueError(f"PlannerSpec.sample_budget (for the configured K): {e}") from None
 
 
 def build_controller(spec: PlannerSpec) -> SMPPIController:

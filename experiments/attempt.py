@@ -48,6 +48,21 @@ PLANNERS = ("inline", "process")
 DYNAMICS = ("ensemble", "bicycle")
 
 
+def sample_budget_config(ms: float | None, planner: str, samples: int,
+                         name: str = "AttemptSpec.sample_budget_ms") -> SampleBudgetConfig | None:
+    """The planner's :class:`SampleBudgetConfig` for an act() budget of ``ms`` [ms] with K at most
+    ``samples`` (None: K fixed); a ValueError naming the field ``name`` where it cannot apply (no
+    deadline without the process planner, or a budget the config refuses)."""
+    if ms is None:
+        return None
+    if planner != "process":
+        raise ValueError(f"{name} needs planner='process' (the loop with a deadline)")
+    try:
+        return SampleBudgetConfig(budget_s=ms / 1e3, min_samples=min(500, samples), quantum=min(100, samples))
+    except ValueError as e:
+        raise ValueError(f"{name}: {e}") from None
+
+
 @dataclass(frozen=True)
 class AttemptSpec:
     """Everything one attempt depends on (one spec, one behaviour: see ``trace_sha256``)."""
@@ -86,10 +101,7 @@ class AttemptSpec:
         for name in ("max_steps", "samples", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"AttemptSpec.{name} must be >= 1, got {getattr(self, name)}")
-        if self.sample_budget_ms is not None:
-            if self.planner != "process":
-                raise ValueError("AttemptSpec.sample_budget_ms needs planner='process' (the loop with a deadline)")
-            self.sample_budget  # noqa: B018  a ValueError naming the field if the budget is bad
+        self.sample_budget  # noqa: B018  a ValueError naming the field if the budget cannot apply
         if not (math.isfinite(self.stall_seconds) and self.stall_seconds >= 0):
             raise ValueError(f"AttemptSpec.stall_seconds must be finite and >= 0, got {self.stall_seconds}")
         object.__setattr__(self, "provider_options", dict(self.provider_options or {}))
@@ -98,10 +110,7 @@ class AttemptSpec:
     @property
     def sample_budget(self) -> SampleBudgetConfig | None:
         """The planner's :class:`SampleBudgetConfig` for ``sample_budget_ms`` (None: fixed K)."""
-        if self.sample_budget_ms is None:
-            return None
-        return SampleBudgetConfig(budget_s=self.sample_budget_ms / 1e3, min_samples=min(500, self.samples),
-                                  quantum=min(100, self.samples))
+        return sample_budget_config(self.sample_budget_ms, self.planner, self.samples)
 
     @property
     def sampler_seed(self) -> int:

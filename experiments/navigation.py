@@ -42,7 +42,7 @@ import numpy as np
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval
 from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
-from .attempt import AttemptSpec, digests_hold
+from .attempt import AttemptSpec, digests_hold, sample_budget_config
 from .trials import run_trials
 
 # Constants of the rule-based maps, chosen by experiments/tune_rule_maps.py on tuning worlds
@@ -302,8 +302,8 @@ class NavigationRun:
                 raise ValueError(f"row {row}: no policy given (sb3 {row[4:]}=path.zip)")
             if not row.startswith("sb3:") and row not in SMPPI_ROWS:
                 raise ValueError(f"unknown row {row!r}; known: {list(SMPPI_ROWS)} and sb3:<name>")
-        if self.sample_budget_ms is not None and self.planner != "process":
-            raise ValueError("NavigationRun.sample_budget_ms (--sample-budget-ms) needs planner 'process'")
+        sample_budget_config(self.sample_budget_ms, self.planner, self.samples,
+                             "NavigationRun.sample_budget_ms (--sample-budget-ms)")  # refused before any trial
 
 
 def run_navigation(run: NavigationRun) -> dict:

@@ -140,7 +140,7 @@ class MetaVerseNet(nn.Module):
     def _head_inference(self, dense: torch.Tensor, w_cells: torch.Tensor,
                         frame_bias: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """The head of :meth:`forward` without autograd, as batched products on the cells: the
-        same function to float rounding (~1e-7), about half the time a frame on a 2-core CPU
+        same function to float rounding (~1e-7) in about half the head's time on a 2-core CPU
         (docs/PERFORMANCE.md). The activations are made and rectified in place; the 2-output
         layer runs transposed, ``(2, hidden) @ h^T``: on x86 BLAS a 2-column product over 16k
         cells is slower than the 32 x 32 layer before it. Returns ``(mu, raw sigma)``, each (B, H, W)."""
@@ -214,11 +214,15 @@ class MetaVerseNet(nn.Module):
         parameters behind them are never adapted by a head-only adaptation, so envs that share a
         checkpoint can compute them for all their frames in one batch (each frame with its own
         point statistics: the maps it gets alone)."""
-        nt = self.nontrav_logits(p, frame_stats=True)
-        if self.cfg.nontrav_min_step > 0:  # nothing lower than a wheel's radius is an obstacle
-            flat = cell_step(p, self.cfg.grid.shape) < self.cfg.nontrav_min_step
-            nt = nt.masked_fill(flat, FLAT_LOGIT)
-        return self.dense_features(p, frame_stats=True), nt
+        return self.dense_features(p, frame_stats=True), self.gate_flat_cells(p, self.nontrav_logits(p, frame_stats=True))
+
+    def gate_flat_cells(self, p: PillarInput, nt: torch.Tensor) -> torch.Tensor:
+        """``nt`` with :data:`FLAT_LOGIT` where a cell's highest point stands less than
+        ``cfg.nontrav_min_step`` above its local ground: nothing lower than a wheel's radius is an
+        obstacle (no gate where that step is 0)."""
+        if self.cfg.nontrav_min_step <= 0:
+            return nt
+        return nt.masked_fill(cell_step(p, self.cfg.grid.shape) < self.cfg.nontrav_min_step, FLAT_LOGIT)
 
     @torch.no_grad()
     def head_maps(self, p: PillarInput, speed, dense: torch.Tensor, speeds=(),
