@@ -9,8 +9,10 @@ and the actions the plan holds for the steps after it.
 
 ``request(obs)`` hands an observation over and returns at once; ``collect()`` waits for the
 answer until the request's deadline (``deadline_s`` after ``request``, by default one control
-period) and never longer.  A late answer is not waited for: ``collect`` returns the next action of
-the newest plan it has (the previous plan's next action, then the one after, ...), and when a plan
+period) and never longer.  A loop that plans while the simulator steps passes the action being
+applied meanwhile, ``request(obs, committed_action=a_k)``: the planner then plans from one period
+ahead (``SMPPIController.act``) and the answer is the action for the period after ``a_k``.  A late
+answer is not waited for: ``collect`` returns the next action of the newest plan it has (the previous plan's next action, then the one after, ...), and when a plan
 is used up, its last steering with full braking.  A dead planner (killed, crashed) is started
 again in the background; until it answers, the same fallback applies.  ``close()`` stops the child
 and leaves no process behind.
@@ -148,7 +150,7 @@ def _serve(spec: PlannerSpec, layout: Layout, buffers: list, conn) -> None:
                 request = msg
         if request is None:
             continue
-        _, seq, slot = request
+        _, seq, slot, committed = request
         obs = {k: v.copy() for k, v in slots.views[slot].items()}
         samples = controller.optimizer.config.num_samples
         if budget is not None:
@@ -156,13 +158,13 @@ def _serve(spec: PlannerSpec, layout: Layout, buffers: list, conn) -> None:
             controller.optimizer.set_num_samples(samples)
         t0 = time.perf_counter()
         try:
-            action = controller.act(obs)
+            action = controller.act(obs, committed_action=committed)
             plan = controller.optimizer.A.detach().cpu().numpy().astype(np.float32)
             secs = time.perf_counter() - t0
             if budget is not None and warm:
                 budget.observe(secs)
             warm = True
-            conn.send(("plan", seq, action, plan, secs, samples))
+            conn.send(("plan", seq, action, plan, secs, samples, committed is not None))
         except Exception as exc:  # noqa: BLE001  reported to the parent, which falls back
             conn.send(("error", seq, f"{type(exc).__name__}: {exc}"))
 
@@ -183,22 +185,20 @@ class PlannerStats:
 
 
 class PlannerProcess:
-    """``PlannerProcess(spec, layout)``; ``request(obs)`` + ``collect()`` (or ``act(obs)``);
-    ``reset()``; ``close()``.  ``deadline_s``: seconds from ``request`` to the latest ``collect``
-    return (the control period of a real-time loop).  ``latency_steps = 1``: the answer is
-    applied one control period after the observation it was planned on (a loop that plans
-    while the simulator steps), so ``collect`` returns the plan's action for that next period
-    (its second), not the one for the period the observation starts (the action already being
-    applied)."""
+    """``PlannerProcess(spec, layout)``; ``request(obs[, committed_action])`` + ``collect()`` (or
+    ``act(obs)``); ``reset()``; ``close()``.  ``deadline_s``: seconds from ``request`` to the latest
+    ``collect`` return (the control period of a real-time loop).
+
+    Steps are counted in requests: the answer to request ``n`` is for step ``n`` (applied at once)
+    or, with a committed action, for step ``n + 1`` (applied after the committed one), and its
+    plan holds the actions of the steps after that; a late answer is replaced by the newest plan's
+    action for the step the last request is for."""
 
     def __init__(self, spec: PlannerSpec, layout: Layout, deadline_s: float = 0.1,
-                 start_timeout_s: float = 120.0, latency_steps: int = 0) -> None:
+                 start_timeout_s: float = 120.0) -> None:
         if not deadline_s > 0:
             raise ValueError(f"deadline_s must be > 0, got {deadline_s!r}")
-        if latency_steps not in (0, 1):
-            raise ValueError(f"latency_steps must be 0 or 1, got {latency_steps!r}")
         self.spec, self.layout, self.deadline_s = spec, dict(layout), float(deadline_s)
-        self.latency_steps = latency_steps
         self._ctx = mp.get_context("spawn")
         nbytes = max(_Slots.nbytes(self.layout), 1)
         self._buffers = [self._ctx.RawArray("B", nbytes) for _ in range(2)]
@@ -206,8 +206,10 @@ class PlannerProcess:
         self.stats = PlannerStats()
         self._seq = 0
         self._pending: Optional[tuple[int, float]] = None  # (seq, deadline) of the open request
+        self._step = 0  # the step the last request's answer is for (seq, or seq + 1 with a committed action)
         self._plan = np.array([[0.0, BRAKE]], np.float32)  # the newest plan (actions of the coming steps)
-        self._plan_seq = 0  # the request the newest plan answers (its entry j is for j steps after it)
+        self._plan_seq = 0  # the request the newest plan answers
+        self._plan_step = 0  # the step of the newest plan's entry 0 (its entry j is for step + j)
         self._reset_seq = 0  # answers to requests up to this one belong to an earlier episode
         self._proc = None
         self._conn = None
@@ -260,20 +262,25 @@ class PlannerProcess:
         if msg[0] == "ready":
             self._ready = True
         elif msg[0] == "plan":
-            _, seq, action, plan, secs, samples = msg
+            _, seq, action, plan, secs, samples, ahead = msg
             self.stats.compute_s.append(float(secs))
             self.stats.samples.append(int(samples))
             if seq > self._reset_seq:
-                # entry j of the plan is for the j-th step after the request it answers
+                # entry j of the plan is for the j-th step after the one its request's answer is for
                 self._plan = np.concatenate([np.asarray(action, np.float32)[None], plan]).astype(np.float32)
-                self._plan_seq = seq
+                self._plan_seq, self._plan_step = seq, seq + int(ahead)
         elif msg[0] == "error":
             self.stats.errors.append(msg[2])
         return True
 
     # -------------------------------------------------------------------- control
-    def request(self, observation: Mapping) -> None:
-        """Hand ``observation`` to the planner and return at once."""
+    def request(self, observation: Mapping, committed_action=None) -> None:
+        """Hand ``observation`` to the planner and return at once; ``committed_action`` (2,): the
+        action applied while the planner plans (the answer is then for the period after it)."""
+        if committed_action is not None:
+            committed_action = np.asarray(committed_action, np.float32)
+            if committed_action.shape != (2,) or not np.isfinite(committed_action).all():
+                raise ValueError(f"committed_action must be 2 finite numbers, got {committed_action!r}")
         self._restart_if_dead()
         self._seq += 1
         slot = self._seq % 2
@@ -285,10 +292,11 @@ class PlannerProcess:
                 raise ValueError(f"observation[{key!r}] has shape {value.shape}, the layout {view.shape}")
             view[...] = value
         self._pending = (self._seq, time.perf_counter() + self.deadline_s)
+        self._step = self._seq + (committed_action is not None)
         self.stats.requests += 1
         if self._ready:
             try:
-                self._conn.send(("plan", self._seq, slot))
+                self._conn.send(("plan", self._seq, slot, committed_action))
             except (BrokenPipeError, OSError):
                 pass  # dead: restarted at the next request; this one falls back
 
@@ -316,10 +324,9 @@ class PlannerProcess:
         return self.fallback_action()
 
     def fallback_action(self) -> np.ndarray:
-        """The newest plan's action for the step the last request is for (its entry ``latency_steps``
-        when the plan answers that request), or once the plan is used up its last steering and
-        full braking."""
-        j = self._seq - self._plan_seq + self.latency_steps
+        """The newest plan's action for the step the last request is for (its entry 0 when the plan
+        answers that request), or once the plan is used up its last steering and full braking."""
+        j = self._step - self._plan_step
         if j < len(self._plan):
             return self._plan[j].copy()
         return np.array([self._plan[-1, 0], BRAKE], np.float32)
@@ -333,6 +340,7 @@ class PlannerProcess:
         """Reset the planner's controller (new episode) and drop the fallback plan."""
         self._pending = None
         self._plan, self._plan_seq = np.array([[0.0, BRAKE]], np.float32), self._seq
+        self._plan_step = self._step = self._seq
         self._reset_seq = self._seq
         if self._ready and self.alive:
             try:

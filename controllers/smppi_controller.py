@@ -7,6 +7,14 @@ observation) and returns the first action, ``float32 (2,)`` in [-1, 1].  The pre
 that SMPPI integrates from is ``state[6:8]`` of the observation (the action the env applied).
 Models with memory (the ensemble) get the last ``H`` (speed, yaw rate, action) triples the
 controller has seen since ``reset``.
+
+A loop that plans while the vehicle moves (one control period of latency: the plan made on the
+observation at step k is applied from step k + 1) passes the action the vehicle applies meanwhile,
+``act(observation, committed_action=a_k)``.  The plan then starts where the vehicle will be when
+it takes effect: the dynamics' mean state one period ahead under ``a_k``, with ``a_k`` as the
+action SMPPI integrates from and as the current entry's action of the history, and the returned
+action is the one for step k + 1.  Without it, a plan's first action would be for a period whose
+action is already fixed, and every sample would be scored as if it could still change it.
 """
 from __future__ import annotations
 
@@ -108,10 +116,12 @@ class SMPPIController:
             raise ValueError(f"observation['path'] must be (P>=1, 2), got {tuple(path.shape)}")
         return cm, st, path
 
-    def ancillary_plans(self, path: torch.Tensor, speed: float, v_target: float) -> torch.Tensor:
+    def ancillary_plans(self, path: torch.Tensor, speed: float, v_target: float,
+                        start: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> torch.Tensor:
         """Pure-pursuit action plans (T, M, 2) along ``path`` (P, 2, vehicle frame), one per
         fraction in ``ancillary_speeds`` of the target speed, on a kinematic bicycle with the
-        optimiser's wheelbase, steering and speed limits.
+        optimiser's wheelbase, steering and speed limits, from the pose ``start`` (x m, y m,
+        yaw rad in the same frame) at ``speed`` m/s.
 
         The goal point is the first path point at least ``max(v * lookahead, 4 m)`` from the
         vehicle, searched forward from the nearest point (both indices only move forward).
@@ -125,14 +135,15 @@ class SMPPIController:
         v_ref = v_target if v_target > 0 else self.config.cost.default_target_speed
         pts = path.detach().cpu().tolist()
         n = len(pts)
-        d0 = [px * px + py * py for px, py in pts]
+        x0, y0, yaw0 = (float(v) for v in start)
+        d0 = [(px - x0) ** 2 + (py - y0) ** 2 for px, py in pts]
         start = min(range(n), key=d0.__getitem__)
         dt, L, la = c.dt, bc.wheelbase, self.config.ancillary_lookahead
         plans = []
         for frac in self.config.ancillary_speeds:
             v_cmd = min(max(frac * v_ref, 0.0), bc.v_max)
             lon = min(max(2.0 * v_cmd / bc.v_max - 1.0, -1.0), 1.0)
-            x = y = yaw = 0.0
+            x, y, yaw = x0, y0, yaw0
             v = float(speed)
             near = goal = start
             plan = []
@@ -160,9 +171,44 @@ class SMPPIController:
             plans.append(plan)
         return torch.tensor(plans, dtype=torch.float32).transpose(0, 1).to(self.device)
 
-    def act(self, observation: Mapping) -> np.ndarray:
-        """One control step from the env observation Dict (numpy) or a dict of torch tensors."""
+    @torch.no_grad()
+    def state_ahead(self, state0: torch.Tensor, past: PastContext,
+                    action: torch.Tensor) -> tuple[torch.Tensor, PastContext]:
+        """The state one period after ``state0`` (4,) under ``action`` (2,): the mean over the
+        dynamics' members (an ensemble's means, no sampling; a model without members: its one
+        prediction), and the history as it will be then (``past``'s current entry with ``action``
+        as its action, the predicted speed and yaw rate appended)."""
+        model = self.dynamics
+        n = int(getattr(getattr(model, "config", None), "n_members", 1))
+        x = state0.reshape(1, 4).expand(n, 4).contiguous()
+        a = action.reshape(1, 2).expand(n, 2).contiguous()
+        h = model.init_history(n, past, self.device)
+        if hasattr(model, "step_with"):  # the members' means, whatever the model's propagation setting
+            nxt, _ = model.step_with(x, a, h, False, False)
+        else:
+            nxt, _ = model.step(x, a, h)
+        s1 = nxt.mean(0)
+        omega = (s1[2] - state0[2]) / self.optimizer.config.dt
+        H = self.config.history
+        acts = past.actions.clone()
+        acts[-1] = action
+        ahead = PastContext(torch.cat((past.speeds, s1[3:4].cpu()))[-H:],
+                            torch.cat((past.yaw_rates, omega.reshape(1).cpu()))[-H:],
+                            torch.cat((acts, action.reshape(1, 2).cpu()))[-H:])
+        return s1, ahead
+
+    def act(self, observation: Mapping, committed_action=None) -> np.ndarray:
+        """One control step from the env observation Dict (numpy) or a dict of torch tensors.
+        ``committed_action`` (2,): the action applied during the period this observation starts
+        (the loop plans while it is applied); the answer is then the action for the period after
+        it (see the module docstring)."""
         cm, st, path = self.parse(observation)
+        committed = None
+        if committed_action is not None:
+            committed = _as_tensor("committed_action", committed_action, torch.device("cpu"))
+            if committed.shape != (2,):
+                raise ValueError(f"committed_action must be (2,), got {tuple(committed.shape)}")
+            committed = committed.clamp(-1.0, 1.0)
         s = st.tolist()
         speed, yaw_rate, prev_a, half_width, v_target = s[0], s[1], s[6:8], s[8], s[9]
         speed_maps = None
@@ -184,7 +230,12 @@ class SMPPIController:
                            torch.tensor(acts, dtype=torch.float32))
         state0 = torch.tensor([0.0, 0.0, 0.0, speed], device=self.device)
         a_prev = torch.tensor(prev_a) if self.config.use_observed_prev_action else None
-        cands = self.ancillary_plans(path, speed, v_target) if self.config.ancillary_speeds else None
+        if committed is not None:  # plan from where the vehicle will be when the answer takes effect
+            state0, past = self.state_ahead(state0, past, committed.to(self.device))
+            a_prev = committed
+        s0 = state0.tolist()
+        cands = (self.ancillary_plans(path, s0[3], v_target, start=(s0[0], s0[1], s0[2]))
+                 if self.config.ancillary_speeds else None)
         action = self.optimizer.command(state0, cost.total, past=past, a_prev=a_prev, candidates=cands)
         out = action.detach().cpu().numpy().astype(np.float32)
         if not np.isfinite(out).all():  # defensive: the optimiser never returns NaN

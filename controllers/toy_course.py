@@ -94,18 +94,30 @@ class ClosedLoopResult:
 
 
 def run_closed_loop(controller, course: ToyCourse, steps: int, v0: float = 8.0,
-                    plant: KinematicBicycle | None = None) -> ClosedLoopResult:
-    """Drive ``controller.act`` on ``course`` with a kinematic-bicycle plant for ``steps`` steps."""
+                    plant: KinematicBicycle | None = None, latency: str = "none") -> ClosedLoopResult:
+    """Drive ``controller.act`` on ``course`` with a kinematic-bicycle plant for ``steps`` steps.
+
+    ``latency``: ``"none"`` (the action planned on an observation is applied at once),
+    ``"compensated"`` (one control period of latency: the action planned on the observation at
+    step k is applied from step k + 1, and the controller is told the action applied meanwhile,
+    ``committed_action``) or ``"ignored"`` (the same latency, the controller not told)."""
+    if latency not in ("none", "compensated", "ignored"):
+        raise ValueError(f"latency must be 'none', 'compensated' or 'ignored', got {latency!r}")
     from controllers.costs import CostConfig, RunningCost
     plant = plant or KinematicBicycle(BicycleConfig())
     st = torch.tensor([float(course.centreline[0, 0]), float(course.centreline[0, 1]), 0.0, v0])
     a_prev = np.zeros(2, dtype=np.float32)
     yaw_rate = 0.0
+    pending = None
     poses, speeds, actions, costs, worst = [st[:3].numpy().copy()], [v0], [], [], 0.0
     ccfg = CostConfig(map_resolution=course.map_resolution)
     for _ in range(steps):
         obs = course.observe(st[:3].numpy(), float(st[3]), yaw_rate, a_prev)
-        a = controller.act(obs)
+        if latency == "none":
+            a = controller.act(obs)
+        else:  # apply the action planned one step earlier (at first: the plan on this observation)
+            a = pending if pending is not None else controller.act(obs)
+            pending = controller.act(obs, committed_action=a) if latency == "compensated" else controller.act(obs)
         nxt, _ = plant.step(st.unsqueeze(0), torch.as_tensor(a).unsqueeze(0))
         nxt = nxt[0]
         yaw_rate = float(nxt[2] - st[2]) / plant.dt

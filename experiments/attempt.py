@@ -221,7 +221,7 @@ def run_attempt(spec: AttemptSpec, out: str | os.PathLike | None = None,
 
 def _drive(env: gym.Env, spec: AttemptSpec, planner: InlinePlanner | ProcessPlanner) -> tuple[dict, AttemptRecorder]:
     """The loop: a_{k+1} is planned on o_k while the simulator applies a_k when the planner
-    overlaps (the plan starting from the action the vehicle is about to apply)."""
+    overlaps (the plan starting one period ahead, where a_k takes the vehicle)."""
     obs, info = env.reset(seed=spec.seed)
     planner.reset()
     recorder = AttemptRecorder(env, planner, video=spec.video, progress_every=spec.progress_every)
@@ -230,9 +230,7 @@ def _drive(env: gym.Env, spec: AttemptSpec, planner: InlinePlanner | ProcessPlan
     action = planner.first(obs)
     while True:
         if planner.overlaps:
-            ahead = dict(obs, state=obs["state"].copy())
-            ahead["state"][6:8] = action
-            planner.request(ahead)
+            planner.request(obs, action)
         trace.update(np.asarray(action, np.float32).tobytes())
         obs, reward, terminated, truncated, info = env.step(action)
         trace.update(obs["cost_map"].tobytes())

@@ -1,13 +1,14 @@
 """The two ways an attempt runs its controller, behind one small interface.
 
 ``first(obs)`` gives the first action (the planner may take its time: nothing is applied yet);
-``request(obs_ahead)`` starts planning the next action on the observation with the action about to
-be applied (only when ``overlaps``); ``next(obs, done)`` gives the action to apply after a step.
+``request(obs, action)`` starts planning the next action on the observation while ``action`` is
+applied (only when ``overlaps``: the plan starts one period ahead, ``SMPPIController.act``'s
+``committed_action``); ``next(obs, done)`` gives the action to apply after a step.
 
 * :class:`InlinePlanner` -- the controller in this process: plans on the step's observation, or,
   with ``overlap``, in a thread while the simulator steps (one control period of latency, taken up
-  as the real-time loop does: the plan's action for the period after the applied one), so that
-  with the same seeds it drives the real-time loop's trajectory as long as no plan is late.
+  as the real-time loop does), so that with the same seeds it drives the real-time loop's
+  trajectory as long as no plan is late.
 * :class:`ProcessPlanner` -- the real-time loop: the controller in its own process on the other
   core(s) (:class:`controllers.planner_process.PlannerProcess`), a deadline of one control period,
   a late plan replaced by the previous plan's next action.
@@ -37,9 +38,9 @@ class InlinePlanner:
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="planner") if overlap else None
         self._planned: Future | None = None
 
-    def _act(self, obs: Mapping[str, Any]) -> np.ndarray:
+    def _act(self, obs: Mapping[str, Any], committed: np.ndarray | None = None) -> np.ndarray:
         t0 = time.perf_counter()
-        a = self.controller.act(obs)
+        a = self.controller.act(obs, committed_action=committed)
         self.act_ms.append((time.perf_counter() - t0) * 1e3)
         return a
 
@@ -49,16 +50,9 @@ class InlinePlanner:
     def first(self, obs: Mapping[str, Any]) -> np.ndarray:
         return self._act(obs)
 
-    def _act_ahead(self, obs_ahead: Mapping[str, Any]) -> np.ndarray:
-        """The plan's action for the period after the one being applied: ``obs_ahead`` carries the
-        applied action as its previous one, and the plan's first action is for the period that
-        action already fills, so its second (the nominal's head once ``act`` has shifted it) is
-        the one to apply; as the real-time loop does (``PlannerProcess(latency_steps=1)``)."""
-        self._act(obs_ahead)
-        return self.controller.optimizer.A[0].detach().cpu().numpy().astype(np.float32)
-
-    def request(self, obs_ahead: Mapping[str, Any]) -> None:
-        self._planned = self._pool.submit(self._act_ahead, obs_ahead)
+    def request(self, obs: Mapping[str, Any], committed: np.ndarray) -> None:
+        """Plan, in the thread, the action for the period after ``committed`` (being applied)."""
+        self._planned = self._pool.submit(self._act, obs, np.array(committed, np.float32))
 
     def next(self, obs: Mapping[str, Any], done: bool) -> np.ndarray | None:
         if self._planned is not None:
@@ -97,7 +91,7 @@ class ProcessPlanner:
             os.sched_setaffinity(0, cpus[:1])  # restored by close(), or here if the start fails
         try:
             self.remote = PlannerProcess(spec, observation_layout(env.observation_space),
-                                         deadline_s=1.0 / env.unwrapped.config.control_rate, latency_steps=1)
+                                         deadline_s=1.0 / env.unwrapped.config.control_rate)
         except BaseException:
             self._restore_affinity()
             raise
@@ -106,14 +100,11 @@ class ProcessPlanner:
         self.remote.reset()
 
     def first(self, obs: Mapping[str, Any]) -> np.ndarray:
-        self.remote.latency_steps = 0  # nothing is being applied yet: its first action, now
-        self.remote.request(obs)
-        action = self.remote.collect(wait_s=30.0)  # the first plan may take its time (warm-up)
-        self.remote.latency_steps = 1
-        return action
+        self.remote.request(obs)  # nothing is being applied yet: the action for now
+        return self.remote.collect(wait_s=30.0)  # the first plan may take its time (warm-up)
 
-    def request(self, obs_ahead: Mapping[str, Any]) -> None:
-        self.remote.request(obs_ahead)
+    def request(self, obs: Mapping[str, Any], committed: np.ndarray) -> None:
+        self.remote.request(obs, committed_action=committed)
 
     def next(self, obs: Mapping[str, Any], done: bool) -> np.ndarray:
         return self.remote.collect()

@@ -38,21 +38,19 @@ def test_the_planner_answers_as_the_in_process_controller(planner):
     for obs in observations(3):
         np.testing.assert_allclose(planner.act(obs), local.act(obs), atol=1e-6)
     assert planner.stats.on_time >= 3 and planner.stats.late == 0
-    planner.latency_steps = 1  # applied one period later: the plan's action for that period
-    try:
-        obs = observations(4)[3]
-        a = planner.act(obs)
-        local.act(obs)
-        np.testing.assert_allclose(a, local.optimizer.A[0].numpy(), atol=1e-6)
-    finally:
-        planner.latency_steps = 0
+    obs = observations(4)[3]
+    committed = np.float32([0.2, 0.3])  # applied while it plans: the answer is for the period after
+    planner.request(obs, committed_action=committed)
+    np.testing.assert_allclose(planner.collect(), local.act(obs, committed_action=committed), atol=1e-6)
+    with pytest.raises(ValueError, match="committed_action"):
+        planner.request(obs, committed_action=np.float32([0.0, np.nan]))
 
 
 def test_the_in_process_overlap_loop_applies_what_the_real_time_loop_applies():
     """``InlinePlanner(overlap=True)`` takes up its period of latency as the real-time loop does
-    (the plan's action for the period after the applied one), so with the same seeds both give
-    the same actions, step for step (a fresh planner process, whose sampler stream starts where
-    the local one's does; never late: a 5 s deadline)."""
+    (the plan from one period ahead, for the period after the applied action), so with the same
+    seeds both give the same actions, step for step (a fresh planner process, whose sampler stream
+    starts where the local one's does; never late: a 5 s deadline)."""
     from experiments.planners import InlinePlanner
 
     inline, plain = InlinePlanner(build_controller(SPEC), overlap=True), build_controller(SPEC)
@@ -62,15 +60,13 @@ def test_the_in_process_overlap_loop_applies_what_the_real_time_loop_applies():
         a_inline, a_remote = inline.first(obs[0]), planner.act(obs[0])
         plain.act(obs[0])
         differs = False
-        planner.latency_steps = 1
         for o in obs[1:]:
-            ahead = dict(o, state=o["state"].copy())
-            ahead["state"][6:8] = a_inline
-            inline.request(ahead)
-            a_inline, a_remote = inline.next(o, False), planner.act(ahead)
+            inline.request(o, a_inline)
+            planner.request(o, committed_action=a_remote)
+            a_inline, a_remote = inline.next(o, False), planner.collect()
             np.testing.assert_allclose(a_inline, a_remote, atol=1e-6)
-            differs |= not np.allclose(plain.act(ahead), a_inline, atol=1e-4)  # the plan's first action
-        assert differs, "the first and second actions of the plans never differed: the test shows nothing"
+            differs |= not np.allclose(plain.act(o), a_inline, atol=1e-4)  # a plan from now, not ahead
+        assert differs, "the plans from now and from one period ahead never differed: the test shows nothing"
     finally:
         planner.close()
         inline.close()
@@ -100,14 +96,18 @@ def test_a_late_planner_yields_the_previous_plans_next_action(planner):
 def test_the_fallback_runs_down_the_plan_and_then_brakes():
     p = PlannerProcess.__new__(PlannerProcess)  # only the fallback bookkeeping, no process
     p._plan = np.array([[0.1, 0.5], [0.2, 0.4], [0.3, 0.3]], np.float32)
-    p._plan_seq, p.latency_steps = 0, 0
+    p._plan_seq = p._plan_step = 0
     seen = []
     for step in range(1, 6):
-        p._seq = step - 1  # requests since the one the plan answers
+        p._step = step - 1  # steps since the one the plan's first action is for
         seen.append(p.fallback_action())
     np.testing.assert_array_equal(seen[:3], p._plan)
     np.testing.assert_array_equal(seen[3], np.float32([0.3, BRAKE]))
     np.testing.assert_array_equal(seen[4], np.float32([0.3, BRAKE]))
+    # a plan made with a committed action starts one step after its request; a late request that
+    # also carries one is for the step after it: the plan's second action
+    p._plan_seq, p._plan_step, p._seq, p._step = 4, 5, 5, 6
+    np.testing.assert_array_equal(p.fallback_action(), p._plan[1])
 
 
 def test_a_killed_planner_is_restarted_and_the_loop_goes_on():

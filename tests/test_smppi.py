@@ -296,3 +296,65 @@ def test_candidate_control_cost_bonus_is_floored_at_zero_when_bounded():
     assert free[K] < 0  # a bonus for being far from the nominal
     assert bounded[K] == 0.0
     torch.testing.assert_close(bounded[:K], free[:K])
+
+
+@pytest.mark.parametrize("model", ["bicycle", "ensemble"])
+def test_a_committed_action_plans_from_one_period_ahead(model):
+    """With the action applied meanwhile, the plan starts from the model's mean state one period
+    ahead under it (an ensemble: the mean of its members' means), the history's current entry
+    takes that action, and the answer is within one derivative step of it."""
+    from controllers.dynamics.base import PastContext
+    from pathlib import Path
+
+    import controllers.dynamics
+    from controllers.dynamics.checkpoint import load_ensemble
+
+    shipped = Path(controllers.dynamics.__file__).parent / "weights" / "ensemble.pt"
+    dyn = KinematicBicycle() if model == "bicycle" else load_ensemble(shipped)
+    cfg = ControllerConfig(smppi=SMPPIConfig.fast(), cost=CostConfig(map_resolution=SMALL_MAP["map_resolution"]))
+    ctl = SMPPIController(cfg, dyn, generator=torch.Generator().manual_seed(0))
+    committed = torch.tensor([0.8, 0.6])
+    past = PastContext(torch.tensor([5.0, 5.5, 6.0, 6.2]), torch.tensor([0.0, 0.1, 0.2, 0.25]),
+                       torch.tensor([[0.1, 0.2], [0.2, 0.3], [0.3, 0.4], [0.3, 0.4]]))
+    s0 = torch.tensor([0.0, 0.0, 0.0, 6.2])
+    s1, ahead = ctl.state_ahead(s0, past, committed)
+    if model == "bicycle":
+        expected, _ = dyn.step(s0[None], committed[None], None)
+        expected = expected[0]
+    else:
+        n = dyn.config.n_members
+        steps, _ = dyn.step_with(s0.expand(n, 4), committed.expand(n, 2), dyn.init_history(n, past, s0.device),
+                                 False, False)
+        expected = steps.mean(0)
+    torch.testing.assert_close(s1, expected)
+    assert s1[0] > 0.3 and s1[2] > 0.0  # moved forward and turned left: not the start state
+    torch.testing.assert_close(ahead.actions[-2], committed)  # now's action: the committed one
+    torch.testing.assert_close(ahead.speeds[-1], s1[3])
+    torch.testing.assert_close(ahead.yaw_rates[-1], s1[2] / cfg.smppi.dt)
+    torch.testing.assert_close(ahead.speeds[:-1], past.speeds[1:])  # the oldest entry dropped
+
+    obs = ToyCourse.straight_with_blob(**SMALL_MAP).observe(np.zeros(3), 6.2, 0.25, np.array([0.3, 0.4]))
+    a = ctl.act(obs, committed_action=committed.numpy())
+    step = cfg.smppi.dt * np.array(cfg.smppi.derivative_max)
+    assert np.all(np.abs(a - committed.numpy()) <= step + 1e-5)  # smooth from the applied action
+    with pytest.raises(ValueError, match="committed_action"):
+        ctl.act(obs, committed_action=np.zeros(3))
+
+
+def test_a_controller_told_the_committed_action_copes_with_a_period_of_latency():
+    """One control period of latency on a tight S-curve (3 m half-width, kinematic plant = model,
+    plain SMPPI): told the action applied meanwhile, the controller leaves the course on a few
+    steps at most; not told, on many more; and its applied actions keep SMPPI's derivative bound."""
+    course = ToyCourse.s_curve(amplitude=10.0, wavelength=40.0, half_width=3.0, **SMALL_MAP)
+    off = {}
+    for latency in ("compensated", "ignored"):
+        runs = [run_closed_loop(_controller(seed, ancillary=False), course, 50, latency=latency) for seed in range(6)]
+        off[latency] = sum(int((r.stage_costs >= 1000.0).sum()) for r in runs)  # steps off the course
+        if latency == "compensated":
+            c = SMPPIConfig.fast()
+            for r in runs:
+                da = np.diff(r.actions, axis=0)
+                assert np.all(da <= np.array(c.derivative_max) * c.dt + 1e-5)
+                assert np.all(da >= np.array(c.derivative_min) * c.dt - 1e-5)
+    assert off["ignored"] >= 20, off  # the latency matters on this course
+    assert off["compensated"] * 4 <= off["ignored"], off
