@@ -15,9 +15,9 @@ W = TypeVar("W", bound=gym.Wrapper)
 
 
 def replay_trial(provider: str, seed: int, recorder: Callable[[gym.Env], W], *, steps: int, samples: int = 5000,
-                 provider_options: dict | None = None) -> tuple[dict, W]:
-    """Drive the Table III trial of ``provider`` on evaluation world ``seed`` (evaluation preset, K =
-    ``samples``, the shipped ensemble) with ``--overlap --planner inline``, which applies what the
+                 provider_options: dict | None = None, preset: str = "evaluation") -> tuple[dict, W]:
+    """Drive the Table III trial of ``provider`` on evaluation world ``seed`` (``preset``: the
+    evaluation preset, or another env preset's world ``seed``; K = ``samples``, the shipped ensemble) with ``--overlap --planner inline``, which applies what the
     real-time loop applies when no plan is late, for at most ``steps`` steps; ``recorder(env)``
     wraps the env. Returns the attempt's summary and the recorder."""
     made: list[W] = []
@@ -26,15 +26,15 @@ def replay_trial(provider: str, seed: int, recorder: Callable[[gym.Env], W], *, 
         made.append(recorder(env))
         return made[0]
 
-    spec = AttemptSpec(preset="evaluation", provider=provider, provider_options=provider_options or {}, seed=seed,
+    spec = AttemptSpec(preset=preset, provider=provider, provider_options=provider_options or {}, seed=seed,
                        samples=samples, overlap=True, planner="inline", max_steps=steps, progress_every=0)
     return run_attempt(spec, wrap=wrap), made[0]
 
 
 def add_replay_arguments(ap: argparse.ArgumentParser, provider: str | None = None, seed: int | None = None,
                          steps: int = 400) -> None:
-    """The replay benchmarks' common options: ``--steps``, ``--samples``, ``--provider-options``
-    and, where defaults are given, the single ``--provider`` and ``--seed``."""
+    """The replay benchmarks' common options: ``--steps``, ``--samples``, ``--provider-options``,
+    ``--preset`` and, where defaults are given, the single ``--provider`` and ``--seed``."""
     if provider is not None:
         ap.add_argument("--provider", default=provider)
     if seed is not None:
@@ -42,3 +42,4 @@ def add_replay_arguments(ap: argparse.ArgumentParser, provider: str | None = Non
     ap.add_argument("--steps", type=int, default=steps)
     ap.add_argument("--samples", type=int, default=5000)
     ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
+    ap.add_argument("--preset", default="evaluation", help="env preset of the worlds (default: the evaluation scene)")

@@ -11,7 +11,8 @@ the weight updates land at other wall-clock times than in the real-time trial, s
 After every step, over the known cells of the provider's fused raster that lie on the course
 (within its half-width of the centreline) and 2-15 m from the car: the share whose std
 (``sqrt`` of eq. 3's sigma, normalised cost units) reaches the controller's
-``uncertainty_threshold`` (lethal as an uncertain cell), the share whose non-traversability
+``uncertainty_threshold`` (lethal as an uncertain cell: the map's ``lethal_std`` through its
+contract, or ``--threshold``), the share whose non-traversability
 probability reaches the map's threshold (lethal as an obstacle), and the mean cost. Printed: per
 trial, how it ended, the medians and maxima of those shares over the drive, and the same over
 the last 3 s before the end.
@@ -32,10 +33,12 @@ from _replay import add_replay_arguments, replay_trial
 class LethalShare(gym.Wrapper):
     """Records, after each step, (uncertain share, non-traversable share, mean cost, cells)."""
 
-    def __init__(self, env: gym.Env, near: float, far: float) -> None:
+    def __init__(self, env: gym.Env, near: float, far: float, threshold: float | None = None) -> None:
         super().__init__(env)
         self.near, self.far, self.log = near, far, []
-        self.threshold = CostConfig().uncertainty_threshold
+        # the std the controller treats as lethal: read from the map's contract, as the attempt does
+        self.threshold = (CostConfig.for_map(env.unwrapped.cost_map_contract).uncertainty_threshold
+                          if threshold is None else float(threshold))
 
     def step(self, action):
         out = self.env.step(action)
@@ -66,14 +69,16 @@ def main() -> None:
     add_replay_arguments(ap, steps=1200)
     ap.add_argument("--near", type=float, default=2.0, help="m, nearest cells counted")
     ap.add_argument("--far", type=float, default=15.0, help="m, farthest cells counted")
+    ap.add_argument("--threshold", type=float, default=None,
+                    help="std counted as lethal (default: the map's, as the controller reads it; the paper's 0.5)")
     a = ap.parse_args()
     print("| provider | world | ended by | progress [m] | uncertain share: median / max / last 3 s max "
           "| non-traversable share: median / max / last 3 s max | mean cost: median / last 3 s |")
     print("|---|---|---|---|---|---|---|")
     for provider in a.providers:
         for seed in a.seeds:
-            s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far), steps=a.steps,
-                                    samples=a.samples, provider_options=a.provider_options)
+            s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far, a.threshold), steps=a.steps,
+                                    samples=a.samples, provider_options=a.provider_options, preset=a.preset)
             log = np.array(probe.log)
             tail = log[-30:]
             print(f"| {provider} | {seed} | {s['ended_by']} | {s['progress_m']:.0f} "

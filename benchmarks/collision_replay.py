@@ -55,7 +55,7 @@ def main() -> None:
     ap.add_argument("--last", type=int, default=25)
     a = ap.parse_args()
     s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, steps=a.steps, samples=a.samples,
-                          provider_options=a.provider_options)
+                          provider_options=a.provider_options, preset=a.preset)
     res, log = env.resolution, env.log
     end = log[-1][0]
     f = min(env.obstacles, key=lambda o: math.hypot(o.x - end[0], o.y - end[1]))

@@ -101,13 +101,18 @@ class CostConfig:
     def for_map(cls, contract: Any, **overrides: Any) -> "CostConfig":
         """The cost that reads a cost map as its provider's contract says (``contract``: any object
         with ``resolution`` [m], ``cost_scale``, ``std_scale``, ``saturated_mean_is_obstacle`` and
-        ``speeds`` [m/s], such as an OffRoad env's ``cost_map_contract``): a saturated mean is lethal
-        (``obstacle_threshold = cost_scale``) only where the map marks obstacles that way, else
-        never (``2 cost_scale``); ``overrides`` set the other fields."""
+        ``speeds`` [m/s], and optionally ``lethal_std``, such as an OffRoad env's
+        ``cost_map_contract``): a saturated mean is lethal (``obstacle_threshold = cost_scale``)
+        only where the map marks obstacles that way, else never (``2 cost_scale``); a std is lethal
+        from the map's ``lethal_std`` where it gives one (``uncertainty_threshold``); ``overrides``
+        set the other fields."""
         lethal = 1.0 if bool(contract.saturated_mean_is_obstacle) else 2.0
         fields = dict(map_resolution=float(contract.resolution), cost_scale=float(contract.cost_scale),
                       std_scale=float(contract.std_scale), obstacle_threshold=float(contract.cost_scale) * lethal,
                       map_speeds=tuple(contract.speeds))
+        lethal_std = getattr(contract, "lethal_std", None)
+        if lethal_std is not None:
+            fields["uncertainty_threshold"] = float(lethal_std)
         return cls(**{**fields, **overrides})
 
 

@@ -143,6 +143,14 @@ def test_providers_declare_how_they_mark_obstacles():
         saturated_mean_is_obstacle = "yes"
 
     assert saturated_mean_is_obstacle(Undeclared())  # the safe default: saturated = lethal
+    assert Undeclared().contract.lethal_std is None  # the reader's own uncertainty threshold
+
+    class TooUncertain(CostMapProvider):
+        spec = SPEC
+        lethal_std = 2.0 * SPEC.std_scale  # beyond what the std channel can hold
+
+    with pytest.raises(ValueError, match="TooUncertain.lethal_std"):
+        TooUncertain().contract
     assert Undeclared().info() is None  # the base's hooks are no-ops
     with pytest.raises(ValueError, match="Bad.saturated_mean_is_obstacle"):
         Bad().contract

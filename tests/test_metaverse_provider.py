@@ -70,6 +70,16 @@ def test_metaverse_is_the_default_of_offroad_v0_and_registered():
     obs, _ = env.reset(seed=0)
     obs, _, _, _, info = env.step(np.zeros(2, np.float32))
     assert not saturated_mean_is_obstacle(env.unwrapped.provider)
+    # the controller reads the map's own uncertainty threshold, not the paper's 0.5
+    from controllers.costs import CostConfig, stable_and_lethal
+
+    contract = env.unwrapped.cost_map_contract
+    cost = CostConfig.for_map(contract)
+    assert contract.lethal_std == env.unwrapped.provider.config.lethal_std == cost.uncertainty_threshold == 0.6
+    cm = torch.zeros(3, 4, 4)
+    cm[1], cm[2] = 0.55 / contract.std_scale, 1.0  # observed cells of std 0.55: the blind zone's rim
+    assert not stable_and_lethal(cost, cm)[1].any()
+    assert stable_and_lethal(CostConfig(), cm)[1].all()  # the paper's 0.5 would make them obstacles
     assert obs["cost_map"][2].mean() > 0.05  # the network observed part of the map
     assert info["cost_map_info"]["adaptation"]["version"] == 0
     env.close()

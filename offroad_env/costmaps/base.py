@@ -191,8 +191,8 @@ def decode(obs: np.ndarray, spec: CostMapSpec) -> CostMap:
 @dataclass(frozen=True)
 class CostMapContract:
     """What a consumer of a provider's maps must know to read them (the SMPPI cost reads it
-    instead of copying the numbers by hand): the raster and its scales, and whether a mean cost
-    at ``cost_scale`` marks an obstacle."""
+    instead of copying the numbers by hand): the raster and its scales, whether a mean cost
+    at ``cost_scale`` marks an obstacle, and from which std a cell is too uncertain to drive."""
 
     resolution: float  # m per cell
     size: int  # cells per side
@@ -200,6 +200,9 @@ class CostMapContract:
     std_scale: float  # std of a saturated cell; the learned and privileged maps mark obstacles by it
     saturated_mean_is_obstacle: bool  # True: a mean at cost_scale is lethal (the rule-based maps)
     speeds: tuple[float, ...] = ()  # m/s of CostMap.speed_means (a per-speed provider), else ()
+    # std (the std channel's unit) at or above which an observed cell is lethal by its uncertainty
+    # (the paper's Track rule); None: the reader's own threshold (CostConfig.uncertainty_threshold)
+    lethal_std: float | None = None
 
 
 @dataclass
@@ -226,6 +229,7 @@ class CostMapProvider:
 
     spec: CostMapSpec
     saturated_mean_is_obstacle: bool = True
+    lethal_std: float | None = None  # see CostMapContract.lethal_std
     speeds: tuple[float, ...] = ()  # m/s at which the maps carry speed_means (per-speed providers)
 
     def reset(self, rng: np.random.Generator) -> None:
@@ -282,8 +286,14 @@ class CostMapProvider:
         flag = self.saturated_mean_is_obstacle
         if not isinstance(flag, (bool, np.bool_)):
             raise ValueError(f"{type(self).__name__}.saturated_mean_is_obstacle must be a bool, got {flag!r}")
+        lethal_std = self.lethal_std
+        if lethal_std is not None and not (isinstance(lethal_std, (int, float)) and math.isfinite(lethal_std)
+                                           and 0.0 < lethal_std <= self.spec.std_scale):
+            raise ValueError(f"{type(self).__name__}.lethal_std must be None or in (0, std_scale = "
+                             f"{self.spec.std_scale}], got {lethal_std!r}")
         return CostMapContract(self.spec.resolution, self.spec.size, self.spec.cost_scale, self.spec.std_scale,
-                               bool(flag), tuple(float(v) for v in self.speeds))
+                               bool(flag), tuple(float(v) for v in self.speeds),
+                               None if lethal_std is None else float(lethal_std))
 
 
 def saturated_mean_is_obstacle(provider: CostMapProvider) -> bool:

@@ -67,6 +67,13 @@ class MetaverseMapConfig:
     adapt: bool = True  # online adaptation (``metaverse``) or the meta-learned weights (``metaverse_static``)
     online: Any = None  # traversability.online.OnlineConfig (None: its defaults)
     nontrav_threshold: float = NONTRAV_THRESHOLD  # probability at or above which a cell is lethal (the evaluation's too)
+    # std (normalised cost units: sqrt of eq. 3's sigma) from which an observed cell is lethal by
+    # the network's uncertainty, the reader's threshold (CostMapContract.lethal_std; the flagged
+    # cells have std = std_scale). The paper's rule reads 0.5: on this network's maps that marked
+    # 3.9 % of the observed cells, mostly at the rim of the LiDAR's blind zone around the vehicle
+    # (bare ground 0.33-0.44, the rim 0.5-0.55), a ring that the 1.2 m inflation grew over the
+    # vehicle itself (docs/RESULTS.md, "The blind zone's rim")
+    lethal_std: float = 0.6
     blend: float = 0.5  # weight of the newest prediction of a cell against the fused value
     # how a raster cell's new non-traversability value comes from the model cells inside it
     nontrav_reduce: str = "mean"  # "mean" or "max"
@@ -92,6 +99,8 @@ class MetaverseMapConfig:
     def __post_init__(self) -> None:
         if not 0.0 < self.nontrav_threshold <= 1.0:
             raise ValueError(f"MetaverseMapConfig.nontrav_threshold must be in (0, 1], got {self.nontrav_threshold!r}")
+        if not (isinstance(self.lethal_std, (int, float)) and math.isfinite(self.lethal_std) and self.lethal_std > 0):
+            raise ValueError(f"MetaverseMapConfig.lethal_std must be a finite std > 0, got {self.lethal_std!r}")
         if not 0.0 < self.blend <= 1.0:
             raise ValueError(f"MetaverseMapConfig.blend must be in (0, 1], got {self.blend!r}")
         if self.nontrav_reduce not in ("mean", "max"):
@@ -113,6 +122,11 @@ class MetaverseProvider(CostMapProvider):
     """The learned map; see the module docstring."""
 
     saturated_mean_is_obstacle = False  # obstacles are std = std_scale cells (non-traversability)
+
+    @property
+    def lethal_std(self) -> float:
+        """The std [normalised cost units] from which a cell is lethal (``MetaverseMapConfig.lethal_std``)."""
+        return float(self.config.lethal_std)
 
     def __init__(self, spec: CostMapSpec, config: MetaverseMapConfig | None = None, **overrides: Any) -> None:
         # imported here: `import offroad_env` stays light (torch loads with the first learned map)
