@@ -14,8 +14,9 @@ After every step, over the known cells of the provider's fused raster that lie o
 ``uncertainty_threshold`` (lethal as an uncertain cell: the map's ``lethal_std`` through its
 contract, or ``--threshold``), the share whose non-traversability
 probability reaches the map's threshold (lethal as an obstacle), and the mean cost. Printed: per
-trial, how it ended, the medians and maxima of those shares over the drive, and the same over
-the last 3 s before the end.
+trial, how it ended, the medians and maxima of those shares over the drive, the same over
+the last 3 s before the end, and the 10th / 50th / 90th percentiles of those cells' std over the
+drive (the cells of every step pooled).
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ class LethalShare(gym.Wrapper):
 
     def __init__(self, env: gym.Env, near: float, far: float, threshold: float | None = None) -> None:
         super().__init__(env)
-        self.near, self.far, self.log = near, far, []
+        self.near, self.far, self.log, self.stds = near, far, [], []
         # the std the controller treats as lethal: read from the map's contract, as the attempt does
         self.threshold = (CostConfig.for_map(env.unwrapped.cost_map_contract).uncertainty_threshold
                           if threshold is None else float(threshold))
@@ -53,6 +54,7 @@ class LethalShare(gym.Wrapper):
         if on.any():
             # the controller reads std = channel x std_scale = sqrt(sigma) (normalised cost units)
             std = np.sqrt(np.maximum(prov.var[m][on], 0.0))
+            self.stds.append(std)
             nt = prov.nontrav_layer()[m][on]
             self.log.append((float((std >= self.threshold).mean()),
                              float((nt >= prov.config.nontrav_threshold).mean()), float(prov.mean[m][on].mean()),
@@ -73,8 +75,9 @@ def main() -> None:
                     help="std counted as lethal (default: the map's, as the controller reads it; the paper's 0.5)")
     a = ap.parse_args()
     print("| provider | world | ended by | progress [m] | uncertain share: median / max / last 3 s max "
-          "| non-traversable share: median / max / last 3 s max | mean cost: median / last 3 s |")
-    print("|---|---|---|---|---|---|---|")
+          "| non-traversable share: median / max / last 3 s max | mean cost: median / last 3 s "
+          "| std p10 / p50 / p90 |")
+    print("|---|---|---|---|---|---|---|---|")
     for provider in a.providers:
         for seed in a.seeds:
             s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far, a.threshold), steps=a.steps,
@@ -84,7 +87,9 @@ def main() -> None:
             print(f"| {provider} | {seed} | {s['ended_by']} | {s['progress_m']:.0f} "
                   f"| {np.median(log[:, 0]):.3f} / {log[:, 0].max():.3f} / {tail[:, 0].max():.3f} "
                   f"| {np.median(log[:, 1]):.3f} / {log[:, 1].max():.3f} / {tail[:, 1].max():.3f} "
-                  f"| {np.median(log[:, 2]):.3f} / {np.median(tail[:, 2]):.3f} |", flush=True)
+                  f"| {np.median(log[:, 2]):.3f} / {np.median(tail[:, 2]):.3f} "
+                  f"| {' / '.join(f'{q:.2f}' for q in np.quantile(np.concatenate(probe.stds or [np.zeros(1)]), [0.1, 0.5, 0.9]))} |",
+                  flush=True)
 
 
 if __name__ == "__main__":

@@ -69,10 +69,10 @@ class MetaverseMapConfig:
     nontrav_threshold: float = NONTRAV_THRESHOLD  # probability at or above which a cell is lethal (the evaluation's too)
     # std (normalised cost units: sqrt of eq. 3's sigma) from which an observed cell is lethal by
     # the network's uncertainty, the reader's threshold (CostMapContract.lethal_std; the flagged
-    # cells have std = std_scale). The paper's rule reads 0.5: on this network's maps that marked
-    # 3.9 % of the observed cells, mostly at the rim of the LiDAR's blind zone around the vehicle
-    # (bare ground 0.33-0.44, the rim 0.5-0.55), a ring that the 1.2 m inflation grew over the
-    # vehicle itself (docs/RESULTS.md, "The blind zone's rim")
+    # cells have std = std_scale). The paper's rule reads 0.5: on this network's maps the cells at
+    # the rim of the LiDAR's blind zone around the vehicle reach just over 0.5 (the course's cells
+    # 0.33 at the median, 0.38-0.40 at the 90th percentile), a ring that the 1.2 m inflation grew
+    # over the vehicle itself (docs/RESULTS.md, "The blind zone's rim")
     lethal_std: float = 0.6
     blend: float = 0.5  # weight of the newest prediction of a cell against the fused value
     # how a raster cell's new non-traversability value comes from the model cells inside it
