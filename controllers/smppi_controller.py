@@ -117,10 +117,10 @@ class SMPPIController:
         return cm, st, path
 
     def ancillary_plans(self, path: torch.Tensor, speed: float, v_target: float,
-                        start: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> torch.Tensor:
+                        pose: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> torch.Tensor:
         """Pure-pursuit action plans (T, M, 2) along ``path`` (P, 2, vehicle frame), one per
         fraction in ``ancillary_speeds`` of the target speed, on a kinematic bicycle with the
-        optimiser's wheelbase, steering and speed limits, from the pose ``start`` (x m, y m,
+        optimiser's wheelbase, steering and speed limits, from ``pose`` (x m, y m,
         yaw rad in the same frame) at ``speed`` m/s.
 
         The goal point is the first path point at least ``max(v * lookahead, 4 m)`` from the
@@ -135,7 +135,7 @@ class SMPPIController:
         v_ref = v_target if v_target > 0 else self.config.cost.default_target_speed
         pts = path.detach().cpu().tolist()
         n = len(pts)
-        x0, y0, yaw0 = (float(v) for v in start)
+        x0, y0, yaw0 = (float(v) for v in pose)
         d0 = [(px - x0) ** 2 + (py - y0) ** 2 for px, py in pts]
         start = min(range(n), key=d0.__getitem__)
         dt, L, la = c.dt, bc.wheelbase, self.config.ancillary_lookahead
@@ -234,7 +234,7 @@ class SMPPIController:
             state0, past = self.state_ahead(state0, past, committed.to(self.device))
             a_prev = committed
         s0 = state0.tolist()
-        cands = (self.ancillary_plans(path, s0[3], v_target, start=(s0[0], s0[1], s0[2]))
+        cands = (self.ancillary_plans(path, s0[3], v_target, pose=(s0[0], s0[1], s0[2]))
                  if self.config.ancillary_speeds else None)
         action = self.optimizer.command(state0, cost.total, past=past, a_prev=a_prev, candidates=cands)
         out = action.detach().cpu().numpy().astype(np.float32)
