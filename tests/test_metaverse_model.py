@@ -175,6 +175,36 @@ def test_gaussian_nll_ignores_unlabelled_cells():
     assert float(s[torch.argmin(torch.log(s) + 4.0 / s)]) == pytest.approx(4.0, abs=0.05)
 
 
+def test_beta_nll_gives_mu_the_squared_errors_pull_and_keeps_sigmas_optimum():
+    """beta = 1: every labelled cell pulls mu by its error alone, whatever its sigma (eq. 3 divides
+    by sigma, so a cell with a large sigma barely moves mu); beta = 0 is eq. 3 to the bit; sigma's
+    optimum is still the squared error; the loss keeps eq. 3's scale on equal sigmas."""
+    sigma = torch.tensor([0.05, 0.2, 1.0, 4.0])
+    cost = torch.tensor([1.0, 1.0, 1.0, 1.0])
+    mask = torch.ones(4, dtype=torch.bool)
+    grads = {}
+    for beta in (0.0, 1.0):
+        mu = torch.zeros(4, requires_grad=True)
+        grads[beta], = torch.autograd.grad(gaussian_nll(mu, sigma, cost, mask, beta), mu)
+    assert torch.allclose(grads[1.0], torch.full((4,), grads[1.0][0].item()))  # equal pull
+    assert grads[0.0][0] / grads[0.0][3] == pytest.approx(80.0)  # eq. 3: 4.0 / 0.05
+    mu0 = torch.zeros(4)
+    assert gaussian_nll(mu0, sigma, cost, mask, 0.0).item() == gaussian_nll(mu0, sigma, cost, mask).item()
+    same = torch.full((4,), 0.3)
+    assert gaussian_nll(mu0, same, cost, mask, 1.0).item() == pytest.approx(gaussian_nll(mu0, same, cost, mask).item())
+    # sigma's optimum under the weighting (held constant for the gradient) is still r^2 = 4
+    s = torch.tensor([1.0, 9.0], requires_grad=True)
+    for _ in range(3000):
+        g, = torch.autograd.grad(gaussian_nll(torch.zeros(2), s, torch.tensor([2.0, 2.0]), torch.ones(2, dtype=bool), 1.0), s)
+        with torch.no_grad():
+            s -= 2.0 * g
+    assert s.detach().numpy() == pytest.approx([4.0, 4.0], abs=0.05)
+    with pytest.raises(ValueError, match="nll_beta"):
+        LossConfig(nll_beta=1.5)
+    assert LossConfig.of_checkpoint({"config": {"nll_beta": 1.0}}).nll_beta == 1.0
+    assert LossConfig.of_checkpoint(None).nll_beta == 0.0
+
+
 def test_adaptation_improves_a_shifted_task_and_is_pure():
     torch.manual_seed(0)
     rng = np.random.default_rng(1)

@@ -59,7 +59,7 @@ def frame_loss(model: MetaVerseNet, params: Params, batch: FrameBatch, loss_cfg:
     use_nt = nontrav and loss_cfg.nontrav_weight > 0
     mu, sigma, nt = functional_call(model, {**params, **buffers}, (batch.pillars, batch.speed),
                                     {"dense": dense, "with_nontrav": use_nt})
-    loss = gaussian_nll(mu, sigma, batch.cost, batch.mask)
+    loss = gaussian_nll(mu, sigma, batch.cost, batch.mask, loss_cfg.nll_beta)
     if use_nt:
         loss = loss + loss_cfg.nontrav_weight * nnpu_loss(nt, batch.mask, batch.pillars.occupied, loss_cfg.prior)
     return loss

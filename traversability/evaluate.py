@@ -57,6 +57,7 @@ from .ground_truth import GROUND, RIM, role_grid
 from .model.batch import FrameBatch, frames_to_batch
 from .model.checkpoint import load_checkpoint
 from .model.config import NONTRAV_THRESHOLD
+from .model.loss import LossConfig
 from .model.network import MetaVerseNet
 from .normalise import CostNormaliser
 from .windows import WindowConfig, WindowDataset
@@ -109,7 +110,8 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
             params = {n: p.detach() for n, p in parameters_of(model).items()}
             for step in range(cfg.max_steps + 1):
                 if step:
-                    params = adapt(model, params, sup, 1, lr, scope, grad_clip=grad_clip)
+                    params = adapt(model, params, sup, 1, lr, scope, LossConfig.of_checkpoint(payload.get("train_config")),
+                                   grad_clip=grad_clip)
                 pred = norm.forward(own.inverse(_predict(model, params, qry, cfg.frame_stats)))
                 se = (pred - target) ** 2
                 for f, cat in enumerate(frame_cat):

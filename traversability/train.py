@@ -93,7 +93,7 @@ def validate(model: MetaVerseNet, items: list, tc: TrainConfig) -> dict[str, flo
     for it in items:
         b = it[1] if isinstance(it, tuple) else it
         mu, sigma, nt = model(b.pillars, b.speed)
-        item = gaussian_nll(mu, sigma, b.cost, b.mask)
+        item = gaussian_nll(mu, sigma, b.cost, b.mask, lc.nll_beta)
         if lc.nontrav_weight > 0:
             item = item + lc.nontrav_weight * nnpu_loss(nt, b.mask, b.pillars.occupied, lc.prior)
         loss += float(item)

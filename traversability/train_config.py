@@ -35,6 +35,7 @@ class TrainConfig:
     init: str = ""  # checkpoint whose weights start the training (e.g. the baseline's); "" = fresh weights
     nontrav_weight: float = 1.0  # PU term weight
     prior: float = 0.9  # PU class prior (traversable share assumed among observed, never-driven cells)
+    nll_beta: float = 0.0  # beta-NLL exponent on eq. 3's sigma (model/loss.py), in [0, 1]; 0 = eq. 3
     seed: int = 0
     split_seed: int = 0
     label_transform: str = "log"  # label normalisation fitted on the training labels: "log" or "linear"
@@ -59,7 +60,7 @@ class TrainConfig:
         if not 0 < self.label_quantile <= 1:
             raise ValueError(f"TrainConfig.label_quantile must be in (0, 1], got {self.label_quantile}")
         MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip, self.anchor)
-        LossConfig(self.nontrav_weight, self.prior)
+        LossConfig(self.nontrav_weight, self.prior, nll_beta=self.nll_beta)
 
     @classmethod
     def for_preset(cls, mode: str, preset: str, **overrides) -> "TrainConfig":
@@ -83,4 +84,4 @@ class TrainConfig:
 
     @property
     def loss(self) -> LossConfig:
-        return LossConfig(self.nontrav_weight, self.prior)
+        return LossConfig(self.nontrav_weight, self.prior, nll_beta=self.nll_beta)

@@ -131,6 +131,7 @@ class MetaverseProvider(CostMapProvider):
     def __init__(self, spec: CostMapSpec, config: MetaverseMapConfig | None = None, **overrides: Any) -> None:
         # imported here: `import offroad_env` stays light (torch loads with the first learned map)
         from traversability.model.checkpoint import load_checkpoint, resolve_device, shipped_path
+        from traversability.model.loss import LossConfig
         from traversability.online import OnlineAdapter, OnlineConfig
 
         cfg = replace(config or MetaverseMapConfig(), **overrides)
@@ -151,7 +152,8 @@ class MetaverseProvider(CostMapProvider):
         online = cfg.online if cfg.online is not None else OnlineConfig()
         if isinstance(online, dict):
             online = OnlineConfig(**online)
-        self.adapter = OnlineAdapter(model, self.normaliser, online.resolved(payload.get("train_config")))
+        self.adapter = OnlineAdapter(model, self.normaliser, online.resolved(payload.get("train_config")),
+                                     loss_cfg=LossConfig.of_checkpoint(payload.get("train_config")))
         self.grid = model.cfg.grid
         gx, gy = self.grid.cell_centres()
         self._model_xy = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)  # vehicle frame

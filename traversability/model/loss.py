@@ -4,6 +4,16 @@
 cells (the vehicle drove there) and averaged over them (the paper sums; a mean keeps one learning
 rate right for windows with few or many driven cells).
 
+With ``LossConfig.nll_beta`` = beta > 0 each cell's term is weighted by ``sigma_i^beta`` (held
+constant for the gradient), the beta-NLL of Seitzer et al. (2022, "On the Pitfalls of
+Heteroscedastic Uncertainty Estimation with Probabilistic Neural Networks", arXiv 2203.09168).
+Eq. 3 alone divides each cell's pull on mu by its own sigma: cells the network finds hard (the
+bumps, whose costs are large and scattered) get a large sigma and then barely move mu, so the map
+learns the flat ground and little else. At beta = 1 the pull on mu is the squared error's,
+``(mu_i - c_i)``, while sigma keeps eq. 3's optimum ``(mu_i - c_i)^2``. The weights are divided by
+their mean over the labelled cells, so the loss keeps eq. 3's scale (the learning rates, the
+gradient clips and the PU term's weight mean what they meant). beta = 0 is eq. 3 exactly.
+
 ``nnpu_loss`` is the non-negative PU risk of Kiryo et al. (2017) with the logistic loss (the
 sigmoid loss saturates: a net that starts by calling everything traversable never recovers), the recipe
 behind ScaTE (Seo et al., 2023): cells the vehicle drove are *positive* (traversable), cells the
@@ -32,23 +42,39 @@ class LossConfig:
     nontrav_weight: float = 1.0  # weight of the PU term beside eq. 3 (outer loss / baseline loss)
     prior: float = 0.9  # share of traversable cells assumed among observed, never-driven cells
     inner_nontrav: bool = False  # include the PU term in MAML's inner loop / online adaptation
+    nll_beta: float = 0.0  # beta-NLL exponent on eq. 3's sigma, in [0, 1]; 0 = eq. 3 (the paper)
 
     def __post_init__(self) -> None:
         if not 0.0 < self.prior < 1.0:
             raise ValueError(f"LossConfig.prior must be in (0, 1), got {self.prior}")
         if not self.nontrav_weight >= 0:
             raise ValueError(f"LossConfig.nontrav_weight must be >= 0, got {self.nontrav_weight}")
+        if not 0.0 <= self.nll_beta <= 1.0:
+            raise ValueError(f"LossConfig.nll_beta must be in [0, 1], got {self.nll_beta}")
+
+    @classmethod
+    def of_checkpoint(cls, train_config: dict | None) -> "LossConfig":
+        """The eq. 3 variant a checkpoint was trained with (``train_config['config']['nll_beta']``,
+        0 where not recorded), for adapting it with the loss it was meta-trained to adapt by."""
+        tc = (train_config or {}).get("config", {})
+        return cls(nll_beta=float(tc.get("nll_beta", 0.0)))
 
 
-def gaussian_nll(mu: torch.Tensor, sigma: torch.Tensor, cost: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
+def gaussian_nll(mu: torch.Tensor, sigma: torch.Tensor, cost: torch.Tensor, mask: torch.Tensor,
+                 beta: float = 0.0) -> torch.Tensor:
     """Eq. 3 averaged over labelled cells ``mask``; unlabelled cells contribute nothing (not even
-    their gradient). An all-unlabelled batch gives 0 (connected to the graph)."""
+    their gradient). An all-unlabelled batch gives 0 (connected to the graph). ``beta`` > 0: the
+    beta-NLL weighting of the module docstring (mean-normalised ``sigma^beta``, no gradient)."""
     m = mask.to(torch.bool)
     n = m.sum()
     if int(n) == 0:
         return (mu * 0.0).sum() + (sigma * 0.0).sum()
     mu_m, s_m, c_m = mu[m], sigma[m], cost[m]
-    return 0.5 * (torch.log(s_m) + (mu_m - c_m) ** 2 / s_m).sum() / n
+    term = 0.5 * (torch.log(s_m) + (mu_m - c_m) ** 2 / s_m)
+    if beta > 0:
+        w = s_m.detach() ** beta
+        term = term * (w / w.mean())
+    return term.sum() / n
 
 
 def nnpu_loss(nontrav_logit: torch.Tensor, positive: torch.Tensor, observed: torch.Tensor,
