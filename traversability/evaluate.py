@@ -317,7 +317,7 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     write_nontrav_table(nt, ROLES, out / "nontrav")
     best = _showcase_frame(test, m_model.cfg.grid)
     plot_frame(m_model, best[0], best[1], m_pay["normaliser"], out / "frame.png")
-    contrast = {name: scored[name][1] for name in ("metaverse", "baseline")}
+    contrast = {name: scored[name][1] for name in ("metaverse", "baseline", *labels)}
     write_contrast_table(contrast, out / "contrast")
     # a checkpoint's run folder holds its TensorBoard log (train.py's OUT/final.pt, OUT/tb); a
     # checkpoint elsewhere (e.g. after train_nontrav) names the run it came from
