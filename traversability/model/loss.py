@@ -8,11 +8,12 @@ With ``LossConfig.nll_beta`` = beta > 0 each cell's term is weighted by ``sigma_
 constant for the gradient), the beta-NLL of Seitzer et al. (2022, "On the Pitfalls of
 Heteroscedastic Uncertainty Estimation with Probabilistic Neural Networks", arXiv 2203.09168).
 Eq. 3 alone divides each cell's pull on mu by its own sigma: cells the network finds hard (the
-bumps, whose costs are large and scattered) get a large sigma and then barely move mu, so the map
-learns the flat ground and little else. At beta = 1 the pull on mu is the squared error's,
+bumps, whose costs are large and scattered) get a large sigma and then move mu less. At beta = 1
+the pull on mu is the squared error's,
 ``(mu_i - c_i)``, while sigma keeps eq. 3's optimum ``(mu_i - c_i)^2``. The weights are divided by
 their mean over the labelled cells, so the loss keeps eq. 3's scale (the learning rates, the
-gradient clips and the PU term's weight mean what they meant). beta = 0 is eq. 3 exactly.
+gradient clips and the PU term's weight mean what they meant). beta = 0 is eq. 3 exactly and the
+default: on our labels beta = 1 trained no better map than eq. 3 (docs/METAVERSE.md).
 
 ``nnpu_loss`` is the non-negative PU risk of Kiryo et al. (2017) with the logistic loss (the
 sigmoid loss saturates: a net that starts by calling everything traversable never recovers), the recipe
