@@ -99,6 +99,7 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
     label_ep = np.zeros((n_ep, len(cats), 3))  # count, sum, sum of squares of labels (norm units)
     norm = norm or next(iter(models.values()))[1]["normaliser"]
     pairs = {(name, s): {c: [] for c in cats} for name in models for s in keep_steps}
+    losses = {name: LossConfig.of_checkpoint(payload.get("train_config")) for name, (_, payload) in models.items()}
     for w in tqdm(idx, desc="adaptation", disable=not progress):
         sup_fs, qry_fs = ds.load(int(w), np.random.default_rng(0))
         ep = ds.episodes[qry_fs.episode]
@@ -110,8 +111,7 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
             params = {n: p.detach() for n, p in parameters_of(model).items()}
             for step in range(cfg.max_steps + 1):
                 if step:
-                    params = adapt(model, params, sup, 1, lr, scope, LossConfig.of_checkpoint(payload.get("train_config")),
-                                   grad_clip=grad_clip)
+                    params = adapt(model, params, sup, 1, lr, scope, losses[name], grad_clip=grad_clip)
                 pred = norm.forward(own.inverse(_predict(model, params, qry, cfg.frame_stats)))
                 se = (pred - target) ** 2
                 for f, cat in enumerate(frame_cat):

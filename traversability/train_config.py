@@ -59,8 +59,7 @@ class TrainConfig:
                 raise ValueError(f"TrainConfig.{name} must be >= 1, got {getattr(self, name)}")
         if not 0 < self.label_quantile <= 1:
             raise ValueError(f"TrainConfig.label_quantile must be in (0, 1], got {self.label_quantile}")
-        MetaConfig(self.inner_steps, self.inner_lr, self.first_order, self.scope, self.inner_grad_clip, self.anchor)
-        LossConfig(self.nontrav_weight, self.prior, nll_beta=self.nll_beta)
+        _ = (self.meta, self.loss)  # built once here: their own checks, on the values the training will use
 
     @classmethod
     def for_preset(cls, mode: str, preset: str, **overrides) -> "TrainConfig":
