@@ -43,12 +43,15 @@ from functools import lru_cache
 
 import numpy as np
 import pywt
-from scipy.ndimage import gaussian_filter1d
+
+from .wavelet_transform import cwt, cwt_tail, gaussian_lowpass
 
 WAVELETS: tuple[str, ...] = ("cmor0.5-1.0", "cmor1.0-1.0", "cmor1.5-1.0", "morl")
 """Wavelets :class:`CostConfig` accepts (the complex Morlets are phase-free)."""
 _SUPPORT = {"morl": 8.0, "cmor0.5-1.0": 3.0, "cmor1.0-1.0": 4.0, "cmor1.5-1.0": 5.0}
 """Half-support [units of the scale] beyond which each wavelet's envelope is below 1e-6."""
+_DIRECT_COLUMNS = 64
+"""Up to this many columns :func:`wavelet_power_tail` sums directly (cheaper than a whole transform)."""
 
 
 @dataclass(frozen=True)
@@ -85,13 +88,19 @@ class CostConfig:
 
     def scales(self, rate_hz: float) -> np.ndarray:
         """CWT scales (samples) of f_n at ``rate_hz``: ``s_n = F_c rate_hz / f_n``."""
-        return pywt.frequency2scale(self.wavelet, self.frequencies / rate_hz)
+        return np.array(_scales(self.wavelet, float(self.f0), int(self.n_scales), float(rate_hz)))
 
     def rectifier(self, rate_hz: float) -> np.ndarray:
         """``r_n`` of eq. 1, shape ``(n_scales,)``: ``g s_n`` ("scale") or ``f_n`` ("frequency")."""
         if self.rectification == "scale":
             return unit_sine_gain(self.wavelet) * self.scales(rate_hz)
         return self.frequencies
+
+
+@lru_cache(maxsize=64)
+def _scales(wavelet: str, f0: float, n_scales: int, rate_hz: float) -> tuple[float, ...]:
+    # pywt.frequency2scale evaluates the wavelet to find its centre frequency (~0.7 ms a call)
+    return tuple(float(s) for s in pywt.frequency2scale(wavelet, f0 * 2.0 ** np.arange(n_scales) / rate_hz))
 
 
 @lru_cache(maxsize=None)
@@ -129,7 +138,7 @@ def remove_gravity(a_z: np.ndarray, rate_hz: float, window_s: float) -> np.ndarr
     than ~0.04 Hz, the half-power point) goes. A moving mean of the same length would leave side lobes
     that lift or damp the lowest scales by 5-12 %."""
     sigma = window_s * rate_hz / 4.0
-    return a_z - gaussian_filter1d(a_z, sigma, mode="reflect", truncate=min(4.0, (a_z.size - 1) / max(sigma, 1e-9)))
+    return a_z - gaussian_lowpass(a_z, sigma, truncate=min(4.0, (a_z.size - 1) / max(sigma, 1e-9)))
 
 
 def wavelet_power(a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostConfig()) -> np.ndarray:
@@ -138,20 +147,40 @@ def wavelet_power(a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostConfig(
     ``a_z``: z specific force or acceleration in m/s^2 sampled uniformly at ``rate_hz`` (>= 100 Hz).
     Gravity is removed first (see module docstring). Raises ValueError on non-finite input.
     """
+    return wavelet_power_tail(a_z, rate_hz, cfg, None)
+
+
+def wavelet_power_tail(a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostConfig(), n: int | None = None,
+                       end: int | None = None) -> np.ndarray:
+    """Columns ``[end - n, end)`` of :func:`wavelet_power` (``end`` defaults to ``T``; ``n = None``:
+    all ``T``), shape ``(n_scales, n)``. A few columns are summed directly over the wavelet
+    (:func:`~traversability.wavelet_transform.cwt_tail`) instead of transforming the whole signal:
+    what a streaming cost needs each control period; the values are the same to rounding."""
     a = _check_signal(a_z, rate_hz, cfg)
     a = remove_gravity(a, rate_hz, cfg.gravity_window_s)
     scales = cfg.scales(rate_hz)
     pad = int(math.ceil(_SUPPORT[cfg.wavelet] * scales.max()))
     padded = np.pad(a, pad, mode="symmetric")
-    coef, _ = pywt.cwt(padded, scales, cfg.wavelet, sampling_period=1.0 / rate_hz, method="fft")
-    return np.abs(coef[:, pad : pad + a.size]) ** 2
+    end = a.size if end is None else int(end)
+    if not (1 <= end <= a.size and (n is None or 1 <= n <= end)):
+        raise ValueError(f"wavelet_power_tail: need 1 <= n <= end <= {a.size} samples, got n={n}, end={end}")
+    if n is None or n > _DIRECT_COLUMNS:
+        coef = cwt(padded, scales, cfg.wavelet)[:, pad : pad + end]
+        return np.abs(coef if n is None else coef[:, end - n:]) ** 2
+    return np.abs(cwt_tail(padded, scales, cfg.wavelet, n, end=pad + end)) ** 2
 
 
 def traversability_cost(
     a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostConfig()
 ) -> np.ndarray:
     """Per-sample cost ``c_t`` of eq. 1, shape ``(T,)`` float64 (rectification per ``cfg``)."""
-    power = wavelet_power(a_z, rate_hz, cfg)
+    return traversability_cost_tail(a_z, rate_hz, cfg, None)
+
+
+def traversability_cost_tail(a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostConfig(),
+                             n: int | None = None, end: int | None = None) -> np.ndarray:
+    """Samples ``[end - n, end)`` of :func:`traversability_cost` (see :func:`wavelet_power_tail`)."""
+    power = wavelet_power_tail(a_z, rate_hz, cfg, n, end)
     return (power / cfg.rectifier(rate_hz)[:, None]).sum(axis=0)
 
 
@@ -254,13 +283,18 @@ class OnlineCost:
         if len(self._rows) < 2:
             return np.empty(0), np.empty((0,) if wheels is None else (4, 0))
         buf = np.asarray(self._rows)
-        if wheels is None:
-            c = traversability_cost(buf[:, 3], self.rate_hz, self.cfg)
-        else:
-            c = _wheel_costs(buf, self.rate_hz, *wheels, self.cfg)
         t_end = buf[-1, 0] - settle_s
-        keep = (buf[:, 0] > t_end - window_s) & (buf[:, 0] <= t_end)
-        return buf[keep, 0], c[..., keep]
+        keep = np.flatnonzero((buf[:, 0] > t_end - window_s) & (buf[:, 0] <= t_end))
+        if keep.size == 0:
+            return np.empty(0), np.empty((0,) if wheels is None else (4, 0))
+        # times increase, so the kept rows are one run [lo, hi): only its columns are transformed
+        lo, hi = int(keep[0]), int(keep[-1]) + 1
+        if wheels is None:
+            c = traversability_cost_tail(buf[:, 3], self.rate_hz, self.cfg, hi - lo, hi)
+        else:
+            forces = wheel_specific_force(buf, *wheels)
+            c = np.stack([traversability_cost_tail(f, self.rate_hz, self.cfg, hi - lo, hi) for f in forces])
+        return buf[lo:hi, 0], c
 
 
 # projection onto the ground, re-exported (it lives in traversability.projection)
