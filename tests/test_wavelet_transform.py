@@ -1,5 +1,9 @@
 """The eq. 1 transform's kernels equal PyWavelets' and SciPy's, and the streaming cost equals the
 batch one."""
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 import pywt
@@ -95,3 +99,37 @@ def test_online_cost_per_control_period_equals_the_batch_cost() -> None:
         _, refw = wheel_costs_from_imu(buf, 2.9, 1.65)
         keep = (buf[:, 0] > buf[-1, 0] - 6.0) & (buf[:, 0] <= buf[-1, 0] - 1.0)
         np.testing.assert_allclose(cw, refw[:, keep], rtol=1e-10)
+
+
+_OTHER_THREADS_SCRIPT = """
+import os, sys, time
+import numpy as np
+from traversability.labels import OnlineCost
+t = np.arange(0.0, 12.0, 0.005)
+imu = np.zeros((t.size, 7)); imu[:, 0] = t
+imu[:, 3] = 9.81 + np.random.default_rng(0).normal(size=t.size)
+cost = OnlineCost(200.0, buffer_s=12.0); cost.push(imu)
+def ticks():
+    out = {}
+    for tid in os.listdir(f"/proc/{os.getpid()}/task"):
+        f = open(f"/proc/{os.getpid()}/task/{tid}/stat").read().rsplit(")", 1)[1].split()
+        out[tid] = int(f[11]) + int(f[12])
+    return out
+before = ticks()
+for _ in range(100):
+    cost.recent(0.1)
+time.sleep(0.3)
+after = ticks()
+me = str(os.getpid())
+print(sum(v - before.get(k, 0) for k, v in after.items() if k != me))
+"""
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/self/task") or (os.cpu_count() or 1) < 2,
+                    reason="needs Linux's per-thread CPU times and two CPUs")
+def test_the_streaming_cost_keeps_to_its_own_thread() -> None:
+    """The reward's cost runs on the env's core alone: no BLAS worker thread (which spins on
+    another core, the real-time planner's) takes CPU time while it runs."""
+    out = subprocess.run([sys.executable, "-c", _OTHER_THREADS_SCRIPT], capture_output=True, text=True,
+                         timeout=120, check=True)
+    assert int(out.stdout.strip().splitlines()[-1]) <= 5, out.stdout  # clock ticks (10 ms) of the other threads

@@ -116,7 +116,16 @@ def cwt_tail(data: np.ndarray, scales: np.ndarray, wavelet: str, n: int, end: in
         s_lo, s_hi = max(lo, 0), min(hi, length)
         if s_hi > s_lo:
             seg[s_lo - lo: s_hi - lo] = a[s_lo:s_hi]
-        conv = np.convolve(seg, k, mode="valid")  # conv[q0 .. q0 + n]
+        # conv[q0 .. q0 + n]: row r of the sliding window against the reversed kernel, tap j reading
+        # seg[r + j]; only the taps that meet the signal somewhere (the low scales' kernels are longer
+        # than the padded buffer). Summed by einsum's own loops, not np.convolve / np.dot / matmul:
+        # OpenBLAS threads dot products this long, and its spinning worker thread (neither pinned nor
+        # niced) took the core a real-time planner was pinned to (measured: OffRoad-v0's act() in the
+        # loop 68 -> 100 ms, 15 % -> 98 % of the plans late).
+        j0, j1 = max(0, s_lo - lo - n), min(m, s_hi - lo)
+        win = np.lib.stride_tricks.sliding_window_view(seg, m)[:, j0:j1]
+        kr = k[::-1][j0:j1]
+        conv = np.einsum("ij,j->i", win, kr.real) + 1j * np.einsum("ij,j->i", win, kr.imag)
         out[i] = -math.sqrt(scale) * np.diff(conv)
     return out
 
