@@ -157,13 +157,13 @@ def wavelet_power_tail(a_z: np.ndarray, rate_hz: float, cfg: CostConfig = CostCo
     (:func:`~traversability.wavelet_transform.cwt_tail`) instead of transforming the whole signal:
     what a streaming cost needs each control period; the values are the same to rounding."""
     a = _check_signal(a_z, rate_hz, cfg)
+    end = a.size if end is None else int(end)
+    if not (1 <= end <= a.size and (n is None or 1 <= n <= end)):
+        raise ValueError(f"wavelet_power_tail: need 1 <= n <= end <= {a.size} samples, got n={n}, end={end}")
     a = remove_gravity(a, rate_hz, cfg.gravity_window_s)
     scales = cfg.scales(rate_hz)
     pad = int(math.ceil(_SUPPORT[cfg.wavelet] * scales.max()))
     padded = np.pad(a, pad, mode="symmetric")
-    end = a.size if end is None else int(end)
-    if not (1 <= end <= a.size and (n is None or 1 <= n <= end)):
-        raise ValueError(f"wavelet_power_tail: need 1 <= n <= end <= {a.size} samples, got n={n}, end={end}")
     if n is None or n > _DIRECT_COLUMNS:
         coef = cwt(padded, scales, cfg.wavelet)[:, pad : pad + end]
         return np.abs(coef if n is None else coef[:, end - n:]) ** 2

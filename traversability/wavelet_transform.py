@@ -54,7 +54,7 @@ def scale_kernels(wavelet: str, scales: tuple[float, ...]) -> tuple[np.ndarray, 
     return tuple(out)
 
 
-@lru_cache(maxsize=64)
+@lru_cache(maxsize=8)  # a 90 s episode's six spectra take ~4 MB
 def _kernel_spectra(wavelet: str, scales: tuple[float, ...], length: int) -> tuple[tuple[int, np.ndarray], ...]:
     """Per scale ``(fft size, kernel spectrum)`` for a signal of ``length`` samples."""
     spectra = []
@@ -89,7 +89,9 @@ def cwt(data: np.ndarray, scales: np.ndarray, wavelet: str) -> np.ndarray:
         conv = sfft.ifft(data_spectra[size] * spec, axis=-1)[..., : length + k.size - 1]
         coef = -math.sqrt(scale) * np.diff(conv, axis=-1)
         d = (coef.shape[-1] - length) / 2.0
-        out[i] = coef[..., math.floor(d): coef.shape[-1] - math.ceil(d)] if d > 0 else coef[..., :length]
+        if d < 0:
+            raise ValueError(f"scale {scale} is too small for the wavelet's discretisation (pywt refuses it too)")
+        out[i] = coef[..., math.floor(d): coef.shape[-1] - math.ceil(d)]
     return out
 
 
