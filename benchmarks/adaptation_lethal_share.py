@@ -84,11 +84,13 @@ def main() -> None:
                                     samples=a.samples, provider_options=a.provider_options, preset=a.preset)
             log = np.array(probe.log)
             tail = log[-30:]
+            stds = np.concatenate(probe.stds) if probe.stds else np.empty(0)
+            pct = " / ".join(f"{q:.2f}" for q in np.quantile(stds, [0.1, 0.5, 0.9])) if stds.size else "- (no cell)"
             print(f"| {provider} | {seed} | {s['ended_by']} | {s['progress_m']:.0f} "
                   f"| {np.median(log[:, 0]):.3f} / {log[:, 0].max():.3f} / {tail[:, 0].max():.3f} "
                   f"| {np.median(log[:, 1]):.3f} / {log[:, 1].max():.3f} / {tail[:, 1].max():.3f} "
                   f"| {np.median(log[:, 2]):.3f} / {np.median(tail[:, 2]):.3f} "
-                  f"| {' / '.join(f'{q:.2f}' for q in np.quantile(np.concatenate(probe.stds or [np.zeros(1)]), [0.1, 0.5, 0.9]))} |",
+                  f"| {pct} |",
                   flush=True)
 
 
