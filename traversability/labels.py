@@ -37,7 +37,6 @@ The projection of costs onto the ground (wheel patches, axle attribution, raster
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 from functools import lru_cache
 
@@ -236,9 +235,12 @@ def wheel_costs_from_imu(imu: np.ndarray, wheelbase: float, track: float,
     return imu[:, 0].copy(), _wheel_costs(imu, imu_rate(imu[:, 0]), wheelbase, track, cfg)
 
 
-def _wheel_costs(imu: np.ndarray, rate_hz: float, wheelbase: float, track: float, cfg: CostConfig) -> np.ndarray:
-    """``(4, T)`` eq. 1 costs of the z specific force above the four wheels."""
-    return np.stack([traversability_cost(f, rate_hz, cfg) for f in wheel_specific_force(imu, wheelbase, track)])
+def _wheel_costs(imu: np.ndarray, rate_hz: float, wheelbase: float, track: float, cfg: CostConfig,
+                 n: int | None = None, end: int | None = None) -> np.ndarray:
+    """``(4, T)`` eq. 1 costs of the z specific force above the four wheels (samples ``[end - n, end)``
+    of them with ``n``, as :func:`traversability_cost_tail`)."""
+    return np.stack([traversability_cost_tail(f, rate_hz, cfg, n, end)
+                     for f in wheel_specific_force(imu, wheelbase, track)])
 
 
 def _checked_imu(imu: np.ndarray) -> np.ndarray:
@@ -264,16 +266,17 @@ class OnlineCost:
         if not buffer_s > 0:
             raise ValueError(f"buffer_s must be > 0, got {buffer_s}")
         self.rate_hz, self.cfg = float(rate_hz), cfg
-        self._rows: deque[np.ndarray] = deque(maxlen=max(2, int(round(buffer_s * rate_hz))))
+        self._capacity = max(2, int(round(buffer_s * rate_hz)))
+        self._rows = np.empty((0, 7))  # the newest rows, at most ``_capacity`` (one array: recent() reads it whole)
 
     def push(self, rows: np.ndarray) -> None:
         rows = np.atleast_2d(np.asarray(rows, dtype=np.float64))
         if rows.shape[1] != 7 or not np.all(np.isfinite(rows)):
             raise ValueError(f"IMU rows must be finite with shape (n, 7), got {rows.shape}")
-        last = self._rows[-1][0] if self._rows else -np.inf
+        last = self._rows[-1, 0] if len(self._rows) else -np.inf
         if np.any(np.diff(np.concatenate([[last], rows[:, 0]])) <= 0):
             raise ValueError("IMU times must be strictly increasing across pushes")
-        self._rows.extend(rows)
+        self._rows = np.concatenate([self._rows, rows])[-self._capacity:]
 
     def recent(self, window_s: float, settle_s: float = 0.0,
                wheels: tuple[float, float] | None = None) -> tuple[np.ndarray, np.ndarray]:
@@ -282,7 +285,7 @@ class OnlineCost:
         (:func:`wheel_costs_from_imu`)."""
         if len(self._rows) < 2:
             return np.empty(0), np.empty((0,) if wheels is None else (4, 0))
-        buf = np.asarray(self._rows)
+        buf = self._rows
         t_end = buf[-1, 0] - settle_s
         keep = np.flatnonzero((buf[:, 0] > t_end - window_s) & (buf[:, 0] <= t_end))
         if keep.size == 0:
@@ -292,8 +295,7 @@ class OnlineCost:
         if wheels is None:
             c = traversability_cost_tail(buf[:, 3], self.rate_hz, self.cfg, hi - lo, hi)
         else:
-            forces = wheel_specific_force(buf, *wheels)
-            c = np.stack([traversability_cost_tail(f, self.rate_hz, self.cfg, hi - lo, hi) for f in forces])
+            c = _wheel_costs(buf, self.rate_hz, *wheels, self.cfg, hi - lo, hi)
         return buf[lo:hi, 0], c
 
 
