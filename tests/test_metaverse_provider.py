@@ -3,6 +3,8 @@ adaptation worker (traversability/online.py) and their faults. Real parts throug
 pybullet world, the real network (tiny preset, or the shipped cpu weights), real checkpoint files."""
 from __future__ import annotations
 
+import subprocess
+import sys
 import threading
 import time
 from dataclasses import replace
@@ -172,6 +174,39 @@ def _adapter(weights_cfg=None, **cfg) -> OnlineAdapter:
     torch.manual_seed(0)
     model = MetaVerseNet(model_preset("tiny"))
     return OnlineAdapter(model, 10.0, OnlineConfig(**{"steps": 2, "lr": 0.05, "grad_clip": 10.0, **cfg}))
+
+
+_EXIT_WHILE_ADAPTING = """
+import time
+import numpy as np, torch
+from traversability.model import MetaVerseNet, model_preset
+from traversability.online import OnlineAdapter, OnlineConfig
+torch.manual_seed(0)
+ad = OnlineAdapter(MetaVerseNet(model_preset("tiny")), 10.0, OnlineConfig(
+    steps=400, lr=0.05, grad_clip=10.0, window_s=4.0, interval_s=1.0, settle_s=1.0))
+rng = np.random.default_rng(0)
+for k in range(60):  # 6 s of synthetic driving: the first update starts after 1 s + settling
+    t = ad._now + 0.1
+    ts = t - 0.1 + np.arange(1, 11) * 0.01
+    imu = np.zeros((10, 7))
+    imu[:, 0], imu[:, 3] = ts, 9.81 + 3.0 * np.sin(2 * np.pi * 2.0 * ts)
+    ad.push_motion(imu, np.array([[t, 5.0 * t, 0.0, 0.0, 0.0, 0.0, 0.0]]))
+    ad.push_frame(t, rng.uniform([0, -10, -0.5], [30, 10, 0.5], (800, 3)).astype(np.float32),
+                  np.array([5.0 * t, 0, 0, 0, 0, 0.0]), 5.0)
+    ad.step(t)
+time.sleep(0.3)
+print("worker busy at exit:", ad.worker_alive)
+"""
+
+
+def test_a_process_that_never_closes_its_adapter_exits_cleanly_mid_update():
+    """A script that leaves while the worker thread is inside an update (no close(), as a user's
+    script that never closes its env): the adapter is closed at exit, not torn down under torch
+    (without the exit hook this aborted with "terminate called without an active exception",
+    status 134, three runs of three)."""
+    run = subprocess.run([sys.executable, "-c", _EXIT_WHILE_ADAPTING], capture_output=True, text=True, timeout=120)
+    assert "worker busy at exit: True" in run.stdout, run.stdout + run.stderr
+    assert run.returncode == 0 and "terminate called" not in run.stderr, run.stderr[-2000:]
 
 
 def test_the_swap_is_atomic_under_concurrent_inference():

@@ -21,12 +21,14 @@ a worker thread that died is restarted at the next update.
 """
 from __future__ import annotations
 
+import atexit
 import copy
 import dataclasses
 import math
 import os
 import threading
 import time
+import weakref
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -172,6 +174,7 @@ class OnlineAdapter:
         if self._thread is not None:
             self.stats.worker_restarts += 1
         self._thread = threading.Thread(target=self._worker, name="metaverse-adapt", daemon=True)
+        _RUNNING.add(self)
         self._thread.start()
 
     def _worker(self) -> None:
@@ -314,11 +317,27 @@ class OnlineAdapter:
         if self._thread is not None:
             self._thread.join(timeout=10.0)
             self._thread = None
+        _RUNNING.discard(self)
 
     def __del__(self) -> None:  # a forgotten close() must not leave a thread waiting forever
         try:
             self.close()
         except Exception:  # noqa: BLE001
+            pass
+
+
+# Adapters whose worker thread was started and not closed. The thread is a daemon, but one still
+# inside a torch call when the interpreter tears torch down aborts the process ("terminate called
+# without an active exception"): an env the user never closed is closed at exit instead.
+_RUNNING: "weakref.WeakSet[OnlineAdapter]" = weakref.WeakSet()
+
+
+@atexit.register
+def _close_running_adapters() -> None:
+    for adapter in list(_RUNNING):
+        try:
+            adapter.close()
+        except Exception:  # noqa: BLE001  exit must go on
             pass
 
 
