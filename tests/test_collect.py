@@ -191,6 +191,27 @@ def test_an_episode_regenerates_alone_whatever_the_worker_count(tmp_path):
     assert np.array_equal(ea.labels.cost, eb.labels.cost) and ea.attrs["seed"] == eb.attrs["seed"]
 
 
+def test_a_collection_on_a_local_ray_cluster_writes_the_episodes_a_local_run_does(tmp_path):
+    """--ray: episodes as Ray tasks on a local cluster, their files written here; the same
+    episodes, array for array, as a local run of the same seed; a rerun resumes (skips them)."""
+    pytest.importorskip("ray")
+    import ray
+
+    kw = dict(n_episodes=2, episode_seconds=2.0, seed=7, **TINY)
+    on_ray = collect(tmp_path / "ray", ray_address="local", **kw)
+    assert on_ray.written == [0, 1] and not on_ray.failed and on_ray.sim_seconds > 0
+    assert not ray.is_initialized()  # the cluster it started stopped with the run
+    assert not list((tmp_path / "ray").glob("*.tmp*"))
+    local = collect(tmp_path / "local", workers=2, **kw)
+    assert local.written == [0, 1]
+    for i in (0, 1):
+        er, el = (Episode(tmp_path / d / f"ep{i:05d}.h5") for d in ("ray", "local"))
+        assert np.array_equal(er.imu, el.imu) and np.array_equal(er.points(1), el.points(1))
+        assert np.array_equal(er.labels.cost, el.labels.cost) and er.attrs["seed"] == el.attrs["seed"]
+    again = collect(tmp_path / "ray", ray_address="local", **kw)
+    assert again.skipped == [0, 1] and again.written == []
+
+
 @pytest.mark.parametrize("bad, field", [(dict(frame_rate=3.0), "frame_rate"), (dict(lead_in=-1.0), "lead_in"),
                                         (dict(episode_seconds=math.nan), "episode_seconds")])
 def test_config_validation_names_the_field(bad, field):

@@ -196,12 +196,15 @@ def _prepare(out: Path, cfg: CollectConfig) -> None:
 
 def collect(out_dir: str | os.PathLike, n_episodes: int = DEFAULT_EPISODES,
             episode_seconds: float = DEFAULT_SECONDS, seed: int = 0, workers: int = 1,
-            preset: str = "default", progress: bool = True, **config) -> CollectReport:
+            preset: str = "default", progress: bool = True, ray_address: str | None = None,
+            **config) -> CollectReport:
     """Collect episodes ``0..n_episodes-1`` into ``out_dir`` (resumable; see module docstring).
 
     ``workers > 1`` runs episodes in that many processes (spawn context, one World each); a
     failed episode is reported in the result (and ``collect_log.jsonl``) and the run goes on;
     a worker that dies takes its in-flight episodes with it (they are retried once).
+    ``ray_address``: run the episodes as tasks on that Ray cluster instead (``"local"`` starts one
+    here; :mod:`offroad_env.collect.ray_pool`), ``workers`` then unused.
     ``config``: further :class:`CollectConfig` fields (frame_rate, lead_in, driver, ...)."""
     if not (isinstance(n_episodes, (int, np.integer)) and n_episodes >= 0):
         raise ValueError(f"n_episodes must be an int >= 0, got {n_episodes!r}")
@@ -242,7 +245,10 @@ def collect(out_dir: str | os.PathLike, n_episodes: int = DEFAULT_EPISODES,
                 log.write(json.dumps(dataclasses.asdict(res)) + "\n")
                 log.flush()
 
-            if workers == 1:
+            if ray_address:
+                from .ray_pool import collect_on_ray
+                collect_on_ray(out, cfg, todo, ray_address, record, sim_bar)
+            elif workers == 1:
                 acc = [0.0]
 
                 def tick(dt: float) -> None:  # whole seconds, so the bar's count stays an int
@@ -304,13 +310,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--lead-out", type=float, default=3.0)
     ap.add_argument("--compression", default=None, choices=(None, "lzf", "gzip"))
     ap.add_argument("--no-progress", action="store_true")
+    ap.add_argument("--ray", default=None, metavar="ADDRESS",
+                    help="run the episodes on this Ray cluster ('auto', 'ray://host:10001'; 'local' starts one here)")
     ap.add_argument("--excitation", type=float, default=0.0,
                     help="driver excitation in [0, 1]: std (action units) of a random steering perturbation, "
                          "plus speed steps over 1-15 m/s (DriverConfig.excitation; default 0 = off)")
     a = ap.parse_args(argv)
     extra = {"driver": DriverConfig(excitation=a.excitation)} if a.excitation else {}
     rep = collect(a.out, a.episodes, a.seconds, a.seed, a.workers, a.preset, progress=not a.no_progress,
-                  frame_rate=a.frame_rate, lead_in=a.lead_in, lead_out=a.lead_out, compression=a.compression,
+                  ray_address=a.ray, frame_rate=a.frame_rate, lead_in=a.lead_in, lead_out=a.lead_out, compression=a.compression,
                   **extra)
     rate = rep.sim_seconds / rep.wall_seconds if rep.wall_seconds > 0 else float("nan")
     print(f"{len(rep.written)} written, {len(rep.skipped)} skipped, {len(rep.failed)} failed, "
