@@ -15,10 +15,13 @@ W = TypeVar("W", bound=gym.Wrapper)
 
 
 def replay_trial(provider: str, seed: int, recorder: Callable[[gym.Env], W], *, steps: int, samples: int = 5000,
-                 provider_options: dict | None = None, preset: str = "evaluation") -> tuple[dict, W]:
+                 provider_options: dict | None = None, preset: str = "evaluation",
+                 controller_seed: int | None = None, cost_options: dict | None = None) -> tuple[dict, W]:
     """Drive the Table III trial of ``provider`` on evaluation world ``seed`` (``preset``: the
     evaluation preset, or another env preset's world ``seed``; K = ``samples``, the shipped ensemble) with ``--overlap --planner inline``, which applies what the
-    real-time loop applies when no plan is late, for at most ``steps`` steps; ``recorder(env)``
+    real-time loop applies when no plan is late, for at most ``steps`` steps, the SMPPI sampler
+    seeded by ``controller_seed`` (None: ``seed``, as the navigation benchmark without
+    ``--controller-seeds``), ``cost_options`` over its running cost's fields; ``recorder(env)``
     wraps the env. Returns the attempt's summary and the recorder."""
     made: list[W] = []
 
@@ -27,7 +30,7 @@ def replay_trial(provider: str, seed: int, recorder: Callable[[gym.Env], W], *, 
         return made[0]
 
     spec = AttemptSpec(preset=preset, provider=provider, provider_options=provider_options or {}, seed=seed,
-                       samples=samples, overlap=True, planner="inline", max_steps=steps, progress_every=0)
+                       controller_seed=controller_seed, cost_options=cost_options or {}, samples=samples, overlap=True, planner="inline", max_steps=steps, progress_every=0)
     return run_attempt(spec, wrap=wrap), made[0]
 
 
@@ -39,7 +42,11 @@ def add_replay_arguments(ap: argparse.ArgumentParser, provider: str | None = Non
         ap.add_argument("--provider", default=provider)
     if seed is not None:
         ap.add_argument("--seed", type=int, default=seed)
+    ap.add_argument("--controller-seed", type=int, default=None,
+                    help="SMPPI sampler seed (default: --seed; the navigation benchmark's --controller-seeds)")
     ap.add_argument("--steps", type=int, default=steps)
     ap.add_argument("--samples", type=int, default=5000)
     ap.add_argument("--provider-options", type=json.loads, default={}, help="the provider's keyword arguments, JSON")
+    ap.add_argument("--cost-options", type=json.loads, default={},
+                    help="CostConfig fields of the controller's running cost, JSON (e.g. '{\"alpha_speed\": 2.0}')")
     ap.add_argument("--preset", default="evaluation", help="env preset of the worlds (default: the evaluation scene)")

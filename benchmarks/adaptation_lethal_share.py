@@ -81,7 +81,8 @@ def main() -> None:
     for provider in a.providers:
         for seed in a.seeds:
             s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far, a.threshold), steps=a.steps,
-                                    samples=a.samples, provider_options=a.provider_options, preset=a.preset)
+                                    samples=a.samples, provider_options=a.provider_options, preset=a.preset,
+                                    controller_seed=a.controller_seed)
             log = np.array(probe.log)
             tail = log[-30:]
             stds = np.concatenate(probe.stds) if probe.stds else np.empty(0)

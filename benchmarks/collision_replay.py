@@ -3,6 +3,7 @@ is, where it thinks it is, and whether the observation the controller reads mark
 
     .venv/bin/python benchmarks/collision_replay.py --provider privileged --seed 1014 [--steps 400] [--last 25]
                                                    [--provider-options '{"online": {"mode": "sync"}}']
+                                                   [--preset default] [--controller-seed N] [--cost-options JSON]
 
 The trial is the Table III one (evaluation preset, K = 5000, the shipped ensemble) driven with
 ``--overlap --planner inline`` (the real-time loop's actions when no plan is late). For the last
@@ -55,6 +56,7 @@ def main() -> None:
     ap.add_argument("--last", type=int, default=25)
     a = ap.parse_args()
     s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, steps=a.steps, samples=a.samples,
+                          controller_seed=a.controller_seed, cost_options=a.cost_options,
                           provider_options=a.provider_options, preset=a.preset)
     res, log = env.resolution, env.log
     end = log[-1][0]

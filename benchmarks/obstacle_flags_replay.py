@@ -53,7 +53,8 @@ def main() -> None:
     ap.add_argument("--all", action="store_true", help="every obstacle followed, not only the nearest at the end")
     a = ap.parse_args()
     s, probe = replay_trial(a.provider, a.seed, lambda env: ObstacleFlags(env, a.radius), steps=a.steps,
-                            samples=a.samples, provider_options=a.provider_options, preset=a.preset)
+                            samples=a.samples, provider_options=a.provider_options, preset=a.preset,
+                            controller_seed=a.controller_seed)
     print(f"ended by {s['ended_by']} at {s['progress_m']:.1f} m after {s['steps']} steps; trace {s['trace_sha256']}")
     log = probe.log
     end = log[-1][2]
