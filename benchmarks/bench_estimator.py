@@ -3,8 +3,9 @@
     python benchmarks/bench_estimator.py [--seeds 1 2] [--steps 600]
 
 Prints the median / 99th percentile / max of the EKF's position [m], yaw [rad] and speed [m/s]
-errors against ground truth, for the full filter (IMU-driven speed, gating, GNSS velocity) and for
-a variant without the GNSS velocity update (baseline in the same run).
+errors against ground truth, fed as OffRoad-v0 feeds it (IMU-driven speed, one gyro update a
+control step with the step's mean yaw rate, gating, GNSS velocity), and, as baselines in the same
+run, with the body z rate for the yaw rate and without the GNSS velocity update.
 """
 
 from __future__ import annotations
@@ -14,12 +15,12 @@ import argparse
 import numpy as np
 
 from offroad_env.sim.config import SimConfig, TerrainConfig
-from offroad_env.sim.estimator import PlanarEkf
+from offroad_env.sim.estimator import PlanarEkf, yaw_rate
 from offroad_env.sim.world import World
 from offroad_env.collect.driver import CollectionDriver, DriverConfig
 
 
-def run(seed: int, steps: int, use_velocity: bool) -> np.ndarray:
+def run(seed: int, steps: int, use_velocity: bool, attitude: bool = True) -> np.ndarray:
     cfg = SimConfig(terrain=TerrainConfig(classes=("rough", "unpaved")))
     errors = []
     with World(cfg, seed) as world:
@@ -32,7 +33,9 @@ def run(seed: int, steps: int, use_velocity: bool) -> np.ndarray:
             rec = world.advance(driver.command(0.1), 0.1, rng)
             for row, pose in zip(rec.imu, rec.poses):
                 ekf.predict(0.01, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
-                ekf.update_gyro(float(row[6]))
+            if len(rec.imu):
+                rates = yaw_rate(rec.imu[:, 4:7], rec.poses[:, 4], rec.poses[:, 5]) if attitude else rec.imu[:, 6]
+                ekf.update_gyro(float(np.mean(rates)))
             ekf.update_speed(rec.wheel_speed)
             ekf.update_gnss(world.read_gnss(rng))
             if use_velocity:
@@ -50,10 +53,11 @@ def main() -> None:
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--steps", type=int, default=600)
     args = parser.parse_args()
-    for use_velocity in (True, False):
-        err = np.concatenate([run(s, args.steps, use_velocity) for s in args.seeds])
+    variants = (("EKF as in OffRoad-v0", True, True), ("the same, body z rate as yaw rate", True, False),
+                ("the same, without GNSS velocity", False, True))
+    for name, use_velocity, attitude in variants:
+        err = np.concatenate([run(s, args.steps, use_velocity, attitude) for s in args.seeds])
         p50, p99 = np.percentile(err, [50, 99], axis=0)
-        name = "EKF (IMU accel, gating, GNSS velocity)" if use_velocity else "EKF without GNSS velocity"
         print(f"{name:40s} n={len(err)}  position p50 {p50[0]:.2f} p99 {p99[0]:.2f} max {err[:, 0].max():.2f} m | "
               f"yaw p50 {p50[1]:.3f} p99 {p99[1]:.3f} rad | speed p50 {p50[2]:.2f} p99 {p99[2]:.2f} "
               f"max {err[:, 2].max():.2f} m/s")

@@ -11,8 +11,10 @@ The trial is the Table III one (evaluation preset, K = 5000, the shipped ensembl
 centre to it [m], its bearing from the true heading [deg], the car's speed [m/s], the EKF's
 position and heading errors [m, deg], and the observation's reading of the obstacle's centre as
 the controller sees it (placed in the vehicle frame by the *estimated* pose): its std channel in
-[0, 1] (lethal at >= the controller's ``uncertainty_threshold``, 0.5) and whether the cell is
-known; "-" where the obstacle lies outside the observation.
+[0, 1] and whether the cell is known, and the number of lethal cells (std >= the map's
+``lethal_std``, else the controller's default 0.5) within the obstacle's radius + 1 m of that
+centre: a narrow obstacle's flag often sits in a neighbouring cell, and the estimated pose may be
+a metre off; "-" where the obstacle lies outside the observation.
 """
 from __future__ import annotations
 
@@ -33,6 +35,7 @@ class PoseAndObstacle(gym.Wrapper):
         self.log: list[tuple[np.ndarray, np.ndarray, float, np.ndarray]] = []
         self.obstacles: list = []
         self.resolution = math.nan
+        self.lethal_std = 0.5  # std channel in [0, 1] from which a cell is lethal
 
     def step(self, action):
         obs, r, term, trunc, info = self.env.step(action)
@@ -40,6 +43,8 @@ class PoseAndObstacle(gym.Wrapper):
             u = self.env.unwrapped
             self.obstacles = [f for f in u.world.plan.features if f.role == "obstacle"]
             self.resolution = u.cost_map_contract.resolution
+            lethal = getattr(u.cost_map_contract, "lethal_std", None)
+            self.lethal_std = 0.5 if lethal is None else float(lethal) / float(u.cost_map_contract.std_scale)
         self.log.append((np.asarray(info["true_pose"], float), np.asarray(info["estimated_pose"], float),
                          float(np.asarray(obs["state"]).reshape(-1)[0]),
                          np.asarray(obs["cost_map"])))
@@ -65,7 +70,8 @@ def main() -> None:
     print(f"ended by {s['ended_by']} at {s['progress_m']:.1f} m after {s['steps']} steps; nearest obstacle: "
           f"{f.kind} at ({f.x:.2f}, {f.y:.2f}), dims {dims} m")
     print("| step | distance [m] | bearing [deg] | speed [m/s] | EKF position error [m] | EKF heading error [deg] "
-          "| std at the obstacle (estimated frame) | known |\n|---|---|---|---|---|---|---|---|")
+          "| std at the obstacle (estimated frame) | known | lethal cells within radius + 1 m |\n"
+          "|---|---|---|---|---|---|---|---|---|")
     for k in range(max(0, len(log) - a.last), len(log)):
         true, est, v, cm = log[k]
         d = math.hypot(f.x - true[0], f.y - true[1])
@@ -78,11 +84,15 @@ def main() -> None:
         if 0 <= i < H and 0 <= j < W:
             scale = 255.0 if cm.dtype == np.uint8 else 1.0
             std, known = f"{cm[1, i, j] / scale:.2f}", "yes" if cm[2, i, j] / scale > 0.5 else "no"
+            ii, jj = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+            cx, cy = (H / 2 - ii - 0.5) * res, (W / 2 - jj - 0.5) * res  # cell centres, vehicle frame
+            near = np.hypot(cx - x, cy - y) <= f.dims[0] + 1.0
+            flagged = str(int((cm[1][near] / scale >= env.lethal_std - 1e-6).sum()))
         else:
-            std, known = "-", "-"
+            std, known, flagged = "-", "-", "-"
         err = math.hypot(est[0] - true[0], est[1] - true[1])
         print(f"| {k} | {d:.2f} | {bearing:.0f} | {v:.1f} | {err:.2f} | {math.degrees(_wrap(est[2] - true[2])):.1f} "
-              f"| {std} | {known} |")
+              f"| {std} | {known} | {flagged} |")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ from offroad_env.sim.config import (
     VehicleConfig,
     sim_preset,
 )
-from offroad_env.sim.estimator import PlanarEkf
+from offroad_env.sim.estimator import PlanarEkf, yaw_rate
 from offroad_env.sim.terrain import FeatureSpec, HiddenParams
 from offroad_env.sim.vehicle import VehicleCommand, ackermann_angles
 from offroad_env.sim.world import World
@@ -192,7 +192,7 @@ def test_estimator_tracks_ground_truth() -> None:
             rec = world.advance(VehicleCommand(0.15, 5.0), 0.1, rng)
             for row, pose in zip(rec.imu, rec.poses):  # as the env runs it
                 ekf.predict(0.01, accel=row[1] + 9.81 * np.sin(pose[5]))
-                ekf.update_gyro(row[6])
+            ekf.update_gyro(float(np.mean(yaw_rate(rec.imu[:, 4:7], rec.poses[:, 4], rec.poses[:, 5]))))
             ekf.update_speed(rec.wheel_speed)
             ekf.update_gnss(world.read_gnss(rng))
             ekf.update_gnss_velocity(world.read_gnss_velocity(rng))
@@ -201,6 +201,26 @@ def test_estimator_tracks_ground_truth() -> None:
     assert np.linalg.norm(est[:2] - s.position[:2]) < 0.5
     assert abs((est[2] - s.yaw + np.pi) % (2 * np.pi) - np.pi) < 0.05
     assert abs(est[3] - s.forward_speed) < 0.2
+
+
+def test_yaw_rate_from_body_rates_and_attitude_is_the_euler_yaw_rate() -> None:
+    """A chassis pitching and rolling at 1-2 rad/s over a bump while it turns at 0.3 rad/s: the
+    body rates (what the IMU reads) with the attitude give the yaw angle's rate; the body z rate
+    alone misses it by more than half the turn."""
+    from scipy.spatial.transform import Rotation
+
+    t = np.linspace(0.0, 1.0, 2001)
+    yaw, pitch, roll = 0.3 * t, 0.15 * np.sin(2 * np.pi * t), 0.2 * np.sin(2 * np.pi * 1.5 * t)
+    R = Rotation.from_euler("ZYX", np.stack([yaw, pitch, roll], axis=1)).as_matrix()  # pybullet's order
+    dt = t[1] - t[0]
+    dR = (R[2:] - R[:-2]) / (2 * dt)
+    skew = np.einsum("nji,njk->nik", R[1:-1], dR)  # R^T dR/dt = [w_body]x
+    body = np.stack([skew[:, 2, 1], skew[:, 0, 2], skew[:, 1, 0]], axis=1)
+    est = yaw_rate(body, roll[1:-1], pitch[1:-1])
+    np.testing.assert_allclose(est, 0.3, atol=1e-4)
+    assert np.abs(body[:, 2] - 0.3).max() > 0.15  # the body z rate alone: off by more than half the turn
+    level = yaw_rate(np.array([[0.1, -0.2, 0.4]]), np.zeros(1), np.zeros(1))
+    assert level[0] == pytest.approx(0.4)  # on level ground it is the body z rate
 
 
 def test_create_close_cycles_leave_no_client() -> None:

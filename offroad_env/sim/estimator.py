@@ -5,7 +5,7 @@ ahead of the rear axle (a kinematic vehicle slides sideways there at ``r · leve
 model: constant speed and yaw rate over ``dt``:
 ``px += (v cos(yaw) - r l sin(yaw)) dt``, ``py += (v sin(yaw) + r l cos(yaw)) dt``,
 ``yaw += r dt``, with white acceleration / yaw-acceleration noise. Measurements: GNSS ``[px, py]``, odometry ``v``,
-gyro ``r`` (the IMU's body z rate, which on gentle slopes approximates the yaw rate), and GNSS
+gyro ``r`` (the yaw rate, from the IMU's body rates and the attitude: :func:`yaw_rate`), and GNSS
 velocity ``[vx, vy]`` (Doppler), which keeps speed and heading right when the wheels slip.
 """
 
@@ -17,6 +17,18 @@ from filterpy.kalman import ExtendedKalmanFilter
 
 def _wrap(a: float) -> float:
     return float((a + np.pi) % (2 * np.pi) - np.pi)
+
+
+def yaw_rate(body_rates: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """World-frame yaw rate [rad/s] from body angular rates ``(..., 3)`` ``[p, q, r]`` [rad/s] and
+    the attitude [rad] (Z-Y-X Euler angles, pybullet's): ``(q sin(roll) + r cos(roll)) / cos(pitch)``.
+
+    The body z rate alone is the yaw rate only on level ground: over a bump at speed the chassis
+    pitches and rolls at 1-2 rad/s, and at 10 degrees of roll the pitch rate leaks a sixth of
+    itself into body z."""
+    w = np.asarray(body_rates, dtype=float)
+    roll, pitch = np.asarray(roll, dtype=float), np.asarray(pitch, dtype=float)
+    return (w[..., 1] * np.sin(roll) + w[..., 2] * np.cos(roll)) / np.cos(pitch)
 
 
 class PlanarEkf:
@@ -115,6 +127,7 @@ class PlanarEkf:
         return self._update(np.array([v]), H, self.r_speed, "speed")
 
     def update_gyro(self, r: float) -> bool:
+        """The yaw rate ``r`` [rad/s] (:func:`yaw_rate` of the IMU's body rates, not the body z rate)."""
         H = np.zeros((1, 5))
         H[0, 4] = 1.0
         return self._update(np.array([r]), H, self.r_gyro, "gyro")
