@@ -8,8 +8,7 @@
   uncertainty (std channel, physical units) >= ``uncertainty_threshold`` (unknown cells carry
   std = std_scale), on an obstacle (mean cost >= ``obstacle_threshold``; lethal cells are
   grown by ``obstacle_inflation``), or off the map; else 0 (or, with ``track_edge_ramp`` > 0,
-  a ramp 0 -> 1 over the last ``track_edge_ramp`` m before the course edge and, with
-  ``obstacle_ramp`` > 0, over ``obstacle_ramp`` m before an inflated lethal cell). The lethal cells are
+  a ramp 0 -> 1 over the last ``track_edge_ramp`` m before such a place). The lethal cells are
   checked at every point of ``footprint_offsets`` (m along the state's heading from its
   position, the chassis centre): ``(0.0,)`` by default, the paper's point vehicle; ``(-1.6, 0.0,
   1.6)`` with the 1.2 m inflation covers the simulator's 4.8 x 1.9 m chassis (docs/CONTROLLER.md
@@ -33,11 +32,7 @@ with the cell convention of docs/INTERFACES.md: cell (i, j) centre
   ``1[safe <= 0]`` (binary, the paper) or ``clip(1 - safe / track_edge_ramp, 0, 1)``, ``safe``
   being the minimum of the position's and of ``clear = R (1 - 2 lethal)`` at the other
   footprint points (a separate field, border-padded: a footprint point beyond the map's edge
-  is judged by the edge's cells). With ``obstacle_ramp`` > 0, ``clear`` is instead a signed
-  distance to the inflated lethal cells (Chebyshev, in cells of the map: -res/2 on a lethal
-  cell, (k - 1/2) res on the k-th ring around it), scaled by ``track_edge_ramp /
-  obstacle_ramp``, so that Track ramps over ``obstacle_ramp`` m beside obstacles and over
-  ``track_edge_ramp`` m inside the course edge; its zero stays on the lethal cells' edge.
+  is judged by the edge's cells).
 
 The distance to the path is rasterised once per call on a coarser grid covering the same
 extent (``path_raster_resolution``) and upsampled bilinearly to the map grid.
@@ -72,9 +67,6 @@ class CostConfig:
     unknown_cost: float = 0.3  # Stable cost [0, 1] of an unobserved cell
     obstacle_inflation: float = 1.2  # m, lethal cells grown by this radius (vehicle half-width + margin)
     track_edge_ramp: float = 0.0  # m inside the course edge over which Track ramps 0 -> 1 (0: binary, the paper)
-    # m beyond the inflated lethal cells over which Track ramps 0 -> 1 (needs track_edge_ramp > 0);
-    # 0: the one-cell bilinear border of the lethal cells (about res / 4 of ramp)
-    obstacle_ramp: float = 0.0
     default_target_speed: float = 30.0 / 3.6  # m/s, used when the observation gives <= 0
     map_speeds: tuple[float, ...] = ()  # m/s, speeds of the per-speed mean layers (empty: one mean map)
     # m along the heading from the state's position (the chassis centre) where lethal cells are
@@ -88,13 +80,10 @@ class CostConfig:
             raise ValueError("CostConfig.footprint_offsets must be a non-empty tuple of finite m that includes 0.0 "
                              f"(the position itself), got {self.footprint_offsets!r}")
         object.__setattr__(self, "footprint_offsets", tuple(float(d) for d in offs))
-        for name in ("obstacle_inflation", "track_edge_ramp", "obstacle_ramp"):
+        for name in ("obstacle_inflation", "track_edge_ramp"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"CostConfig.{name} must be a finite number >= 0, got {v!r}")
-        if self.obstacle_ramp > 0 and self.track_edge_ramp <= 0:
-            raise ValueError("CostConfig.obstacle_ramp > 0 needs track_edge_ramp > 0 (a binary Track has no ramp), "
-                             f"got obstacle_ramp={self.obstacle_ramp!r}, track_edge_ramp={self.track_edge_ramp!r}")
         if not (isinstance(self.unknown_cost, (int, float)) and 0.0 <= self.unknown_cost <= 1.0):
             raise ValueError(f"CostConfig.unknown_cost must be in [0, 1], got {self.unknown_cost!r}")
         for name in ("alpha_track", "alpha_stable", "alpha_speed"):
@@ -159,21 +148,6 @@ def dilate(mask: torch.Tensor, radius_cells: int) -> torch.Tensor:
     for i in range(1, 2 * r + 1):
         out.bitwise_or_(rows[i:i + H])
     return out.bool()
-
-
-def lethal_distance(lethal: torch.Tensor, rings: int, resolution: float) -> torch.Tensor:
-    """Signed Chebyshev distance [m] of each cell centre from the edge of the boolean ``lethal``
-    (H, W) cells: ``-resolution / 2`` on a lethal cell, ``(k - 1/2) resolution`` on the k-th ring of
-    cells around them (k = 1 .. ``rings``), ``(rings + 1/2) resolution`` beyond; bilinear between
-    a lethal cell and its neighbour, it is 0 on the cells' shared edge."""
-    dist = torch.full(lethal.shape, (rings + 0.5) * resolution, dtype=torch.float32, device=lethal.device)
-    grown = lethal
-    dist[grown] = -0.5 * resolution
-    for k in range(1, rings + 1):
-        ring = dilate(grown, 1)
-        dist[ring & ~grown] = (k - 0.5) * resolution
-        grown = ring
-    return dist
 
 
 def stable_and_lethal(c: CostConfig, cost_map: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]:
@@ -246,12 +220,7 @@ class RunningCost:
         margin = (half_width - path_distance(pts, path.to(dev, dt))).reshape(1, 1, Hd, Wd)
         # clipped after the upsampling: the distance is close to linear between raster nodes
         margin = F.interpolate(margin, size=(H, W), mode="bilinear", align_corners=False)[0, 0].clamp_(-R, R)
-        if c.obstacle_ramp > 0:  # a graded border: the distance to the inflated lethal cells
-            rings = int(math.ceil(c.obstacle_ramp / c.map_resolution)) + 1
-            dist = lethal_distance(lethal, rings, c.map_resolution).to(dt)
-            clear = dist.mul_(c.track_edge_ramp / c.obstacle_ramp).clamp_(-R, R)
-        else:
-            clear = lethal.to(dt).mul_(-2.0 * R).add_(R)
+        clear = lethal.to(dt).mul_(-2.0 * R).add_(R)
         safe = torch.minimum(clear, margin)
         offsets = [d for d in c.footprint_offsets if d != 0.0]
         self._offsets = torch.tensor(offsets, device=dev, dtype=dt) if offsets else None

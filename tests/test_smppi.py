@@ -189,28 +189,6 @@ def test_track_edge_ramp_and_total_over_layouts():
     assert not torch.isfinite(tot[4]) and torch.isfinite(tot[torch.arange(9) != 4]).all()
 
 
-def test_obstacle_ramp_grades_track_over_its_metres_beside_a_lethal_cell():
-    H, W, res = 40, 40, 0.5
-    cm = torch.zeros(3, H, W)
-    cm[2] = 1.0
-    cm[1, 20, 20] = 1.0  # one lethal cell: x in [-0.5, 0], y in [-0.5, 0] m
-    path = torch.tensor([[-20.0, 0.0], [20.0, 0.0]])
-    x = torch.tensor([-0.25, 0.0, 0.25, 0.5, 0.75, 1.0, 1.5])  # along +x at the cell's y
-    states = torch.stack((x, torch.full_like(x, -0.25), torch.zeros_like(x), torch.full_like(x, 5.0)), -1)
-    kw = dict(map_resolution=res, track_edge_ramp=0.5, obstacle_inflation=0.0, alpha_speed=0.0, alpha_stable=0.0)
-    graded = RunningCost(CostConfig(obstacle_ramp=1.0, **kw), cm, path, 4.0, 5.0)(states) / 10000.0
-    # 1 on the cell and at its edge, then 1 - distance / 1 m
-    assert graded.tolist() == pytest.approx([1.0, 1.0, 0.75, 0.5, 0.25, 0.0, 0.0], abs=1e-4)
-    plain = RunningCost(CostConfig(**kw), cm, path, 4.0, 5.0)(states) / 10000.0
-    assert plain[0] == pytest.approx(1.0) and (plain[2:] < 1e-4).all()  # one cell's bilinear border only
-    # the footprint points read the graded field too: at x = 1.5 m facing -x, the point 1 m ahead is at 0.5
-    front = CostConfig(obstacle_ramp=1.0, footprint_offsets=(0.0, 1.0), **kw)
-    q = RunningCost(front, cm, path, 4.0, 5.0)(torch.tensor([[1.5, -0.25, math.pi, 5.0]])) / 10000.0
-    assert q.item() == pytest.approx(0.5, abs=1e-4)
-    with pytest.raises(ValueError, match="obstacle_ramp"):
-        CostConfig(obstacle_ramp=1.0)  # a binary Track has no ramp
-
-
 def test_unknown_cells_cost_but_are_not_lethal():
     cm = torch.zeros(3, 20, 30)
     cm[1] = 1.0  # unknown cells carry maximal std (docs/INTERFACES.md) ...
