@@ -199,11 +199,11 @@ def test_a_collection_on_a_local_ray_cluster_writes_the_episodes_a_local_run_doe
 
     kw = dict(n_episodes=2, episode_seconds=2.0, seed=7, **TINY)
     on_ray = collect(tmp_path / "ray", ray_address="local", **kw)
-    assert on_ray.written == [0, 1] and not on_ray.failed and on_ray.sim_seconds > 0
+    assert sorted(on_ray.written) == [0, 1] and not on_ray.failed and on_ray.sim_seconds > 0  # any order
     assert not ray.is_initialized()  # the cluster it started stopped with the run
     assert not list((tmp_path / "ray").glob("*.tmp*"))
     local = collect(tmp_path / "local", workers=2, **kw)
-    assert local.written == [0, 1]
+    assert sorted(local.written) == [0, 1]
     for i in (0, 1):
         er, el = (Episode(tmp_path / d / f"ep{i:05d}.h5") for d in ("ray", "local"))
         assert np.array_equal(er.imu, el.imu) and np.array_equal(er.points(1), el.points(1))

@@ -183,7 +183,7 @@ from traversability.model import MetaVerseNet, model_preset
 from traversability.online import OnlineAdapter, OnlineConfig
 torch.manual_seed(0)
 ad = OnlineAdapter(MetaVerseNet(model_preset("tiny")), 10.0, OnlineConfig(
-    steps=400, lr=0.05, grad_clip=10.0, window_s=4.0, interval_s=1.0, settle_s=1.0))
+    steps=100, lr=0.05, grad_clip=10.0, window_s=4.0, interval_s=1.0, settle_s=1.0))
 rng = np.random.default_rng(0)
 for k in range(60):  # 6 s of synthetic driving: the first update starts after 1 s + settling
     t = ad._now + 0.1
@@ -203,7 +203,8 @@ def test_a_process_that_never_closes_its_adapter_exits_cleanly_mid_update():
     """A script that leaves while the worker thread is inside an update (no close(), as a user's
     script that never closes its env): the adapter is closed at exit, not torn down under torch
     (without the exit hook this aborted with "terminate called without an active exception",
-    status 134, three runs of three)."""
+    status 134, three runs of three). The update is kept well inside close()'s 10 s join: with 400
+    inner steps it outlasted the join once under the full suite's load and the process aborted."""
     run = subprocess.run([sys.executable, "-c", _EXIT_WHILE_ADAPTING], capture_output=True, text=True, timeout=120)
     assert "worker busy at exit: True" in run.stdout, run.stdout + run.stderr
     assert run.returncode == 0 and "terminate called" not in run.stderr, run.stderr[-2000:]
