@@ -30,7 +30,8 @@ def replay_trial(provider: str, seed: int, recorder: Callable[[gym.Env], W], *, 
         return made[0]
 
     spec = AttemptSpec(preset=preset, provider=provider, provider_options=provider_options or {}, seed=seed,
-                       controller_seed=controller_seed, cost_options=cost_options or {}, samples=samples, overlap=True, planner="inline", max_steps=steps, progress_every=0)
+                       controller_seed=controller_seed, cost_options=cost_options or {}, samples=samples,
+                       overlap=True, planner="inline", max_steps=steps, progress_every=0)
     return run_attempt(spec, wrap=wrap), made[0]
 
 

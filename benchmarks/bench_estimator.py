@@ -15,7 +15,7 @@ import argparse
 import numpy as np
 
 from offroad_env.sim.config import SimConfig, TerrainConfig
-from offroad_env.sim.estimator import PlanarEkf, yaw_rate
+from offroad_env.sim.estimator import PlanarEkf
 from offroad_env.sim.world import World
 from offroad_env.collect.driver import CollectionDriver, DriverConfig
 
@@ -31,11 +31,7 @@ def run(seed: int, steps: int, use_velocity: bool, attitude: bool = True) -> np.
         ekf.reset(np.array([s.position[0], s.position[1], s.yaw, 0.0, 0.0]))
         for _ in range(steps):
             rec = world.advance(driver.command(0.1), 0.1, rng)
-            for row, pose in zip(rec.imu, rec.poses):
-                ekf.predict(0.01, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
-            if len(rec.imu):
-                rates = yaw_rate(rec.imu[:, 4:7], rec.poses[:, 4], rec.poses[:, 5]) if attitude else rec.imu[:, 6]
-                ekf.update_gyro(float(np.mean(rates)))
+            ekf.propagate_imu(rec.imu, rec.poses, 0.01, attitude=attitude)
             ekf.update_speed(rec.wheel_speed)
             ekf.update_gnss(world.read_gnss(rng))
             if use_velocity:

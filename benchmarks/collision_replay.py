@@ -72,6 +72,9 @@ def main() -> None:
     print("| step | distance [m] | bearing [deg] | speed [m/s] | EKF position error [m] | EKF heading error [deg] "
           "| std at the obstacle (estimated frame) | known | lethal cells within radius + 1 m |\n"
           "|---|---|---|---|---|---|---|---|---|")
+    H, W = log[-1][3].shape[1:]
+    ii, jj = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
+    cx, cy = (H / 2 - ii - 0.5) * res, (W / 2 - jj - 0.5) * res  # cell centres, vehicle frame
     for k in range(max(0, len(log) - a.last), len(log)):
         true, est, v, cm = log[k]
         d = math.hypot(f.x - true[0], f.y - true[1])
@@ -84,8 +87,6 @@ def main() -> None:
         if 0 <= i < H and 0 <= j < W:
             scale = 255.0 if cm.dtype == np.uint8 else 1.0
             std, known = f"{cm[1, i, j] / scale:.2f}", "yes" if cm[2, i, j] / scale > 0.5 else "no"
-            ii, jj = np.meshgrid(np.arange(H), np.arange(W), indexing="ij")
-            cx, cy = (H / 2 - ii - 0.5) * res, (W / 2 - jj - 0.5) * res  # cell centres, vehicle frame
             near = np.hypot(cx - x, cy - y) <= f.dims[0] + 1.0
             flagged = str(int((cm[1][near] / scale >= env.lethal_std - 1e-6).sum()))
         else:

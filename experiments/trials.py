@@ -74,20 +74,12 @@ def run_trials(tasks: list[dict], workers: int, ray_address: str | None = None) 
 
 def _run_on_ray(tasks: list[dict], address: str) -> list[tuple[dict, dict]]:
     """Each task as a Ray task of one CPU (two for the real-time planner, which takes a core of its
-    own); the files come back and are written into the task's ``dir``."""
-    try:
-        import ray
-    except ImportError as e:
-        raise ImportError("a Ray cluster was given but ray is not installed: pip install 'offroad-metaverse[ray]'") from e
+    own); the files come back and are written into the task's ``dir``. "local" starts a cluster on
+    this machine; it stops again with the last trial."""
+    from offroad_env.collect.ray_pool import ray_session
 
-    started_here = not ray.is_initialized()
-    if started_here:  # "local" starts a cluster on this machine; it stops again with the last trial
-        ray.init(address=None if address == "local" else address, ignore_reinit_error=True)
-    try:
+    with ray_session(address) as ray:
         return _collect_from_ray(ray, tasks)
-    finally:
-        if started_here:
-            ray.shutdown()
 
 
 def _collect_from_ray(ray, tasks: list[dict]) -> list[tuple[dict, dict]]:

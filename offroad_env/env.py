@@ -34,7 +34,7 @@ from .costmaps import CostMapContract, encode, make_provider, provider_per_speed
 from .costmaps.base import encode_speed_means
 from .metrics import MotionStats
 from .sim.config import CourseConfig, TerrainConfig, VehicleConfig, with_overrides
-from .sim.estimator import PlanarEkf, yaw_rate
+from .sim.estimator import PlanarEkf
 from .sim.vehicle import VehicleCommand
 from .sim.world import World
 
@@ -247,14 +247,9 @@ class OffRoadEnv(gym.Env):
 
     # ---------------------------------------------------------------------- internals
     def _estimate(self, rec: Any) -> None:
-        dt = 1.0 / self._sim_cfg.imu.rate
-        for row, pose in zip(rec.imu, rec.poses):
-            # forward acceleration = specific force x minus gravity's share along the body x
-            # axis; the pitch of each sample as an AHRS would give it (ground truth here)
-            self.ekf.predict(dt, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
-        if len(rec.imu):  # the step's mean yaw rate: one update instead of one per IMU sample;
-            # roll and pitch of each sample as an AHRS would give them (ground truth here)
-            self.ekf.update_gyro(float(np.mean(yaw_rate(rec.imu[:, 4:7], rec.poses[:, 4], rec.poses[:, 5]))))
+        # the attitude of each IMU sample as an AHRS would give it (ground truth here); one gyro
+        # update a step with its mean yaw rate instead of one per IMU sample
+        self.ekf.propagate_imu(rec.imu, rec.poses, 1.0 / self._sim_cfg.imu.rate)
         self.ekf.update_speed(rec.wheel_speed)
         self.ekf.update_gnss(self.world.read_gnss(self._sensor_rng))
         self.ekf.update_gnss_velocity(self.world.read_gnss_velocity(self._sensor_rng),

@@ -190,9 +190,7 @@ def test_estimator_tracks_ground_truth() -> None:
         ekf.reset(np.array([s.position[0], s.position[1], s.yaw, 0.0, 0.0]))
         for k in range(80):
             rec = world.advance(VehicleCommand(0.15, 5.0), 0.1, rng)
-            for row, pose in zip(rec.imu, rec.poses):  # as the env runs it
-                ekf.predict(0.01, accel=row[1] + 9.81 * np.sin(pose[5]))
-            ekf.update_gyro(float(np.mean(yaw_rate(rec.imu[:, 4:7], rec.poses[:, 4], rec.poses[:, 5]))))
+            ekf.propagate_imu(rec.imu, rec.poses, 0.01)  # as the env runs it
             ekf.update_speed(rec.wheel_speed)
             ekf.update_gnss(world.read_gnss(rng))
             ekf.update_gnss_velocity(world.read_gnss_velocity(rng))

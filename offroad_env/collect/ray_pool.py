@@ -14,14 +14,34 @@ start one on this machine for the run (stopped again at its end). Needs ``pip in
 from __future__ import annotations
 
 import tempfile
+from contextlib import contextmanager
 from pathlib import Path
-from typing import Callable
+from typing import Callable, Iterator
 
 from tqdm import tqdm
 
 from traversability.atomic import atomic_path
 
-__all__ = ["collect_on_ray", "episode_with_file"]
+__all__ = ["collect_on_ray", "episode_with_file", "ray_session"]
+
+
+@contextmanager
+def ray_session(address: str, **init_options) -> Iterator[object]:
+    """Yield the ``ray`` module connected to ``address`` (``"local"``: a cluster started on this
+    machine); a connection this call opened is shut down on leaving. ``init_options`` go to
+    ``ray.init``. A clear ImportError where ray is not installed."""
+    try:
+        import ray
+    except ImportError as e:
+        raise ImportError("a Ray cluster was given but ray is not installed: pip install 'offroad-metaverse[ray]'") from e
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=None if address == "local" else address, ignore_reinit_error=True, **init_options)
+    try:
+        yield ray
+    finally:
+        if started_here:
+            ray.shutdown()
 
 
 def episode_with_file(cfg, index: int) -> tuple[object, bytes | None]:
@@ -42,17 +62,9 @@ def collect_on_ray(out: Path, cfg, todo: list[int], address: str, record: Callab
     passing its result to ``record`` as it arrives."""
     if not todo:  # a resumed collection with nothing left starts no cluster
         return
-    try:
-        import ray
-    except ImportError as e:
-        raise ImportError("--ray was given but ray is not installed: pip install 'offroad-metaverse[ray]'") from e
     from .collector import EpisodeResult, episode_path
 
-    started_here = not ray.is_initialized()
-    if started_here:
-        ray.init(address=None if address == "local" else address, ignore_reinit_error=True,
-                 log_to_driver=False)
-    try:
+    with ray_session(address, log_to_driver=False) as ray:
         remote = ray.remote(num_cpus=1, max_retries=1)(episode_with_file)
         pending = {remote.remote(cfg, i): i for i in todo}
         while pending:
@@ -68,6 +80,3 @@ def collect_on_ray(out: Path, cfg, todo: list[int], address: str, record: Callab
                     tmp.write_bytes(data)
             sim_bar.update(int(res.sim_seconds))
             record(res)
-    finally:
-        if started_here:
-            ray.shutdown()

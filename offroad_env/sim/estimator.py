@@ -80,6 +80,18 @@ class PlanarEkf:
         self.ekf.x = x_new.reshape(5, 1)
         self.ekf.P = F @ self.ekf.P @ F.T + Q
 
+    def propagate_imu(self, imu: np.ndarray, poses: np.ndarray, dt: float, attitude: bool = True) -> None:
+        """One control period's IMU: :meth:`predict` by ``dt`` s per row of ``imu`` ``(n, 7)``
+        ``[t, fx, fy, fz, wx, wy, wz]`` with its forward acceleration (gravity's share along body x
+        removed by the pitch), then one gyro update with the period's mean :func:`yaw_rate`. The
+        attitude comes from ``poses`` ``(n, 7)`` ``[t, x, y, z, roll, pitch, yaw]``, as an AHRS would
+        give it. ``attitude=False`` takes the body z rate for the yaw rate instead (a baseline)."""
+        for row, pose in zip(imu, poses):
+            self.predict(dt, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
+        if len(imu):
+            rates = yaw_rate(imu[:, 4:7], poses[:, 4], poses[:, 5]) if attitude else imu[:, 6]
+            self.update_gyro(float(np.mean(rates)))
+
     def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, sensor: str) -> bool:
         """Measurement update with innovation gating: a measurement whose squared Mahalanobis
         distance exceeds ``gate`` (a wheel spinning in the air, a GNSS jump) is rejected and
