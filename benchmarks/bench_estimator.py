@@ -3,9 +3,11 @@
     python benchmarks/bench_estimator.py [--seeds 1 2] [--steps 600]
 
 Prints the median / 99th percentile / max of the EKF's position [m], yaw [rad] and speed [m/s]
-errors against ground truth, fed as OffRoad-v0 feeds it (IMU-driven speed, one gyro update a
-control step with the step's mean yaw rate, gating, GNSS velocity), and, as baselines in the same
-run, with the body z rate for the yaw rate and without the GNSS velocity update.
+errors against ground truth, fed as OffRoad-v0 feeds it (the IMU integrated sample by sample with
+the AHRS attitude, wheel odometry, the gated no-slide pseudo-measurement, GNSS position and
+velocity), and, as baselines in the same run, with the body rates and forces unlevelled, without
+the no-slide pseudo-measurement and without the GNSS velocity. ``--lateral-accel 4`` drives the
+curves twice as hard as the collection does (the car slides, as SMPPI's does at 8-10 m/s).
 """
 
 from __future__ import annotations
@@ -20,12 +22,13 @@ from offroad_env.sim.world import World
 from offroad_env.collect.driver import CollectionDriver, DriverConfig
 
 
-def run(seed: int, steps: int, use_velocity: bool, attitude: bool = True) -> np.ndarray:
+def run(seed: int, steps: int, use_velocity: bool, attitude: bool = True, lateral_accel: float = 2.0,
+        no_slide: bool = True) -> np.ndarray:
     cfg = SimConfig(terrain=TerrainConfig(classes=("rough", "unpaved")))
     errors = []
     with World(cfg, seed) as world:
         rng = np.random.default_rng(seed)
-        driver = CollectionDriver(world, np.random.default_rng(seed), DriverConfig())
+        driver = CollectionDriver(world, np.random.default_rng(seed), DriverConfig(max_lateral_accel=lateral_accel))
         s = world.vehicle_state()
         ekf = PlanarEkf(lever_arm=cfg.vehicle.wheelbase / 2)
         ekf.reset(np.array([s.position[0], s.position[1], s.yaw, 0.0, 0.0]))
@@ -33,6 +36,8 @@ def run(seed: int, steps: int, use_velocity: bool, attitude: bool = True) -> np.
             rec = world.advance(driver.command(0.1), 0.1, rng)
             ekf.propagate_imu(rec.imu, rec.poses, 0.01, attitude=attitude)
             ekf.update_speed(rec.wheel_speed)
+            if no_slide:
+                ekf.update_lateral()
             ekf.update_gnss(world.read_gnss(rng))
             if use_velocity:
                 ekf.update_gnss_velocity(world.read_gnss_velocity(rng))
@@ -48,11 +53,15 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--steps", type=int, default=600)
+    parser.add_argument("--lateral-accel", type=float, default=2.0,
+                        help="m/s^2, the driver's curve-speed cap (the collection's 2; higher drives harder and slides)")
     args = parser.parse_args()
-    variants = (("EKF as in OffRoad-v0", True, True), ("the same, body z rate as yaw rate", True, False),
-                ("the same, without GNSS velocity", False, True))
-    for name, use_velocity, attitude in variants:
-        err = np.concatenate([run(s, args.steps, use_velocity, attitude) for s in args.seeds])
+    variants = (("EKF as in OffRoad-v0", True, True, True), ("the same, IMU unlevelled", True, False, True),
+                ("the same, without the no-slide update", True, True, False),
+                ("the same, without GNSS velocity", False, True, True))
+    for name, use_velocity, attitude, no_slide in variants:
+        err = np.concatenate([run(s, args.steps, use_velocity, attitude, args.lateral_accel, no_slide)
+                              for s in args.seeds])
         p50, p99 = np.percentile(err, [50, 99], axis=0)
         print(f"{name:40s} n={len(err)}  position p50 {p50[0]:.2f} p99 {p99[0]:.2f} max {err[:, 0].max():.2f} m | "
               f"yaw p50 {p50[1]:.3f} p99 {p99[1]:.3f} rad | speed p50 {p50[2]:.2f} p99 {p99[2]:.2f} "

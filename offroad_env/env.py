@@ -247,10 +247,10 @@ class OffRoadEnv(gym.Env):
 
     # ---------------------------------------------------------------------- internals
     def _estimate(self, rec: Any) -> None:
-        # the attitude of each IMU sample as an AHRS would give it (ground truth here); one gyro
-        # update a step with its mean yaw rate instead of one per IMU sample
+        # the attitude of each IMU sample as an AHRS would give it (ground truth here)
         self.ekf.propagate_imu(rec.imu, rec.poses, 1.0 / self._sim_cfg.imu.rate)
         self.ekf.update_speed(rec.wheel_speed)
+        self.ekf.update_lateral()
         self.ekf.update_gnss(self.world.read_gnss(self._sensor_rng))
         self.ekf.update_gnss_velocity(self.world.read_gnss_velocity(self._sensor_rng),
                                       noise=self._sim_cfg.gnss.velocity_noise)

@@ -18,7 +18,7 @@ from offroad_env.sim.config import (
     VehicleConfig,
     sim_preset,
 )
-from offroad_env.sim.estimator import PlanarEkf, yaw_rate
+from offroad_env.sim.estimator import PlanarEkf, level_acceleration, yaw_rate
 from offroad_env.sim.terrain import FeatureSpec, HiddenParams
 from offroad_env.sim.vehicle import VehicleCommand, ackermann_angles
 from offroad_env.sim.world import World
@@ -199,6 +199,69 @@ def test_estimator_tracks_ground_truth() -> None:
     assert np.linalg.norm(est[:2] - s.position[:2]) < 0.5
     assert abs((est[2] - s.yaw + np.pi) % (2 * np.pi) - np.pi) < 0.05
     assert abs(est[3] - s.forward_speed) < 0.2
+
+
+def _imu_period(n: int, rate: float, accel_xy=(0.0, 0.0), yaw_rate_z: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` level IMU samples at ``rate`` Hz: specific force ``[ax, ay, 9.81]``, body z rate."""
+    t = np.arange(1, n + 1) / rate
+    imu = np.column_stack([t, np.full(n, accel_xy[0]), np.full(n, accel_xy[1]), np.full(n, 9.81),
+                           np.zeros(n), np.zeros(n), np.full(n, yaw_rate_z)])
+    return imu, np.column_stack([t, np.zeros((n, 6))])
+
+
+def test_estimator_keeps_the_heading_of_a_car_sliding_sideways() -> None:
+    """A car heading along +x at 5 m/s for 5 s, then sliding left: its lateral velocity grows to
+    3 m/s over 1 s (the IMU reads the 3 m/s^2) and stays there 2 s (31 degrees of drift), no turn,
+    with GNSS and wheel odometry (the forward speed, 5 m/s) as it drives. The heading stays the
+    gyro's (0) within 2 degrees, the velocity is the GNSS's: the gate rejects the no-slide
+    pseudo-measurement (a filter that takes the velocity along the heading turns by 31 degrees)."""
+    ekf = PlanarEkf()
+    ekf.reset(np.array([0.0, 0.0, 0.0, 5.0, 0.0]))
+    rng = np.random.default_rng(0)
+    pos, vel = np.zeros(2), np.array([5.0, 0.0])
+    for k in range(80):  # 8 s at 10 Hz
+        ay = 3.0 if 50 <= k < 60 else 0.0
+        imu, poses = _imu_period(10, 100.0, accel_xy=(0.0, ay))
+        pos = pos + vel * 0.1 + 0.5 * np.array([0.0, ay]) * 0.01
+        vel = vel + np.array([0.0, ay]) * 0.1
+        ekf.propagate_imu(imu, poses, 0.01)
+        ekf.update_speed(5.0 + rng.normal(0, 0.05))
+        ekf.update_lateral()  # as the env runs it
+        ekf.update_gnss(pos + rng.normal(0, 0.3, 2))
+        ekf.update_gnss_velocity(vel + rng.normal(0, 0.1, 2))
+    est = ekf.state
+    assert abs(est[2]) < math.radians(2.0)
+    np.testing.assert_allclose(ekf.velocity, [5.0, 3.0], atol=0.15)
+    np.testing.assert_allclose(est[:2], pos, atol=0.5)
+    assert est[3] == pytest.approx(5.0, abs=0.15)  # the forward speed, not the speed over ground (5.8)
+    assert ekf._streak["lateral"] >= 15  # rejected through the slide
+
+
+def test_estimator_confidence_does_not_depend_on_the_imu_rate() -> None:
+    """The process noise is a density: one second of IMU at 100 Hz and at 400 Hz leaves the same
+    covariance (a per-sample noise would shrink it with the rate and make the gate reject GNSS)."""
+    covs = []
+    for rate in (100.0, 400.0):
+        ekf = PlanarEkf()
+        ekf.reset(np.array([0.0, 0.0, 0.0, 3.0, 0.0]))
+        imu, poses = _imu_period(int(rate), rate, accel_xy=(1.0, 0.5), yaw_rate_z=0.2)
+        ekf.propagate_imu(imu, poses, 1.0 / rate)
+        covs.append(np.diag(ekf.ekf.P).copy())
+    np.testing.assert_allclose(covs[0], covs[1], rtol=0.02)
+
+
+def test_level_acceleration_removes_gravity_on_a_slope() -> None:
+    """At rest on a 10-degree uphill pitch and a 5-degree roll the IMU reads gravity's components on
+    every axis; levelled, nothing horizontal is left. A forward push along the body x axis on that
+    slope appears as cos(pitch) of itself forward."""
+    from scipy.spatial.transform import Rotation
+
+    roll, pitch = math.radians(5.0), math.radians(-10.0)  # pybullet: negative pitch = nose up
+    R = Rotation.from_euler("ZYX", [0.3, pitch, roll]).as_matrix()
+    at_rest = R.T @ np.array([0.0, 0.0, 9.81])  # specific force R^T (a - g) with a = 0
+    np.testing.assert_allclose(level_acceleration(at_rest, roll, pitch), [0.0, 0.0], atol=1e-9)
+    push = at_rest + np.array([2.0, 0.0, 0.0])
+    np.testing.assert_allclose(level_acceleration(push, roll, pitch)[0], 2.0 * math.cos(pitch), atol=1e-9)
 
 
 def test_yaw_rate_from_body_rates_and_attitude_is_the_euler_yaw_rate() -> None:

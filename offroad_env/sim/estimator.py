@@ -1,18 +1,35 @@
-"""Planar state estimator: an EKF (filterpy) fusing IMU yaw rate, wheel odometry and GNSS.
+"""Planar state estimator: an EKF (filterpy) that integrates the IMU and corrects with GNSS and
+wheel odometry.
 
-State ``x = [px, py, yaw, v, r]`` (m, m, rad, m/s, rad/s) of a reference point ``lever_arm`` m
-ahead of the rear axle (a kinematic vehicle slides sideways there at ``r · lever_arm``). Process
-model: constant speed and yaw rate over ``dt``:
-``px += (v cos(yaw) - r l sin(yaw)) dt``, ``py += (v sin(yaw) + r l cos(yaw)) dt``,
-``yaw += r dt``, with white acceleration / yaw-acceleration noise. Measurements: GNSS ``[px, py]``, odometry ``v``,
-gyro ``r`` (the yaw rate, from the IMU's body rates and the attitude: :func:`yaw_rate`), and GNSS
-velocity ``[vx, vy]`` (Doppler), which keeps speed and heading right when the wheels slip.
+State ``x = [px, py, yaw, vx, vy, b]`` (m, m, rad, m/s, m/s, rad/s): the position, heading and
+world-frame horizontal velocity of the IMU's point on the chassis (the GNSS antenna's too) and the
+gyro's yaw-rate bias. Process model, one
+IMU sample of ``dt`` s (a planar strapdown mechanisation; the attitude's roll and pitch come from
+an AHRS):
+
+* ``yaw += (r - b) dt`` with ``r`` the yaw rate of the body rates and the attitude (:func:`yaw_rate`);
+* ``v += Rz(yaw) a dt`` with ``a`` the IMU's specific force levelled by roll and pitch, gravity
+  removed, its horizontal part in the heading frame;
+* ``p += v dt + Rz(yaw) a dt^2 / 2``;
+
+* ``b`` a slow random walk;
+
+with white noise of spectral densities ``gyro_noise`` (heading), ``accel_noise`` (velocity) and
+``bias_drift`` (bias), so the filter's confidence does not depend on the IMU rate. Measurements:
+GNSS position ``[px, py]``, GNSS (Doppler) velocity ``[vx, vy]``, wheel odometry (the forward speed
+``vx cos(yaw) + vy sin(yaw)``; it corrects the velocity only) and a pseudo-measurement that the rear
+axle does not slide sideways (:meth:`PlanarEkf.update_lateral`), gated at 3 sigma. Nothing else
+assumes the velocity points along the heading: a car sliding over bumps keeps its heading from the
+gyro, its velocity from the GNSS. (The filter before this one was kinematic, the velocity along the
+heading: at 8-10 m/s over bumps its heading followed the slide, 10-12 degrees off.)
 """
 
 from __future__ import annotations
 
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
+
+GRAVITY = 9.81  # m/s^2
 
 
 def _wrap(a: float) -> float:
@@ -31,81 +48,126 @@ def yaw_rate(body_rates: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.
     return (w[..., 1] * np.sin(roll) + w[..., 2] * np.cos(roll)) / np.cos(pitch)
 
 
-class PlanarEkf:
-    """EKF over ``[px, py, yaw, v, r]``; call :meth:`predict` then any of the ``update_*``."""
+def level_acceleration(specific_force: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
+    """Horizontal acceleration ``(..., 2)`` [m/s^2] in the heading frame (x forward, y left) from
+    the IMU's specific force ``(..., 3)`` [m/s^2] in the body frame and the attitude [rad]:
+    ``(Ry(pitch) Rx(roll) f)_xy`` (gravity has no horizontal part)."""
+    f = np.asarray(specific_force, dtype=float)
+    cr, sr = np.cos(roll), np.sin(roll)
+    cp, sp = np.cos(pitch), np.sin(pitch)
+    fy_r = cr * f[..., 1] - sr * f[..., 2]  # Rx(roll) f
+    fz_r = sr * f[..., 1] + cr * f[..., 2]
+    return np.stack([cp * f[..., 0] + sp * fz_r, fy_r], axis=-1)  # Ry(pitch) (...)
 
-    def __init__(self, accel_noise: float = 4.0, yaw_accel_noise: float = 1.0,
-                 gnss_noise: float = 0.3, speed_noise: float = 0.05, gyro_noise: float = 0.01, lever_arm: float = 1.45) -> None:
-        self.lever_arm = lever_arm  # m, reference point ahead of the rear axle
-        self.max_accel = 6.0  # m/s^2, clip of the forward-acceleration input
+
+class PlanarEkf:
+    """EKF over ``[px, py, yaw, vx, vy, b]``: :meth:`propagate_imu` (or :meth:`predict`) then any
+    of the ``update_*``; :attr:`state` reads ``[px, py, yaw, forward speed, yaw rate]``."""
+
+    def __init__(self, accel_noise: float = 0.1, gyro_noise: float = 0.005, gnss_noise: float = 0.3,
+                 speed_noise: float = 0.05, gyro_bias: float = 0.003, bias_drift: float = 1e-4,
+                 lateral_noise: float | None = 0.5, lever_arm: float = 1.45) -> None:
+        # accel_noise [m/s^2/sqrt(Hz)], gyro_noise [rad/s/sqrt(Hz)], bias_drift [rad/s/sqrt(s)]:
+        # white-noise densities of the velocity, heading and bias processes (IMU noise, levelling
+        # and timing error); gyro_bias [rad/s] the initial bias's std; lateral_noise [m/s] the
+        # no-slide pseudo-measurement's std (None: not used); lever_arm [m] the IMU ahead of the rear axle
         self.gate = 25.0  # squared Mahalanobis distance above which a measurement is rejected (5 sigma)
+        self.lateral_gate = 9.0  # the same for the no-slide pseudo-measurement (3 sigma: a slide is no outlier)
         self.max_rejections = 5  # consecutive rejections of one sensor after which it is trusted
         self.rejected = 0  # measurements rejected by the gate
         self._streak: dict[str, int] = {}
-        self.q_acc, self.q_yaw = accel_noise, yaw_accel_noise  # m/s^2, rad/s^2 (white noise std)
+        for name, value in (("accel_noise", accel_noise), ("gyro_noise", gyro_noise), ("gnss_noise", gnss_noise),
+                            ("speed_noise", speed_noise), ("gyro_bias", gyro_bias), ("bias_drift", bias_drift),
+                            ("lateral_noise", 1.0 if lateral_noise is None else lateral_noise)):
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"PlanarEkf: {name} must be finite and > 0, got {value!r}")
+        self.q_acc, self.q_gyro, self.q_bias, self.bias_std = accel_noise, gyro_noise, bias_drift, gyro_bias
+        self.lateral_noise, self.lever_arm = lateral_noise, lever_arm
         self.r_gnss = np.eye(2) * gnss_noise**2
         self.r_speed = np.array([[speed_noise**2]])
-        self.r_gyro = np.array([[gyro_noise**2]])
-        self.ekf = ExtendedKalmanFilter(dim_x=5, dim_z=2)
+        self.ekf = ExtendedKalmanFilter(dim_x=6, dim_z=2)
+        self._yaw_rate = 0.0
         self.reset(np.zeros(5))
 
-    def reset(self, state: np.ndarray, position_std: float = 0.5, yaw_std: float = 0.05) -> None:
-        self.ekf.x = np.asarray(state, dtype=float).reshape(5, 1).copy()
-        self.ekf.P = np.diag([position_std**2, position_std**2, yaw_std**2, 0.25, 0.05])
+    def reset(self, state: np.ndarray, position_std: float = 0.5, yaw_std: float = 0.05,
+              speed_std: float = 0.5) -> None:
+        """Start from ``state`` ``[px, py, yaw, forward speed, yaw rate]`` (the velocity along the heading)."""
+        px, py, yaw, v, r = np.asarray(state, dtype=float).ravel()
+        self.ekf.x = np.array([[px], [py], [yaw], [v * np.cos(yaw)], [v * np.sin(yaw)], [0.0]])
+        self.ekf.P = np.diag([position_std**2, position_std**2, yaw_std**2, speed_std**2, speed_std**2,
+                              self.bias_std**2])
+        self._yaw_rate = float(r)
 
     @property
     def state(self) -> np.ndarray:
-        """Current estimate ``[px, py, yaw, v, r]``."""
-        return self.ekf.x.ravel().copy()
+        """Current estimate ``[px, py, yaw, forward speed, yaw rate]`` (m, m, rad, m/s, rad/s; the
+        speed is the velocity's component along the heading, the yaw rate the last period's mean)."""
+        px, py, yaw, vx, vy, _ = self.ekf.x.ravel()
+        return np.array([px, py, yaw, vx * np.cos(yaw) + vy * np.sin(yaw), self._yaw_rate])
 
-    def predict(self, dt: float, accel: float | None = None) -> None:
-        """Propagate by ``dt`` s; ``accel`` [m/s^2], the IMU's gravity-compensated forward
-        acceleration, drives the speed when given (then ``accel_noise`` is its uncertainty)."""
+    @property
+    def velocity(self) -> np.ndarray:
+        """World-frame horizontal velocity ``[vx, vy]`` [m/s]."""
+        return self.ekf.x.ravel()[3:5].copy()
+
+    def predict(self, dt: float, yaw_rate: float = 0.0, accel: np.ndarray | None = None) -> None:
+        """Propagate by ``dt`` s with the yaw rate [rad/s] and the levelled horizontal acceleration
+        ``[forward, left]`` [m/s^2] (:func:`level_acceleration`; None: zero) held over it."""
         x = self.ekf.x.ravel()
-        yaw, v, r, lv = x[2], x[3], x[4], self.lever_arm
-        c, s = np.cos(yaw), np.sin(yaw)
-        F = np.eye(5)
-        F[0, 2], F[0, 3], F[0, 4] = (-v * s - r * lv * c) * dt, c * dt, -lv * s * dt
-        F[1, 2], F[1, 3], F[1, 4] = (v * c - r * lv * s) * dt, s * dt, lv * c * dt
-        F[2, 4] = dt
-        # impacts put spikes of several g on the forward axis for a few ms: a vehicle cannot
-        # change speed that fast, so the input is clipped to +-max_accel
-        dv = 0.0 if accel is None else min(max(float(accel), -self.max_accel), self.max_accel) * dt
-        x_new = x + np.array([(v * c - r * lv * s) * dt, (v * s + r * lv * c) * dt, r * dt, dv, 0.0])
+        a = np.zeros(2) if accel is None else np.asarray(accel, dtype=float)
+        c, s = np.cos(x[2]), np.sin(x[2])
+        aw = np.array([c * a[0] - s * a[1], s * a[0] + c * a[1]])  # world frame
+        x_new = x + np.array([x[3] * dt + 0.5 * aw[0] * dt**2, x[4] * dt + 0.5 * aw[1] * dt**2,
+                              (yaw_rate - x[5]) * dt, aw[0] * dt, aw[1] * dt, 0.0])
         x_new[2] = _wrap(x_new[2])
-        g = np.zeros((5, 2))
-        g[0, 0], g[1, 0], g[3, 0] = 0.5 * c * dt**2, 0.5 * s * dt**2, dt
-        g[2, 1], g[4, 1] = 0.5 * dt**2, dt
-        Q = g @ np.diag([self.q_acc**2, self.q_yaw**2]) @ g.T
-        self.ekf.x = x_new.reshape(5, 1)
+        F = np.eye(6)
+        F[0, 3] = F[1, 4] = dt
+        F[2, 5] = -dt
+        F[0, 2], F[1, 2] = -0.5 * aw[1] * dt**2, 0.5 * aw[0] * dt**2  # d(Rz a)/d yaw = [-aw_y, aw_x]
+        F[3, 2], F[4, 2] = -aw[1] * dt, aw[0] * dt
+        qa = self.q_acc**2
+        Q = np.zeros((6, 6))
+        Q[2, 2] = self.q_gyro**2 * dt
+        Q[5, 5] = self.q_bias**2 * dt
+        for p, v in ((0, 3), (1, 4)):  # continuous white acceleration on each axis
+            Q[p, p], Q[p, v], Q[v, p], Q[v, v] = qa * dt**3 / 3, qa * dt**2 / 2, qa * dt**2 / 2, qa * dt
+        self.ekf.x = x_new.reshape(6, 1)
         self.ekf.P = F @ self.ekf.P @ F.T + Q
 
     def propagate_imu(self, imu: np.ndarray, poses: np.ndarray, dt: float, attitude: bool = True) -> None:
         """One control period's IMU: :meth:`predict` by ``dt`` s per row of ``imu`` ``(n, 7)``
-        ``[t, fx, fy, fz, wx, wy, wz]`` with its forward acceleration (gravity's share along body x
-        removed by the pitch), then one gyro update with the period's mean :func:`yaw_rate`. The
-        attitude comes from ``poses`` ``(n, 7)`` ``[t, x, y, z, roll, pitch, yaw]``, as an AHRS would
-        give it. ``attitude=False`` takes the body z rate for the yaw rate instead (a baseline)."""
-        for row, pose in zip(imu, poses):
-            self.predict(dt, accel=float(row[1]) + 9.81 * np.sin(pose[5]))
-        if len(imu):
-            rates = yaw_rate(imu[:, 4:7], poses[:, 4], poses[:, 5]) if attitude else imu[:, 6]
-            self.update_gyro(float(np.mean(rates)))
+        ``[t, fx, fy, fz, wx, wy, wz]``, with its :func:`yaw_rate` and :func:`level_acceleration`.
+        The attitude comes from ``poses`` ``(n, 7)`` ``[t, x, y, z, roll, pitch, yaw]``, as an AHRS
+        would give it. ``attitude=False`` takes the body z rate for the yaw rate and the body x-y
+        specific force for the acceleration instead (a baseline)."""
+        imu, poses = np.asarray(imu, dtype=float), np.asarray(poses, dtype=float)
+        if len(imu) == 0:
+            return
+        if not np.all(np.isfinite(imu)):
+            raise ValueError("PlanarEkf.propagate_imu: non-finite IMU sample")
+        if attitude:
+            rates = yaw_rate(imu[:, 4:7], poses[:, 4], poses[:, 5])
+            accels = level_acceleration(imu[:, 1:4], poses[:, 4], poses[:, 5])
+        else:
+            rates, accels = imu[:, 6], imu[:, 1:3]
+        for r, a in zip(rates, accels):
+            self.predict(dt, float(r), a)
+        self._yaw_rate = float(np.mean(rates))
 
-    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, sensor: str) -> bool:
+    def _update(self, z: np.ndarray, H: np.ndarray, R: np.ndarray, sensor: str, gate: float | None = None) -> bool:
         """Measurement update with innovation gating: a measurement whose squared Mahalanobis
         distance exceeds ``gate`` (a wheel spinning in the air, a GNSS jump) is rejected and
-        counted in ``rejected``, unless the same GNSS or gyro measurement was rejected
-        ``max_rejections`` times in a row (then the filter, not the sensor, is wrong, and it is
-        taken; wheel odometry is never forced: wheels can spin for seconds). Returns whether used."""
+        counted in ``rejected``, unless the same GNSS measurement was rejected ``max_rejections``
+        times in a row (then the filter, not the sensor, is wrong, and it is taken; wheel odometry
+        is never forced: wheels can spin for seconds). Returns whether used."""
         z = np.asarray(z, dtype=float).reshape(-1, 1)
         if not np.all(np.isfinite(z)):
-            raise ValueError(f"PlanarEkf: non-finite measurement {z.ravel()!r}")
+            raise ValueError(f"PlanarEkf: non-finite {sensor} measurement {z.ravel()!r}")
         y = z - H @ self.ekf.x
         S = H @ self.ekf.P @ H.T + R
         streak = self._streak.get(sensor, 0)
-        trusted_again = streak >= self.max_rejections and sensor != "speed"  # wheels slip for long
-        if float((y.T @ np.linalg.solve(S, y)).item()) > self.gate and not trusted_again:
+        trusted_again = streak >= self.max_rejections and sensor not in ("speed", "lateral")  # slips last
+        if float((y.T @ np.linalg.solve(S, y)).item()) > (self.gate if gate is None else gate) and not trusted_again:
             self.rejected += 1
             self._streak[sensor] = streak + 1
             return False
@@ -115,31 +177,39 @@ class PlanarEkf:
         return True
 
     def update_gnss(self, xy: np.ndarray) -> bool:
-        H = np.zeros((2, 5))
+        """GNSS position ``[x, y]`` [m]."""
+        H = np.zeros((2, 6))
         H[0, 0] = H[1, 1] = 1.0
         return self._update(np.asarray(xy), H, self.r_gnss, "gnss")
 
     def update_gnss_velocity(self, vxy: np.ndarray, noise: float = 0.1) -> bool:
-        """GNSS (Doppler) velocity over ground ``[vx, vy]`` m/s in the world frame:
-        ``h(x) = [v cos ψ - r l sin ψ, v sin ψ + r l cos ψ]`` (observes speed and heading)."""
-        x = self.ekf.x.ravel()
-        yaw, v, r, lv = x[2], x[3], x[4], self.lever_arm
-        c, s = np.cos(yaw), np.sin(yaw)
-        H = np.zeros((2, 5))
-        H[0, 2], H[0, 3], H[0, 4] = -v * s - r * lv * c, c, -lv * s
-        H[1, 2], H[1, 3], H[1, 4] = v * c - r * lv * s, s, lv * c
-        h = np.array([[v * c - r * lv * s], [v * s + r * lv * c]])
-        z = np.asarray(vxy, dtype=float).reshape(2, 1)
-        # linearised about x: z - h(x) = H (x_true - x), fed as a linear update around x
-        return self._update(z - h + H @ self.ekf.x, H, np.eye(2) * noise**2, "gnss_velocity")
+        """GNSS (Doppler) velocity over ground ``[vx, vy]`` [m/s] in the world frame, noise std [m/s]."""
+        H = np.zeros((2, 6))
+        H[0, 3] = H[1, 4] = 1.0
+        return self._update(np.asarray(vxy), H, np.eye(2) * noise**2, "gnss_velocity")
 
     def update_speed(self, v: float) -> bool:
-        H = np.zeros((1, 5))
-        H[0, 3] = 1.0
-        return self._update(np.array([v]), H, self.r_speed, "speed")
+        """Wheel odometry [m/s], the velocity's component along the estimated heading
+        ``vx cos(yaw) + vy sin(yaw)``. It corrects the velocity, not the heading: the forward speed
+        changes with the heading only by ``1 - cos`` of the drift angle, so a wheel-speed bias of
+        0.3 % (the wheels' slip) would turn the heading by 4 degrees towards the velocity."""
+        x = self.ekf.x.ravel()
+        c, s = np.cos(x[2]), np.sin(x[2])
+        H = np.array([[0.0, 0.0, 0.0, c, s, 0.0]])
+        return self._update(np.array([float(v)]), H, self.r_speed, "speed")
 
-    def update_gyro(self, r: float) -> bool:
-        """The yaw rate ``r`` [rad/s] (:func:`yaw_rate` of the IMU's body rates, not the body z rate)."""
-        H = np.zeros((1, 5))
-        H[0, 4] = 1.0
-        return self._update(np.array([r]), H, self.r_gyro, "gyro")
+    def update_lateral(self) -> bool:
+        """The rear axle does not slide sideways (a pseudo-measurement, ``lateral_noise`` m/s; off
+        when None): the body lateral velocity at the IMU is ``r * lever_arm``, ``h(x) = -vx sin(yaw)
+        + vy cos(yaw)``. It gives the heading when the car does not slide (the gyro's bias would
+        turn it by up to 0.2 rad a minute); a slide beyond ``lateral_gate`` (3 sigma, 1.5 m/s) is
+        rejected and never forced, so a slide turns the estimated heading by a few degrees at most."""
+        if self.lateral_noise is None:
+            return False
+        x = self.ekf.x.ravel()
+        c, s = np.cos(x[2]), np.sin(x[2])
+        H = np.array([[0.0, 0.0, -x[3] * c - x[4] * s, -s, c, 0.0]])
+        h = -x[3] * s + x[4] * c
+        z = (self._yaw_rate - x[5]) * self.lever_arm
+        return self._update(np.array([z - h]) + H @ self.ekf.x, H, np.array([[self.lateral_noise**2]]), "lateral",
+                            self.lateral_gate)
