@@ -3,7 +3,7 @@
     python benchmarks/bench_estimator.py [--seeds 1 2] [--steps 600]
 
 Prints the median / 99th percentile / max of the EKF's position [m], yaw [rad] and speed [m/s]
-errors against ground truth, fed as OffRoad-v0 feeds it (the IMU integrated sample by sample with
+errors against ground truth and its time per control period, fed as OffRoad-v0 feeds it (the IMU integrated sample by sample with
 the AHRS attitude, wheel odometry, the gated no-slide pseudo-measurement, GNSS position and
 velocity), and, as baselines in the same run, with the body rates and forces unlevelled, without
 the no-slide pseudo-measurement and without the GNSS velocity. ``--lateral-accel 4`` drives the
@@ -13,6 +13,7 @@ curves twice as hard as the collection does (the car slides, as SMPPI's does at 
 from __future__ import annotations
 
 import argparse
+import time
 
 import numpy as np
 
@@ -34,16 +35,20 @@ def run(seed: int, steps: int, use_velocity: bool, attitude: bool = True, latera
         ekf.reset(np.array([s.position[0], s.position[1], s.yaw, 0.0, 0.0]))
         for _ in range(steps):
             rec = world.advance(driver.command(0.1), 0.1, rng)
+            gnss, gnss_velocity = world.read_gnss(rng), world.read_gnss_velocity(rng)
+            t0 = time.perf_counter()
             ekf.propagate_imu(rec.imu, rec.poses, 0.01, attitude=attitude)
             ekf.update_speed(rec.wheel_speed)
             if no_slide:
                 ekf.update_lateral()
-            ekf.update_gnss(world.read_gnss(rng))
+            ekf.update_gnss(gnss)
             if use_velocity:
-                ekf.update_gnss_velocity(world.read_gnss_velocity(rng))
-            s, e = world.vehicle_state(), ekf.state
+                ekf.update_gnss_velocity(gnss_velocity)
+            e = ekf.state
+            elapsed = time.perf_counter() - t0
+            s = world.vehicle_state()
             errors.append([np.hypot(*(e[:2] - s.position[:2])), abs((e[2] - s.yaw + np.pi) % (2 * np.pi) - np.pi),
-                           abs(e[3] - s.forward_speed)])
+                           abs(e[3] - s.forward_speed), elapsed * 1e3])
             if driver.check(rec, s):
                 break
     return np.asarray(errors)
@@ -65,7 +70,7 @@ def main() -> None:
         p50, p99 = np.percentile(err, [50, 99], axis=0)
         print(f"{name:40s} n={len(err)}  position p50 {p50[0]:.2f} p99 {p99[0]:.2f} max {err[:, 0].max():.2f} m | "
               f"yaw p50 {p50[1]:.3f} p99 {p99[1]:.3f} rad | speed p50 {p50[2]:.2f} p99 {p99[2]:.2f} "
-              f"max {err[:, 2].max():.2f} m/s")
+              f"max {err[:, 2].max():.2f} m/s | filter {np.median(err[:, 3]):.2f} ms a period (median)")
 
 
 if __name__ == "__main__":
