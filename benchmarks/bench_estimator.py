@@ -38,12 +38,7 @@ def run(seed: int, steps: int, use_velocity: bool, attitude: bool = True, latera
             gnss, gnss_velocity = world.read_gnss(rng), world.read_gnss_velocity(rng)
             t0 = time.perf_counter()
             ekf.propagate_imu(rec.imu, rec.poses, 0.01, attitude=attitude)
-            ekf.update_speed(rec.wheel_speed)
-            if no_slide:
-                ekf.update_lateral()
-            ekf.update_gnss(gnss)
-            if use_velocity:
-                ekf.update_gnss_velocity(gnss_velocity)
+            ekf.correct(rec.wheel_speed, gnss, gnss_velocity if use_velocity else None, no_slide=no_slide)
             e = ekf.state
             elapsed = time.perf_counter() - t0
             s = world.vehicle_state()

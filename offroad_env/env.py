@@ -249,11 +249,9 @@ class OffRoadEnv(gym.Env):
     def _estimate(self, rec: Any) -> None:
         # the attitude of each IMU sample as an AHRS would give it (ground truth here)
         self.ekf.propagate_imu(rec.imu, rec.poses, 1.0 / self._sim_cfg.imu.rate)
-        self.ekf.update_speed(rec.wheel_speed)
-        self.ekf.update_lateral()
-        self.ekf.update_gnss(self.world.read_gnss(self._sensor_rng))
-        self.ekf.update_gnss_velocity(self.world.read_gnss_velocity(self._sensor_rng),
-                                      noise=self._sim_cfg.gnss.velocity_noise)
+        rng = self._sensor_rng
+        self.ekf.correct(rec.wheel_speed, self.world.read_gnss(rng), self.world.read_gnss_velocity(rng),
+                         velocity_noise=self._sim_cfg.gnss.velocity_noise)
 
     def _experienced_cost(self, imu: np.ndarray) -> float:
         if len(imu) == 0:

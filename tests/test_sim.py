@@ -191,9 +191,7 @@ def test_estimator_tracks_ground_truth() -> None:
         for k in range(80):
             rec = world.advance(VehicleCommand(0.15, 5.0), 0.1, rng)
             ekf.propagate_imu(rec.imu, rec.poses, 0.01)  # as the env runs it
-            ekf.update_speed(rec.wheel_speed)
-            ekf.update_gnss(world.read_gnss(rng))
-            ekf.update_gnss_velocity(world.read_gnss_velocity(rng))
+            ekf.correct(rec.wheel_speed, world.read_gnss(rng), world.read_gnss_velocity(rng))
         s = world.vehicle_state()
         est = ekf.state
     assert np.linalg.norm(est[:2] - s.position[:2]) < 0.5
@@ -225,10 +223,9 @@ def test_estimator_keeps_the_heading_of_a_car_sliding_sideways() -> None:
         pos = pos + vel * 0.1 + 0.5 * np.array([0.0, ay]) * 0.01
         vel = vel + np.array([0.0, ay]) * 0.1
         ekf.propagate_imu(imu, poses, 0.01)
-        ekf.update_speed(5.0 + rng.normal(0, 0.05))
-        ekf.update_lateral()  # as the env runs it
-        ekf.update_gnss(pos + rng.normal(0, 0.3, 2))
-        ekf.update_gnss_velocity(vel + rng.normal(0, 0.1, 2))
+        speed = 5.0 + rng.normal(0, 0.05)
+        gnss = pos + rng.normal(0, 0.3, 2)
+        ekf.correct(speed, gnss, vel + rng.normal(0, 0.1, 2))  # as the env runs it, the no-slide update included
     est = ekf.state
     assert abs(est[2]) < math.radians(2.0)
     np.testing.assert_allclose(ekf.velocity, [5.0, 3.0], atol=0.15)

@@ -87,6 +87,7 @@ class PlanarEkf:
         self.r_speed = np.array([[speed_noise**2]])
         self.ekf = ExtendedKalmanFilter(dim_x=6, dim_z=2)
         self._yaw_rate = 0.0
+        self._q_cache: dict[float, np.ndarray] = {}
         self.reset(np.zeros(5))
 
     def reset(self, state: np.ndarray, position_std: float = 0.5, yaw_std: float = 0.05,
@@ -125,14 +126,21 @@ class PlanarEkf:
         F[2, 5] = -dt
         F[0, 2], F[1, 2] = -0.5 * aw[1] * dt**2, 0.5 * aw[0] * dt**2  # d(Rz a)/d yaw = [-aw_y, aw_x]
         F[3, 2], F[4, 2] = -aw[1] * dt, aw[0] * dt
-        qa = self.q_acc**2
-        Q = np.zeros((6, 6))
-        Q[2, 2] = self.q_gyro**2 * dt
-        Q[5, 5] = self.q_bias**2 * dt
-        for p, v in ((0, 3), (1, 4)):  # continuous white acceleration on each axis
-            Q[p, p], Q[p, v], Q[v, p], Q[v, v] = qa * dt**3 / 3, qa * dt**2 / 2, qa * dt**2 / 2, qa * dt
         self.ekf.x = x_new.reshape(6, 1)
-        self.ekf.P = F @ self.ekf.P @ F.T + Q
+        self.ekf.P = F @ self.ekf.P @ F.T + self._process_noise(dt)
+
+    def _process_noise(self, dt: float) -> np.ndarray:
+        """``Q`` of one prediction of ``dt`` s (built once per ``dt``: the env predicts ten times a step)."""
+        Q = self._q_cache.get(dt)
+        if Q is None:
+            qa = self.q_acc**2
+            Q = np.zeros((6, 6))
+            Q[2, 2] = self.q_gyro**2 * dt
+            Q[5, 5] = self.q_bias**2 * dt
+            for p, v in ((0, 3), (1, 4)):  # continuous white acceleration on each axis
+                Q[p, p], Q[p, v], Q[v, p], Q[v, v] = qa * dt**3 / 3, qa * dt**2 / 2, qa * dt**2 / 2, qa * dt
+            self._q_cache[dt] = Q
+        return Q
 
     def propagate_imu(self, imu: np.ndarray, poses: np.ndarray, dt: float, attitude: bool = True) -> None:
         """One control period's IMU: :meth:`predict` by ``dt`` s per row of ``imu`` ``(n, 7)``
@@ -175,6 +183,17 @@ class PlanarEkf:
         self.ekf.update(z, lambda _x: H, lambda x: H @ x, R=R)
         self.ekf.x[2, 0] = _wrap(self.ekf.x[2, 0])
         return True
+
+    def correct(self, wheel_speed: float, gnss: np.ndarray, gnss_velocity: np.ndarray | None,
+                velocity_noise: float = 0.1, no_slide: bool = True) -> None:
+        """One control period's corrections in OffRoad-v0's order: wheel odometry, the no-slide
+        pseudo-measurement (``no_slide``), GNSS position, GNSS velocity (None: skipped)."""
+        self.update_speed(wheel_speed)
+        if no_slide:
+            self.update_lateral()
+        self.update_gnss(gnss)
+        if gnss_velocity is not None:
+            self.update_gnss_velocity(gnss_velocity, noise=velocity_noise)
 
     def update_gnss(self, xy: np.ndarray) -> bool:
         """GNSS position ``[x, y]`` [m]."""
