@@ -179,6 +179,19 @@ def test_nontrav_branch_retraining_leaves_the_cost_branch_untouched(tiny_data, t
     changed = {k for k in a.state_dict() if not torch.equal(a.state_dict()[k], b.state_dict()[k])}
     assert changed and all(k.startswith("nontrav_") for k in changed)
     assert pb["train_config"]["nontrav"]["steps"] == 3 and pb["label_scale"] == pa["label_scale"]
+    # the branch given the ray evidence: a new input convolution, the cost branch still untouched
+    rays = train_nontrav(base, tiny_data, tmp_path / "nt_rays.pt", max_steps=2, frames_per_step=2, progress=False,
+                         rays=True)
+    r, pr = load_checkpoint(rays, kind="baseline", preset="tiny")
+    assert r.cfg.nontrav_rays and pr["train_config"]["nontrav"]["rays"] is True
+    assert r.nontrav_conv.in_channels == a.nontrav_conv.in_channels + 2
+    assert all(torch.equal(v, r.state_dict()[k]) for k, v in a.state_dict().items() if not k.startswith("nontrav_"))
+    from traversability.evaluate_nontrav import evaluate_nontrav
+
+    sweeps = evaluate_nontrav(tiny_data, {"heights": out, "rays": rays}, tmp_path / "ntv", split="all", frames=4)
+    assert set(sweeps) == {"heights", "rays"} and (tmp_path / "ntv" / "nontrav.md").exists()
+    scored = sweeps["rays"][0.4]
+    assert sum(scored[role]["cells"] for role in ("obstacle", "vegetation", "bump", "puddle", "ground")) > 0
     from traversability.train_nontrav import copy_branch
 
     meta = train(TrainConfig.for_preset("meta", "tiny", workers=0), tiny_data, tmp_path / "m", progress=False)

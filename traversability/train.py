@@ -163,7 +163,9 @@ def _init_or_resume(tc: TrainConfig, cfg: ModelConfig, last: Path, normaliser: C
 def _sources(tc: TrainConfig, cfg: ModelConfig, splits: Splits, normaliser: CostNormaliser,
              data: str | os.PathLike, world: int) -> tuple[TaskSource, TaskSource, int, int]:
     """Training and validation sources, items per outer step and steps per epoch."""
-    src = TaskSource(make_source(splits.train, tc, cfg, AugmentConfig()), cfg, normaliser, tc.seed)
+    # rays start at the sensor: a rotation or shift about the vehicle would move it (train_nontrav)
+    augment = AugmentConfig(max_yaw=0.0, max_shift=0.0) if cfg.nontrav_rays else AugmentConfig()
+    src = TaskSource(make_source(splits.train, tc, cfg, augment), cfg, normaliser, tc.seed)
     val_src = TaskSource(make_source(splits.val, tc, cfg, None), cfg, normaliser, tc.seed + 1)
     if len(src) == 0:
         raise ValueError(f"{data}: no training {'windows' if tc.mode == 'meta' else 'frames'} in the train split")
@@ -243,6 +245,9 @@ def train(tc: TrainConfig, data: str | os.PathLike, out: str | os.PathLike, resu
     if tc.threads > 0:
         torch.set_num_threads(tc.threads)
     cfg = dataclasses.replace(model_preset(tc.preset), context=tc.context)
+    if tc.init:  # the non-traversability branch reads what the initial weights' branch read
+        first = load_checkpoint(tc.init, preset=tc.preset)[0].cfg
+        cfg = dataclasses.replace(cfg, nontrav_rays=first.nontrav_rays, sensor_origin=first.sensor_origin)
     splits = load_splits(data, tc.split_seed)
     normaliser = normaliser_of(splits.train, tc.label_transform, tc.label_quantile)
     last = out / "last.pt"

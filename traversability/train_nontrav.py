@@ -14,6 +14,7 @@ training config.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from pathlib import Path
 from typing import Sequence
@@ -26,6 +27,8 @@ from .augment import AugmentConfig
 from .windows import FrameDataset
 from .model.batch import concat_batches
 from .model.checkpoint import load_checkpoint, save_checkpoint
+from .model.config import ModelConfig
+from .model.network import MetaVerseNet
 from .model.loss import nnpu_loss, stratified_nnpu_loss
 from .model.pillars import cell_step
 from .train_data import TaskSource, epoch_order, load_splits
@@ -34,7 +37,7 @@ from .train_data import TaskSource, epoch_order, load_splits
 def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: float = 10.0, max_steps: int = 0,
                   frames_per_step: int = 16, lr: float = 1e-3, prior: float = 0.9, seed: int = 0,
                   progress: bool = True, step_height: float | None = None, prior_tall: float = 0.4,
-                  prior_flat: float = 0.995) -> Path:
+                  prior_flat: float = 0.995, rays: bool | None = None) -> Path:
     """Train the branch for ``minutes`` (or ``max_steps`` steps of ``frames_per_step`` frames).
 
     ``step_height`` [m] > 0: the stratified PU loss (:func:`stratified_nnpu_loss`), the cells
@@ -42,8 +45,17 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
     others at ``prior_flat`` (docs/METAVERSE.md); None: the model's ``nontrav_min_step``, the
     height below which its predict() calls a cell traversable; 0: one PU risk over every observed
     cell at ``prior`` (the branch shipped before the stratified loss).
+
+    ``rays``: True gives the branch the ray evidence of :mod:`traversability.model.rays` (the
+    checkpoint's config gets ``nontrav_rays``; the rest of the network is kept as it is), False
+    takes it away, None keeps the checkpoint's choice. With rays the frames are augmented by the
+    mirror ``y -> -y`` only: a rotation or shift about the vehicle would move the sensor the rays
+    start from.
     """
     model, payload = load_checkpoint(init)
+    if rays is not None and rays != model.cfg.nontrav_rays:
+        model = with_config(model, dataclasses.replace(model.cfg, nontrav_rays=rays))
+    augment = AugmentConfig(max_yaw=0.0, max_shift=0.0) if model.cfg.nontrav_rays else AugmentConfig()
     step_height = model.cfg.nontrav_min_step if step_height is None else step_height
     split = payload["train_config"].get("split", {})
     splits = load_splits(data, int(payload["train_config"].get("config", {}).get("split_seed", 0)))
@@ -60,7 +72,7 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
                     torch.nn.init.zeros_(p)
     params = [p for p in model.parameters() if p.requires_grad]
     opt = torch.optim.Adam(params, lr=lr)
-    src = TaskSource(FrameDataset(splits.train, model.cfg.grid, AugmentConfig()), model.cfg,
+    src = TaskSource(FrameDataset(splits.train, model.cfg.grid, augment), model.cfg,
                      payload["normaliser"], seed)
     order = epoch_order(len(src), seed, 0)
     t0, step, losses = time.perf_counter(), 0, []
@@ -90,10 +102,21 @@ def train_nontrav(init: str | Path, data: str | Path, out: str | Path, minutes: 
     tc["nontrav"] = {"init": str(init), "run": str(Path(init).parent), "steps": step, "minutes": (time.perf_counter() - t0) / 60,
                      "frames_per_step": frames_per_step, "lr": lr, "prior": prior, "seed": seed,
                      "step_height": step_height, "prior_tall": prior_tall, "prior_flat": prior_flat,
+                     "rays": model.cfg.nontrav_rays,
                      "final_loss": float(np.mean(losses[-20:])) if losses else None}
     return save_checkpoint(out, model, kind=payload["kind"], preset=payload["preset"],
                            normaliser=payload["normaliser"], train_config=tc,
                            extra={"progress": payload["extra"].get("progress", {})})
+
+
+def with_config(model: MetaVerseNet, cfg: ModelConfig) -> MetaVerseNet:
+    """A network of ``cfg`` carrying every weight of ``model`` whose shape it shares (the
+    non-traversability branch's convolution is new where the ray evidence comes or goes)."""
+    new = MetaVerseNet(cfg)
+    mine = new.state_dict()
+    kept = {k: v for k, v in model.state_dict().items() if k in mine and mine[k].shape == v.shape}
+    new.load_state_dict(kept, strict=False)
+    return new
 
 
 def copy_branch(init: str | Path, source: str | Path, out: str | Path) -> Path:
@@ -101,6 +124,9 @@ def copy_branch(init: str | Path, source: str | Path, out: str | Path) -> Path:
     on no other weight, so a branch trained once serves every checkpoint of its preset."""
     model, payload = load_checkpoint(init)
     src, src_payload = load_checkpoint(source, preset=payload["preset"])
+    if (src.cfg.nontrav_rays, src.cfg.sensor_origin) != (model.cfg.nontrav_rays, model.cfg.sensor_origin):
+        model = with_config(model, dataclasses.replace(model.cfg, nontrav_rays=src.cfg.nontrav_rays,
+                                                       sensor_origin=src.cfg.sensor_origin))
     with torch.no_grad():
         theirs = dict(src.named_parameters())
         for n, p in model.named_parameters():
@@ -129,6 +155,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--prior-tall", type=float, default=0.4, help="PU class prior of the tall cells")
     ap.add_argument("--prior-flat", type=float, default=0.995, help="PU class prior of the flat cells")
     ap.add_argument("--prior", type=float, default=0.9, help="PU class prior of every cell (--step-height 0)")
+    ap.add_argument("--rays", choices=("on", "off"), default=None,
+                    help="give the branch the ray evidence (permeability, opacity) or take it away "
+                         "(default: as the checkpoint has it)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=0)
     ap.add_argument("--no-progress", action="store_true")
@@ -141,7 +170,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     if a.threads:
         torch.set_num_threads(a.threads)
     print(train_nontrav(a.init, a.data, a.out, a.minutes, a.max_steps, a.frames_per_step, a.lr, a.prior, a.seed,
-                        not a.no_progress, a.step_height, a.prior_tall, a.prior_flat))
+                        not a.no_progress, a.step_height, a.prior_tall, a.prior_flat,
+                        None if a.rays is None else a.rays == "on"))
     return 0
 
 

@@ -154,7 +154,7 @@ class MetaverseProvider(CostMapProvider):
             online = OnlineConfig(**online)
         self.adapter = OnlineAdapter(model, self.normaliser, online.resolved(payload.get("train_config")),
                                      loss_cfg=LossConfig.of_checkpoint(payload.get("train_config")))
-        self.grid = model.cfg.grid
+        self.grid, self.model_config = model.cfg.grid, model.cfg
         gx, gy = self.grid.cell_centres()
         self._model_xy = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)  # vehicle frame
         self._centres = cell_centres(spec).reshape(-1, 2)
@@ -170,6 +170,10 @@ class MetaverseProvider(CostMapProvider):
         from traversability.labels import VehicleGeometry
 
         v = world.config.vehicle
+        mount = tuple(float(m) for m in world.config.lidar.mount_xyz)
+        if self.model_config.nontrav_rays and max(abs(a - b) for a, b in zip(mount, self.model_config.sensor_origin)) > 1e-6:
+            raise ValueError(f"{self.weights_path}: the network's rays start at ModelConfig.sensor_origin "
+                             f"{self.model_config.sensor_origin} m but this world's LidarConfig.mount_xyz is {mount} m")
         self.adapter.set_geometry(VehicleGeometry(wheelbase=float(v.wheelbase), track=float(v.track)))
 
     def reset(self, rng: np.random.Generator) -> None:

@@ -60,7 +60,11 @@ def concat_batches(batches: Sequence[FrameBatch], cfg: ModelConfig) -> FrameBatc
         idx.append(b.pillars.index + off * cells)
         occ.append(b.pillars.occupied)
         off += b.pillars.batch_size
+    rays = [b.pillars.rays for b in batches]
+    if any((r is None) != (rays[0] is None) for r in rays):
+        raise ValueError("concat_batches: batches with and without ray evidence")
     p = PillarInput(torch.cat(feats), torch.cat(local), torch.cat(idx), torch.cat(occ), off,
-                    sum(b.pillars.nonfinite_dropped for b in batches))
+                    sum(b.pillars.nonfinite_dropped for b in batches),
+                    None if rays[0] is None else torch.cat(rays))
     return FrameBatch(p, torch.cat([b.speed for b in batches]), torch.cat([b.cost for b in batches]),
                       torch.cat([b.mask for b in batches]))

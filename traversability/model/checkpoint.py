@@ -113,7 +113,8 @@ def load_checkpoint(path: str | os.PathLike, *, preset: str | None = None, kind:
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"{path}: bad model config ({e})") from e
     if payload["preset"] in ("paper", "cpu", "tiny") and cfg != dataclasses.replace(
-            model_preset(payload["preset"]), context=cfg.context):
+            model_preset(payload["preset"]), context=cfg.context, nontrav_rays=cfg.nontrav_rays,
+            sensor_origin=cfg.sensor_origin):
         raise CheckpointError(f"{path}: model config differs from preset {payload['preset']!r}")
     try:
         payload["normaliser"] = (CostNormaliser.from_dict(payload["label_transform"]) if "label_transform" in payload

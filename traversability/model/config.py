@@ -51,6 +51,10 @@ class ModelConfig:
     # m; predict() calls a cell traversable outright when its highest point stands lower than this above
     # the local ground (the ground truth's rim-rule height, about a wheel's radius); 0 = the branch alone
     nontrav_min_step: float = 0.3
+    # the branch also reads each tall cell's ray evidence, permeability and opacity (model/rays.py):
+    # whether the LiDAR's rays pass through it (grass) or stop in it (rock, trunk); False = heights only
+    nontrav_rays: bool = False
+    sensor_origin: tuple[float, float, float] = (0.6, 0.0, 1.2)  # m, vehicle frame: where the rays start (the LiDAR's mount)
     context: str = "unet"  # "unet" (dense context, the paper's network) or "pointwise" (per pillar, no neighbours)
     norm: str = "group"  # "group" (GroupNorm), "layer" (GroupNorm with one group), "none"
     norm_groups: int = 8  # GroupNorm groups (clipped to the channel count)
@@ -76,6 +80,11 @@ class ModelConfig:
         if len(self.unet_widths) < 2 or min(self.unet_widths) < 1:
             raise ValueError(f"ModelConfig.unet_widths needs >= 2 positive widths, got {self.unet_widths}")
         object.__setattr__(self, "unet_widths", tuple(int(w) for w in self.unet_widths))
+        origin = tuple(float(v) for v in self.sensor_origin)
+        if len(origin) != 3 or not all(math.isfinite(v) for v in origin):
+            raise ValueError(f"ModelConfig.sensor_origin must be 3 finite numbers [m], got {self.sensor_origin!r}")
+        object.__setattr__(self, "sensor_origin", origin)
+        object.__setattr__(self, "nontrav_rays", bool(self.nontrav_rays))
         if self.context not in CONTEXTS:
             raise ValueError(f"ModelConfig.context must be one of {CONTEXTS}, got {self.context!r}")
         if self.norm not in NORMS:
@@ -111,8 +120,9 @@ class ModelConfig:
         if unknown:
             raise ValueError(f"ModelConfig: unknown fields {unknown}")
         d = dict(d)
-        if "unet_widths" in d:
-            d["unet_widths"] = tuple(d["unet_widths"])
+        for name in ("unet_widths", "sensor_origin"):
+            if name in d:
+                d[name] = tuple(d[name])
         return cls(**d)
 
 

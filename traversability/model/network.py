@@ -31,6 +31,7 @@ from torch import nn
 
 from .config import ModelConfig
 from .pillars import PillarFeatureNet, PillarInput, cell_step, pillarize
+from .rays import RAY_CHANNELS
 from .unet import PointwiseContext, UNet
 
 FLAT_LOGIT = -30.0  # non-traversability logit predict() gives a cell too low to hold an obstacle
@@ -101,7 +102,7 @@ class MetaVerseNet(nn.Module):
         self.head_mid = nn.Linear(hid, hid)
         self.head_out = nn.Linear(hid, 2)
         self.nontrav_pillars = PillarFeatureNet(cfg, nt, local=True)
-        self.nontrav_conv = nn.Conv2d(nt, nt, 3, padding=1)
+        self.nontrav_conv = nn.Conv2d(nt + (RAY_CHANNELS if cfg.nontrav_rays else 0), nt, 3, padding=1)
         self.nontrav_out = nn.Linear(nt, 1)
 
     def dense_features(self, pillars: PillarInput, frame_stats: bool = False) -> torch.Tensor:
@@ -168,7 +169,12 @@ class MetaVerseNet(nn.Module):
     def nontrav_logits(self, pillars: PillarInput, frame_stats: bool = False) -> torch.Tensor:
         """``(B, H, W)`` logit of non-traversability: the branch alone (``frame_stats``: as
         :meth:`PillarFeatureNet.forward`)."""
-        nt = torch.relu(self.nontrav_conv(self.nontrav_pillars(pillars, frame_stats)))
+        canvas = self.nontrav_pillars(pillars, frame_stats)
+        if self.cfg.nontrav_rays:
+            if pillars.rays is None:
+                raise ValueError("nontrav_logits: this network reads ray evidence; pillarise with its own ModelConfig")
+            canvas = torch.cat([canvas, pillars.rays.to(canvas.dtype)], dim=1)
+        nt = torch.relu(self.nontrav_conv(canvas))
         return self.nontrav_out(nt.permute(0, 2, 3, 1))[..., 0]
 
     @torch.no_grad()

@@ -33,6 +33,7 @@ import torch
 from torch import nn
 
 from .config import ModelConfig
+from .rays import ray_evidence
 
 D_SCALE = 10.0  # m, unit of the distance feature d
 
@@ -47,10 +48,12 @@ class PillarInput:
     occupied: torch.Tensor  # (B, H, W) bool, cells with at least one kept point (observed)
     batch_size: int
     nonfinite_dropped: int  # points dropped for NaN / inf coordinates (all frames)
+    rays: torch.Tensor | None = None  # (B, 2, H, W) float32 ray evidence (model/rays.py) where ModelConfig.nontrav_rays
 
     def to(self, device: torch.device | str) -> "PillarInput":
         return PillarInput(self.features.to(device), self.local.to(device), self.index.to(device),
-                           self.occupied.to(device), self.batch_size, self.nonfinite_dropped)
+                           self.occupied.to(device), self.batch_size, self.nonfinite_dropped,
+                           None if self.rays is None else self.rays.to(device))
 
 
 def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> PillarInput:
@@ -75,6 +78,7 @@ def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> 
     pts, bi = torch.cat(parts), torch.cat(bidx)
     finite = torch.isfinite(pts).all(dim=1)
     n_bad = int((~finite).sum())
+    returns = (pts[finite], bi[finite]) if cfg.nontrav_rays else None
     x, y, z = pts[:, 0], pts[:, 1], pts[:, 2]
     fi = torch.floor((x - g.x_min) / g.resolution)
     fj = torch.floor((y - g.y_min) / g.resolution)
@@ -106,7 +110,12 @@ def pillarize(clouds: Sequence[np.ndarray | torch.Tensor], cfg: ModelConfig) -> 
     local = torch.stack([z - zmin, zmax - z, z - g0, zmax - g0], dim=1)
     occupied = torch.zeros(B * H * W, dtype=torch.bool)
     occupied[flat] = True
-    return PillarInput(feats, local, flat, occupied.view(B, H, W), B, n_bad)
+    rays = None
+    if returns is not None:
+        top, low = cell_max.view(B, H, W), ground.view(B, H, W)
+        rays = torch.stack([ray_evidence(returns[0][returns[1] == b], cfg.sensor_origin, g, top[b], low[b],
+                                         cfg.nontrav_min_step) for b in range(B)])
+    return PillarInput(feats, local, flat, occupied.view(B, H, W), B, n_bad, rays)
 
 
 def cell_step(inp: PillarInput, shape: tuple[int, int]) -> torch.Tensor:
