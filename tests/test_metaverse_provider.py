@@ -143,6 +143,27 @@ def test_bad_weights_raise_at_make_naming_the_file(tmp_path):
         OffRoadEnv(config=env_preset("tiny").with_overrides(provider_options={"online": {"mode": "later"}}))
 
 
+def test_a_branch_reading_rays_runs_in_the_env_and_a_foreign_sensor_origin_is_refused(tmp_path):
+    torch.manual_seed(0)
+    for origin, name in (((0.6, 0.0, 1.2), "ok.pt"), ((0.0, 0.0, 2.0), "elsewhere.pt")):
+        model = MetaVerseNet(replace(model_preset("tiny"), nontrav_rays=True, sensor_origin=origin))
+        save_checkpoint(tmp_path / name, model, kind="metaverse", preset="tiny", label_scale=10.0)
+    env = tiny_env(tmp_path / "ok.pt")
+    try:
+        obs, _ = env.reset(seed=0)
+        for _ in range(5):
+            obs, *_ = env.step(pursue(obs))
+        assert np.all(np.isfinite(obs["cost_map"]))
+    finally:
+        env.close()
+    env = tiny_env(tmp_path / "elsewhere.pt")
+    try:
+        with pytest.raises(ValueError, match="sensor_origin"):
+            env.reset(seed=0)
+    finally:
+        env.close()
+
+
 def test_a_device_the_machine_lacks_raises_at_make_naming_the_field(tiny_weights):
     bad = ["tpu", "cuda:99"] + ([] if torch.cuda.is_available() else ["cuda"])
     for name in bad:
