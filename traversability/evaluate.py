@@ -331,6 +331,17 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     return summary
 
 
+def labelled_paths(ap: argparse.ArgumentParser, items: Sequence[str], what: str) -> dict[str, str]:
+    """``["LABEL=PATH", ...]`` -> ``{label: path}``; a usage error naming ``what`` for an item without ``=``."""
+    out = {}
+    for item in items:
+        if "=" not in item:
+            ap.error(f"{what} wants LABEL=PATH, got {item!r}")
+        label, path = item.split("=", 1)
+        out[label] = path
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m traversability.evaluate", description=__doc__.split("\n\n")[0])
     ap.add_argument("--data", required=True)
@@ -349,12 +360,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             ap.add_argument("--" + name.replace("_", "-"), type=type(default), default=default)
     a = ap.parse_args(argv)
     cfg = EvalConfig(**{k: getattr(a, k) for k in EvalConfig().__dict__})
-    extra = {}
-    for item in a.extra:
-        if "=" not in item:
-            ap.error(f"--extra wants LABEL=PATH, got {item!r}")
-        label, path = item.split("=", 1)
-        extra[label] = path
+    extra = labelled_paths(ap, a.extra, "--extra")
     s = evaluate(a.data, a.baseline, a.meta, a.out, cfg, a.threads, not a.no_progress, a.split, extra)
     print((Path(a.out) / "table2.md").read_text())
     if (Path(a.out) / "table2_intervals.md").exists():

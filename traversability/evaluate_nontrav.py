@@ -24,7 +24,7 @@ import torch
 
 from .atomic import atomic_write_text
 from .episode_reader import open_dataset
-from .evaluate import ROLES, EvalConfig, score_frames
+from .evaluate import ROLES, EvalConfig, labelled_paths, score_frames
 from .evaluate_tables import write_nontrav_table
 from .model.checkpoint import load_checkpoint
 from .model.config import NONTRAV_THRESHOLD
@@ -76,12 +76,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.threads:
         torch.set_num_threads(a.threads)
-    cks = {}
-    for item in a.checkpoints:
-        if "=" not in item:
-            ap.error(f"checkpoints are LABEL=PATH, got {item!r}")
-        label, path = item.split("=", 1)
-        cks[label] = path
+    cks = labelled_paths(ap, a.checkpoints, "each checkpoint")
     evaluate_nontrav(a.data, cks, a.out, a.split, a.frames, a.thresholds)
     print((Path(a.out) / "nontrav.md").read_text())
     return 0
