@@ -44,23 +44,26 @@ def main() -> None:
     attempt = AttemptSpec(preset=args.preset, provider=args.provider, seed=args.seed,
                           controller_seed=args.controller_seed, dynamics=args.dynamics, samples=args.samples)
     env = make_env(attempt)
-    ctl = controller_for(env, attempt)
-    obs, info = env.reset(seed=args.seed)
-    ctl.reset()
-    poses, preds, actions = [true_pose(env)], [], []
-    h = args.lookahead
-    for _ in range(args.steps):
-        a = ctl.act(obs)
-        w, states = ctl.optimizer.last_weights, ctl.optimizer.last_states
-        if w is None:  # fallback step: no weighted plan
-            preds.append(np.full(4, np.nan))
-        else:
-            preds.append((w[None, :, None] * states[h - 1:h]).sum(1)[0].numpy())
-        actions.append(a)
-        obs, _, terminated, truncated, info = env.step(a)
-        poses.append(true_pose(env))
-        if terminated or truncated:
-            break
+    try:
+        ctl = controller_for(env, attempt)
+        obs, info = env.reset(seed=args.seed)
+        ctl.reset()
+        poses, preds, actions = [true_pose(env)], [], []
+        h = args.lookahead
+        for _ in range(args.steps):
+            a = ctl.act(obs)
+            w, states = ctl.optimizer.last_weights, ctl.optimizer.last_states
+            if w is None:  # fallback step: no weighted plan
+                preds.append(np.full(4, np.nan))
+            else:
+                preds.append((w[None, :, None] * states[h - 1:h]).sum(1)[0].numpy())
+            actions.append(a)
+            obs, _, terminated, truncated, info = env.step(a)
+            poses.append(true_pose(env))
+            if terminated or truncated:
+                break
+    finally:
+        env.close()  # the world and, with the learned map, its adaptation worker
     ended = [k for k in ("lap_complete", "off_course", "rollover", "collision") if info.get(k)] or ["running"]
     print(f"{len(actions)} steps, ended by {ended}; gaps of the plan's {h * 0.1:.1f} s prediction")
     print("step | action steer, speed | predicted x, y, dyaw, v | actual x, y, dyaw, v")

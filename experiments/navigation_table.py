@@ -2,7 +2,8 @@
 
     python -m experiments.navigation_table outputs/navigation_mv [more folders ...]
 
-One row per (provider, dynamics, samples, overlap) found: laps / attempts with a 95 % Wilson
+One row per (provider, dynamics, samples, overlap) found (an SB3 policy's attempts, which have no
+dynamics or K, one row per (provider, policy)): laps / attempts with a 95 % Wilson
 interval, how the failed attempts ended, the laps' wall time against their simulated time
 (median ratio: <= 1 is real time), the median act() time, the vertical acceleration (mean of
 the per-attempt means, max of the maxima), and for learned maps the mean online MSE and the
@@ -31,7 +32,9 @@ def rows(folders: list[Path]) -> list[dict]:
     for folder in folders:
         for f in sorted(folder.glob("**/summary.json")):
             s = json.loads(f.read_text())
-            groups[(s["provider"], s["dynamics"], s["samples"], s.get("overlap", False))].append(s)
+            # a policy's attempt records its controller, and neither dynamics nor K
+            driver = s.get("dynamics") or s.get("controller", "?")
+            groups[(s["provider"], driver, s.get("samples"), s.get("overlap", False))].append(s)
     out = []
     for (provider, dynamics, samples, overlap), runs in groups.items():
         k, n = sum(r["success"] for r in runs), len(runs)
@@ -41,10 +44,10 @@ def rows(folders: list[Path]) -> list[dict]:
         ratio = [r["wall_s"] / r["simulated_s"] for r in laps if r.get("simulated_s")]
         maps = [r["map"] for r in runs if r.get("map")]
         out.append({
-            "name": f"{provider} / {dynamics}, K = {samples}" + (", overlap" if overlap else ""),
+            "name": f"{provider} / {dynamics}" + (f", K = {samples}" if samples else "") + (", overlap" if overlap else ""),
             "k": k, "n": n, "ci": wilson(k, n), "fails": fails,
             "wall": [r["wall_s"] for r in laps], "ratio": float(np.median(ratio)) if ratio else math.nan,
-            "act_ms": float(np.median([r["act_ms_median"] for r in runs])),
+            "act_ms": float(np.median(acts)) if (acts := [r["act_ms_median"] for r in runs if "act_ms_median" in r]) else math.nan,
             "acc_mean": float(np.nanmean([r["motion"]["vertical_acc_mean"] for r in runs])),
             "acc_max": float(np.nanmax([r["motion"]["vertical_acc_max"] for r in runs])),
             "mse": float(np.mean([m["online_mse"] for m in maps if m.get("online_mse") is not None])) if maps else math.nan,
@@ -65,8 +68,9 @@ def main() -> None:
         wall = f"{min(r['wall']):.0f}-{max(r['wall']):.0f} s" if r["wall"] else "-"
         upd = f"{r['updates'][0]:.0f} / {r['updates'][1]:.0f}" if r["updates"] and r["updates"][0] else "-"
         mse = f"{r['mse']:.1f}" if math.isfinite(r["mse"]) else "-"
+        act = f"{r['act_ms']:.0f} ms" if math.isfinite(r["act_ms"]) else "-"
         print(f"| {r['name']} | **{r['k']} of {r['n']}** ({r['k'] / r['n']:.2f}) | {r['ci'][0]:.2f}-{r['ci'][1]:.2f} | "
-              f"{wall} | {r['ratio']:.2f} | {r['act_ms']:.0f} ms | {r['acc_mean']:.2f} / {r['acc_max']:.1f} | {mse} | "
+              f"{wall} | {r['ratio']:.2f} | {act} | {r['acc_mean']:.2f} / {r['acc_max']:.1f} | {mse} | "
               f"{upd} | {'; '.join(r['fails']) or '-'} |")
 
 

@@ -46,6 +46,21 @@ def test_table3_rows_come_from_the_trials(quick) -> None:
     assert (t3 / "trajectories.png").stat().st_size > 10_000
 
 
+def test_the_lap_table_reads_the_policy_trials_too(quick) -> None:
+    """navigation_table's rows over the protocol's trials: every Table III row once, the SB3
+    policies (whose attempts record no dynamics or K) by their policy file."""
+    from experiments.navigation_table import rows
+
+    out, _ = quick
+    got = rows([out / "table3"])
+    assert len(got) == len(rep.TABLE3_ROWS)
+    policies = sorted(r["name"] for r in got if "sb3:" in r["name"])
+    assert policies == ["fast / sb3:ppo_fast.zip", "metaverse / sb3:ppo_learned.zip", "metaverse / sb3:sac_learned.zip"]
+    for r in got:
+        assert r["n"] == 1 and 0 <= r["k"] <= 1
+        assert ("K = " in r["name"]) == ("sb3:" not in r["name"])
+
+
 def test_table4_bump_types_come_from_the_scored_labels(quick) -> None:
     out, _ = quick
     summary = json.loads((out / "table4" / "adaptation.json").read_text())
