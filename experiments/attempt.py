@@ -63,6 +63,17 @@ def sample_budget_config(ms: float | None, planner: str, samples: int,
         raise ValueError(f"{name}: {e}") from None
 
 
+# The running cost (eq. 4) of every attempt, over CostConfig's defaults (the paper's): the map's
+# edge is not lethal (off_map_is_track), an unseen cell costs nothing (unknown_cost [0, 1]), Track
+# ramps over the last 0.5 m inside the course edge (track_edge_ramp [m]), and the Speed term
+# weighs 2 instead of eq. 4's alpha3 = 1 (alpha1 > alpha2 > alpha3 still holds): at alpha3 = 1 a
+# stopped car pays at most 1 a step against up to alpha2 = 10 for a sample over costly ground, so
+# waiting before an obstacle can be the cheapest plan. Chosen on OffRoad-v0's worlds 0-9 (20
+# real-time attempts: learned map 16 laps against 14, oracle map 18 against 16; docs/RESULTS.md);
+# ``AttemptSpec(cost_options={"alpha_speed": 1.0})`` restores the paper's weights.
+HARNESS_COST: dict = {"off_map_is_track": False, "unknown_cost": 0.0, "track_edge_ramp": 0.5, "alpha_speed": 2.0}
+
+
 @dataclass(frozen=True)
 class AttemptSpec:
     """Everything one attempt depends on (one spec, one behaviour: see ``trace_sha256``)."""
@@ -159,8 +170,7 @@ def controller_spec(env: gym.Env, spec: AttemptSpec) -> PlannerSpec:
     if dynamics == "ensemble" and not ENSEMBLE_WEIGHTS.exists():
         print(f"no ensemble weights at {ENSEMBLE_WEIGHTS}: using the kinematic bicycle", file=sys.stderr)
         dynamics = "bicycle"
-    cost = CostConfig.for_map(env.unwrapped.cost_map_contract, off_map_is_track=False, unknown_cost=0.0,
-                              track_edge_ramp=0.5, default_target_speed=cfg.target_speed)
+    cost = CostConfig.for_map(env.unwrapped.cost_map_contract, **HARNESS_COST, default_target_speed=cfg.target_speed)
     if spec.cost_options:
         opts = {k: tuple(v) if isinstance(v, list) else v for k, v in spec.cost_options.items()}
         cost = dataclasses.replace(cost, **opts)
@@ -300,6 +310,7 @@ def summarise(env: gym.Env, spec: AttemptSpec, info: dict, recorder: AttemptReco
         "map_speeds": list(spec.map_speeds), "lidar_rate_hz": cfg.sim.lidar.rate, "trace_sha256": trace,
         "spec": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(spec).items()},
         "weights": attempt_weights(env, spec),
+        "harness_cost": dict(HARNESS_COST),  # the running cost's fields under spec.cost_options
     }
     map_info = info.get("cost_map_info")
     if map_info:

@@ -42,7 +42,7 @@ import numpy as np
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval
 from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
-from .attempt import AttemptSpec, digests_hold, sample_budget_config
+from .attempt import HARNESS_COST, AttemptSpec, digests_hold, sample_budget_config
 from .trials import run_trials
 
 # Constants of the rule-based maps, chosen by experiments/tune_rule_maps.py on tuning worlds
@@ -142,9 +142,9 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
     else:
         # a field added to AttemptSpec after the trial ran counts as its default there
         recorded = {**spec_record(AttemptSpec()), **(s.get("spec") or {})}
-        same = recorded == spec_record(task["spec"])
+        same = recorded == spec_record(task["spec"]) and s.get("harness_cost") == HARNESS_COST
     if not same or not (Path(task["dir"]) / "trail.npz").exists() or not digests_hold(s.get("weights")):
-        return None  # other settings, a missing trail, or weights that changed since (or unrecorded)
+        return None  # other settings or running cost, a missing trail, or weights that changed since (or unrecorded)
     s["row"] = task["row"]
     return s
 

@@ -45,6 +45,10 @@ def test_the_controller_reads_the_maps_contract() -> None:
             assert (cost.map_resolution, cost.cost_scale, cost.std_scale) == (c.resolution, c.cost_scale, c.std_scale)
             assert cost.map_speeds == (2.0, 6.0) == c.speeds
             assert (cost.obstacle_threshold <= cost.cost_scale) == lethal
+            assert cost.alpha_speed == 2.0 and cost.alpha_track > cost.alpha_stable > cost.alpha_speed
+            paper = controller_spec(env, AttemptSpec(preset="tiny", provider=provider,
+                                                     cost_options={"alpha_speed": 1.0})).config.cost
+            assert (paper.alpha_track, paper.alpha_stable, paper.alpha_speed) == (10000.0, 10.0, 1.0)  # eq. 4
             tuned = controller_spec(env, AttemptSpec(preset="tiny", provider=provider,
                                                      cost_options={"alpha_speed": 5.0})).config.cost
             assert tuned.alpha_speed == 5.0 and tuned.map_resolution == cost.map_resolution

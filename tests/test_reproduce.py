@@ -112,6 +112,23 @@ def test_a_trial_whose_weights_changed_is_run_again(quick, capsys) -> None:
     assert json.loads(path.read_text())["weights"] != s["weights"]  # run again, digests recorded anew
 
 
+def test_a_trial_run_under_another_running_cost_is_run_again(quick, capsys) -> None:
+    """A saved SMPPI trial records the harness's running cost (eq. 4's weights among it); one run
+    under another (here the paper's alpha3 = 1) is not reused."""
+    out, _ = quick
+    smppi = [json.loads(p.read_text()) | {"path": p} for p in sorted((out / "table3").glob("*/*/summary.json"))]
+    smppi = [s for s in smppi if "harness_cost" in s]
+    assert smppi, "no SMPPI trial recorded its running cost"
+    s = smppi[0]
+    path = s.pop("path")
+    s["harness_cost"] = {**s["harness_cost"], "alpha_speed": 1.0}
+    path.write_text(json.dumps(s))
+    capsys.readouterr()
+    rep.run_table3(rep.ReproduceConfig(out=str(out), quick=True))
+    assert f"{len(rep.TABLE3_ROWS) - 1} reused" in capsys.readouterr().err
+    assert json.loads(path.read_text())["harness_cost"]["alpha_speed"] == 2.0  # run again under the harness's
+
+
 def test_table2_is_scored_again_when_the_shipped_weights_change(tmp_path, monkeypatch) -> None:
     """Table II is reused only while ``table2/weights.json`` holds the shipped files' digests (the
     evaluation itself is replaced by a recorder here: what is tested is the decision)."""
