@@ -36,6 +36,11 @@ class LethalShare(gym.Wrapper):
 
     def __init__(self, env: gym.Env, near: float, far: float, threshold: float | None = None) -> None:
         super().__init__(env)
+        prov = env.unwrapped.provider
+        if not all(hasattr(prov, a) for a in ("known", "var", "mean", "nontrav_layer")):
+            raise SystemExit(f"adaptation_lethal_share.py reads a learned map's fused raster (std, non-traversability); "
+                             f"provider {env.unwrapped.config.provider!r} has none: use metaverse, metaverse_static, "
+                             f"baseline or pointwise")
         self.near, self.far, self.log, self.stds = near, far, [], []
         # the std the controller treats as lethal: read from the map's contract, as the attempt does
         self.threshold = (CostConfig.for_map(env.unwrapped.cost_map_contract).uncertainty_threshold
