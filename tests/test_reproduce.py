@@ -95,38 +95,42 @@ def test_a_second_call_reuses_the_trials(quick, capsys) -> None:
     assert f"{len(rep.TABLE3_ROWS)} reused" in capsys.readouterr().err
 
 
-def test_a_trial_whose_weights_changed_is_run_again(quick, capsys) -> None:
-    """A saved trial records the sha256 of the weight files it read; one whose record no longer
-    matches the file (new shipped weights) is not reused."""
-    out, _ = quick
-    learned = [json.loads(p.read_text()) | {"path": p} for p in sorted((out / "table3").glob("*/*/summary.json"))]
-    learned = [s for s in learned if any(k.endswith("_cpu.pt") for k in s.get("weights", {}))]
-    assert learned, "no learned-map trial recorded its weights"
-    s = learned[0]
-    path = s.pop("path")
-    s["weights"] = {k: "0" * 64 for k in s["weights"]}
+def _saved_trial(out: Path, key: str, which: str) -> tuple[dict, Path]:
+    """The first saved Table III summary that holds ``key`` (and, for ``which`` given, a record
+    that names it), with its path."""
+    for path in sorted((out / "table3").glob("*/*/summary.json")):
+        s = json.loads(path.read_text())
+        if key in s and (not which or any(k.endswith(which) for k in s[key])):
+            return s, path
+    raise AssertionError(f"no saved trial recorded {key!r}")
+
+
+def _rerun_reuses_all_but_it(out: Path, capsys, s: dict, path: Path) -> dict:
+    """Write the altered summary ``s`` to ``path``, run Table III again: every trial but that one
+    is reused. Returns the trial's summary as written anew."""
     path.write_text(json.dumps(s))
     capsys.readouterr()
     rep.run_table3(rep.ReproduceConfig(out=str(out), quick=True))
     assert f"{len(rep.TABLE3_ROWS) - 1} reused" in capsys.readouterr().err
-    assert json.loads(path.read_text())["weights"] != s["weights"]  # run again, digests recorded anew
+    return json.loads(path.read_text())
+
+
+def test_a_trial_whose_weights_changed_is_run_again(quick, capsys) -> None:
+    """A saved trial records the sha256 of the weight files it read; one whose record no longer
+    matches the file (new shipped weights) is not reused."""
+    out, _ = quick
+    s, path = _saved_trial(out, "weights", "_cpu.pt")  # a learned-map trial
+    s["weights"] = {k: "0" * 64 for k in s["weights"]}
+    assert _rerun_reuses_all_but_it(out, capsys, s, path)["weights"] != s["weights"]  # digests recorded anew
 
 
 def test_a_trial_run_under_another_running_cost_is_run_again(quick, capsys) -> None:
     """A saved SMPPI trial records the harness's running cost (eq. 4's weights among it); one run
     under another (here the paper's alpha3 = 1) is not reused."""
     out, _ = quick
-    smppi = [json.loads(p.read_text()) | {"path": p} for p in sorted((out / "table3").glob("*/*/summary.json"))]
-    smppi = [s for s in smppi if "harness_cost" in s]
-    assert smppi, "no SMPPI trial recorded its running cost"
-    s = smppi[0]
-    path = s.pop("path")
+    s, path = _saved_trial(out, "harness_cost", "")
     s["harness_cost"] = {**s["harness_cost"], "alpha_speed": 1.0}
-    path.write_text(json.dumps(s))
-    capsys.readouterr()
-    rep.run_table3(rep.ReproduceConfig(out=str(out), quick=True))
-    assert f"{len(rep.TABLE3_ROWS) - 1} reused" in capsys.readouterr().err
-    assert json.loads(path.read_text())["harness_cost"]["alpha_speed"] == 2.0  # run again under the harness's
+    assert _rerun_reuses_all_but_it(out, capsys, s, path)["harness_cost"]["alpha_speed"] == 2.0  # the harness's
 
 
 def test_table2_is_scored_again_when_the_shipped_weights_change(tmp_path, monkeypatch) -> None:
