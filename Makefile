@@ -23,7 +23,7 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml Makefile
 install: $(VENV)/.installed
 
 # OffRoad-v0's own map: the online-adapted METAVerse map on the shipped weights (lap figures by
-# world and weights: docs/RESULTS.md, sections 2 and 7).
+# world and weights: docs/RESULTS.md, section 2; earlier runs docs/RESULTS_HISTORY.md).
 demo: install
 	$(BIN)/python examples/smppi_offroad.py --planner process
 
