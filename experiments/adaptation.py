@@ -12,7 +12,9 @@ meta-learned map without adaptation (``metaverse_static``) and with online adapt
 Outputs in ``--out``: the trials, ``table.md`` / ``table.csv`` (success and the mean / max motion
 statistics per setting, as Table IV reports the means), ``bump_types.md`` and ``adaptation.json``
 (per bump type, pooled over the trials: the map's mean predicted cost at the cells the wheels
-then drove, against the cost the vehicle measured there, with and without adaptation),
+then drove, against the cost the vehicle measured there, with and without adaptation; and how
+often the adapted weights in use had been learned on the bump type under the car,
+:func:`weights_type_match`),
 ``vertical_acc.png`` (Fig. 6b: |vertical acceleration| over time on the first world, both
 settings, the first swap of adapted weights marked) and ``rotation.png`` (Fig. 6a: both paths
 coloured by the rotational impact sqrt(roll rate^2 + pitch rate^2)).
@@ -66,6 +68,54 @@ def bump_table(out: Path, rows: dict) -> dict:
                      f"{b['mse']:.1f} | {a['labels']} / {b['labels']} |")
     atomic_write_text(out / "bump_types.md", "\n".join(lines) + "\n")
     return table
+
+
+def weights_type_match(step_type: np.ndarray, updates: np.ndarray, delay_s: np.ndarray, window_s: np.ndarray,
+                       control_rate: float = 10.0) -> dict | None:
+    """How often the adapted weights in use were learned on the bump type under the car.
+
+    ``step_type`` (T,): the bump type at each step's position; ``updates`` (U,): the steps at which
+    adapted weights were swapped in; ``delay_s`` / ``window_s`` (U,): per swap, the time [s] from the
+    newest label those weights used to their publication, and the window M [s] of labels they read.
+    The weights swapped in at step u read the steps [u - (delay + M) rate, u - delay rate).
+    Over the steps after the first swap: ``all_same`` the share whose weights' window lies wholly
+    on the current step's type, ``mean_share`` the mean share of the window's steps on it.
+    None without a swap (the static map, or a recording from before the delays were kept)."""
+    step_type, updates = np.asarray(step_type), np.asarray(updates, int)
+    delay_s, window_s = np.asarray(delay_s, float), np.asarray(window_s, float)
+    if len(updates) == 0 or len(delay_s) != len(updates) or len(window_s) != len(updates):
+        return None
+    all_same = share = n = 0
+    for k, u in enumerate(updates):
+        if not (np.isfinite(delay_s[k]) and np.isfinite(window_s[k])):
+            continue
+        hi = u - int(round(delay_s[k] * control_rate))
+        lo = max(hi - int(round(window_s[k] * control_rate)), 0)
+        window = step_type[lo:max(hi, 0)]
+        if len(window) == 0:
+            continue
+        end = updates[k + 1] if k + 1 < len(updates) else len(step_type)
+        for t in range(u, min(end, len(step_type))):
+            on_it = window == step_type[t]
+            all_same += bool(on_it.all())
+            share += float(on_it.mean())
+            n += 1
+    return {"steps": n, "all_same": all_same / n, "mean_share": share / n} if n else None
+
+
+def type_match_table(out: Path, rows: dict, row: str = "metaverse") -> dict | None:
+    """:func:`weights_type_match` pooled over the adapted row's trials (bump type = region index % 3)."""
+    steps = all_same = share = 0.0
+    for run in rows.get(row, {}).get("runs", []):
+        tr = np.load(out / row / str(run["seed"]) / "trail.npz")
+        if "step_region" not in tr or "update_delay_s" not in tr:
+            continue
+        m = weights_type_match(tr["step_region"] % 3, tr["updates"], tr["update_delay_s"], tr["update_window_s"])
+        if m is not None:
+            steps += m["steps"]
+            all_same += m["all_same"] * m["steps"]
+            share += m["mean_share"] * m["steps"]
+    return {"steps": int(steps), "all_same": all_same / steps, "mean_share": share / steps} if steps else None
 
 
 def _save(fig, path: Path) -> None:
@@ -128,8 +178,14 @@ def run_adaptation(out: str | Path, seeds: tuple[int, ...] = (2000, 2001, 2002, 
                                           planner=planner, quick=quick, ray=ray, sample_budget_ms=sample_budget_ms))
     out = Path(out)
     table = bump_table(out, result["rows"])
+    match = type_match_table(out, result["rows"])
+    if match is not None:
+        atomic_write_text(out / "bump_types.md", (out / "bump_types.md").read_text()
+                          + f"\nAdapted weights in use learned wholly on the bump type under the car: "
+                          f"{match['all_same']:.2f} of {match['steps']} steps after the first update "
+                          f"(mean share of their window on it {match['mean_share']:.2f}).\n")
     plot_figures(out, seeds[0], preset)
-    summary = {"meta": {**result["meta"], "benchmark": "adaptation"}, "bump_types": table,
+    summary = {"meta": {**result["meta"], "benchmark": "adaptation"}, "bump_types": table, "weights_type_match": match,
                "rows": {row: {k: v for k, v in r.items() if k != "runs"} for row, r in result["rows"].items()}}
     atomic_write_json(out / "adaptation.json", summary)
     return summary

@@ -63,8 +63,11 @@ def write_attempt(out: Path, env: gym.Env, recorder: AttemptRecorder, summary: d
     arrays = recorder.arrays()
     save_plot(env, arrays["xy"], arrays["vertical_acc"], out / "trajectory.png", arrays["updates"])
     scored, region = scored_labels(env)
+    plan = env.unwrapped.world.plan
+    xy = arrays["xy"].astype(float)
+    step_region = plan.region_raster[plan.raster_index(xy[:, 0], xy[:, 1])].astype(int) if len(xy) else np.zeros(0, int)
     with atomic_path(out / "trail.npz") as tmp:
-        np.savez(tmp, **arrays, scored=scored, scored_region=region)
+        np.savez(tmp, **arrays, scored=scored, scored_region=region, step_region=step_region)
     if recorder.frames:
         import imageio.v2 as imageio
 

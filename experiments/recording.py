@@ -2,7 +2,9 @@
 
 Per step: the true position ``xy`` [m, world frame], the step's max |vertical acceleration|
 [m/s^2] and max |roll|, |pitch| rate [rad/s] (non-finite values, before the IMU has a window, are
-recorded as 0), the steps at which the learned map swapped in adapted weights, and, with video,
+recorded as 0), the steps at which the learned map swapped in adapted weights (with, per swap, the
+delay [s] from the newest label those weights used to their publication and the window M [s] they
+read), and, with video,
 every second step's frame (the top-down view beside the controller's view).
 """
 from __future__ import annotations
@@ -23,6 +25,9 @@ class AttemptRecorder:
         self.accel: list[float] = []
         self.rates: list[list[float]] = []
         self.updates: list[int] = []  # step indices at which adapted weights were swapped in
+        # per swap: s from the newest label the weights used to their publication, and the window M [s]
+        self.update_delays: list[float] = []
+        self.update_windows: list[float] = []
         self.frames: list[np.ndarray] = []
         self._version = 0
 
@@ -42,6 +47,8 @@ class AttemptRecorder:
         if adaptation and adaptation["weights_version_in_use"] != self._version:
             self._version = adaptation["weights_version_in_use"]
             self.updates.append(self.steps - 1)
+            self.update_delays.append(_finite_or_nan(adaptation.get("last_delay_s")))
+            self.update_windows.append(_finite_or_nan(adaptation.get("window_s")))
         if self.video and self.steps % 2 == 0:
             self.frames.append(video_frame(self.env, self.planner.controller))
         if self.progress_every and self.steps % self.progress_every == 0:
@@ -54,7 +61,13 @@ class AttemptRecorder:
         return {"xy": np.asarray(self.trail, np.float32).reshape(-1, 2),
                 "vertical_acc": np.asarray(self.accel, np.float32),
                 "updates": np.asarray(self.updates, int),
+                "update_delay_s": np.asarray(self.update_delays, np.float64),
+                "update_window_s": np.asarray(self.update_windows, np.float64),
                 "rates": np.asarray(self.rates, np.float32).reshape(-1, 2)}
+
+
+def _finite_or_nan(value: Any) -> float:
+    return float(value) if isinstance(value, (int, float)) and np.isfinite(value) else float("nan")
 
 
 def chosen_plan(controller: Any) -> np.ndarray | None:

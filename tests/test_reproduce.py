@@ -75,7 +75,25 @@ def test_table4_bump_types_come_from_the_scored_labels(quick) -> None:
         assert per_bump[BUMP_TYPES[0]]["measured_mean"] == pytest.approx(float(tr["scored"][sel, 3].mean()), rel=1e-5)
         # adaptation swapped weights in at least once (first at step ~42, then every 2 s), the static map never
         assert (len(tr["updates"]) >= 1) == (row == "metaverse")
+        assert len(tr["step_region"]) == len(tr["xy"]) and len(tr["update_delay_s"]) == len(tr["updates"])
+    match = summary["weights_type_match"]  # pooled over the adapted trial
+    assert match is not None and match["steps"] > 0 and 0.0 <= match["all_same"] <= match["mean_share"] <= 1.0
     assert (out / "table4" / "vertical_acc.png").exists() and (out / "table4" / "rotation.png").exists()
+
+
+def test_weights_type_match_reads_each_swaps_label_window() -> None:
+    from experiments.adaptation import weights_type_match
+
+    types = np.array([0] * 50 + [1] * 50)
+    # weights swapped in at step 30, their newest label 0.5 s before, a 1 s window: steps 15-24, type 0;
+    # they stay in use to the end: the 20 steps 30-49 are on type 0, the 50 steps 50-99 are not
+    m = weights_type_match(types, np.array([30]), np.array([0.5]), np.array([1.0]))
+    assert m == {"steps": 70, "all_same": pytest.approx(20 / 70), "mean_share": pytest.approx(20 / 70)}
+    # a second swap at step 60 reads steps 45-54: half on each type, in use on type 1 for 40 steps
+    m = weights_type_match(types, np.array([30, 60]), np.array([0.5, 0.5]), np.array([1.0, 1.0]))
+    assert m["steps"] == 70 and m["all_same"] == pytest.approx(20 / 70)
+    assert m["mean_share"] == pytest.approx((20 + 10 * 0.0 + 40 * 0.5) / 70)
+    assert weights_type_match(types, np.array([], int), np.array([]), np.array([])) is None  # the static map
 
 
 def test_table2_has_the_pointwise_row_and_the_report_every_table(quick) -> None:

@@ -5,7 +5,7 @@ call.  glibc serves blocks above its mmap threshold (128 kB at start, raised dyn
 32 MB) with fresh ``mmap`` pages and returns the top of the heap to the OS once more than the trim
 threshold lies free there, so a network whose activations are a few MB each (the METAVerse U-Net
 on a 128 x 128 canvas: 2 MB a layer) faults its pages in again on every frame.  Fixing both
-thresholds high keeps those pages in the process: a frame's inference took 0.75x the time at an
+thresholds high keeps those pages in the process: a frame's inference took 0.72-0.84x the time at an
 unchanged peak RSS (docs/PERFORMANCE.md, "Faster planning and map inference on the slower host";
 in the env's step, where other work shares the core, 0.93x the step).  This is what the PyTorch CPU tuning guides obtain with the
 ``MALLOC_MMAP_THRESHOLD_`` / ``MALLOC_TRIM_THRESHOLD_`` environment variables, or with jemalloc

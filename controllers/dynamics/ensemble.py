@@ -144,7 +144,7 @@ class ProbabilisticEnsemble(nn.Module):
         """Set every parameter and buffer entry of magnitude below ``finfo(float32).tiny``
         (a subnormal, ~1e-38) to zero; returns how many were.  Training with weight decay
         leaves some weights subnormal, and x86 CPUs run a matmul that meets one many times
-        slower (the shipped ensemble's rollout: 121 -> 33 ms, docs/PERFORMANCE.md); the
+        slower (the shipped ensemble's act() at K = 5000: 141.9 -> 49.0 ms, docs/PERFORMANCE.md); the
         products such weights contribute are below float32's resolution, so the rollouts
         are unchanged."""
         n = 0

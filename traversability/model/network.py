@@ -111,7 +111,7 @@ class MetaVerseNet(nn.Module):
         context = self.unet if self.cfg.context == "unet" else self.pointwise
         canvas = self.pillar_net(pillars, frame_stats)
         if not torch.is_grad_enabled():
-            # inference: channels-last (NHWC) convolutions, ~18 % less time a frame on a 2-core CPU
+            # inference: channels-last (NHWC) convolutions, ~10 % less time a frame on a 2-core CPU
             # (docs/PERFORMANCE.md); the same function to float rounding (~1e-5); training keeps NCHW
             canvas = canvas.contiguous(memory_format=torch.channels_last)
         return context(canvas)
