@@ -77,7 +77,9 @@ def weights_type_match(step_type: np.ndarray, updates: np.ndarray, delay_s: np.n
     ``step_type`` (T,): the bump type at each step's position; ``updates`` (U,): the steps at which
     adapted weights were swapped in; ``delay_s`` / ``window_s`` (U,): per swap, the time [s] from the
     newest label those weights used to their publication, and the window M [s] of labels they read.
-    The weights swapped in at step u read the steps [u - (delay + M) rate, u - delay rate).
+    The weights swapped in at step u read the steps [u - (delay + M) rate, u - delay rate) (u is
+    the step they were first used, in thread mode usually one after their publication: within the
+    labels' own 0.1 s resolution).
     Over the steps after the first swap: ``all_same`` the share whose weights' window lies wholly
     on the current step's type, ``mean_share`` the mean share of the window's steps on it.
     None without a swap (the static map, or a recording from before the delays were kept)."""
@@ -104,18 +106,26 @@ def weights_type_match(step_type: np.ndarray, updates: np.ndarray, delay_s: np.n
 
 
 def type_match_table(out: Path, rows: dict, row: str = "metaverse") -> dict | None:
-    """:func:`weights_type_match` pooled over the adapted row's trials (bump type = region index % 3)."""
+    """:func:`weights_type_match` pooled over the adapted row's trials (bump type = region index % 3),
+    with the number of trials it read; trials recorded before the trail kept the swaps' delays are
+    counted as skipped."""
     steps = all_same = share = 0.0
-    for run in rows.get(row, {}).get("runs", []):
-        tr = np.load(out / row / str(run["seed"]) / "trail.npz")
-        if "step_region" not in tr or "update_delay_s" not in tr:
-            continue
-        m = weights_type_match(tr["step_region"] % 3, tr["updates"], tr["update_delay_s"], tr["update_window_s"])
+    runs = rows.get(row, {}).get("runs", [])
+    used = 0
+    for run in runs:
+        with np.load(out / row / str(run["seed"]) / "trail.npz") as tr:
+            if "step_region" not in tr or "update_delay_s" not in tr:
+                continue
+            m = weights_type_match(tr["step_region"] % 3, tr["updates"], tr["update_delay_s"], tr["update_window_s"])
+        used += 1
         if m is not None:
             steps += m["steps"]
             all_same += m["all_same"] * m["steps"]
             share += m["mean_share"] * m["steps"]
-    return {"steps": int(steps), "all_same": all_same / steps, "mean_share": share / steps} if steps else None
+    if not steps:
+        return None
+    return {"steps": int(steps), "all_same": all_same / steps, "mean_share": share / steps,
+            "trials": used, "trials_skipped": len(runs) - used}
 
 
 def _save(fig, path: Path) -> None:
@@ -183,7 +193,8 @@ def run_adaptation(out: str | Path, seeds: tuple[int, ...] = (2000, 2001, 2002, 
         atomic_write_text(out / "bump_types.md", (out / "bump_types.md").read_text()
                           + f"\nAdapted weights in use learned wholly on the bump type under the car: "
                           f"{match['all_same']:.2f} of {match['steps']} steps after the first update "
-                          f"(mean share of their window on it {match['mean_share']:.2f}).\n")
+                          f"(mean share of their window on it {match['mean_share']:.2f}; {match['trials']} trials, "
+                          f"{match['trials_skipped']} recorded without the swaps' delays skipped).\n")
     plot_figures(out, seeds[0], preset)
     summary = {"meta": {**result["meta"], "benchmark": "adaptation"}, "bump_types": table, "weights_type_match": match,
                "rows": {row: {k: v for k, v in r.items() if k != "runs"} for row, r in result["rows"].items()}}

@@ -2,9 +2,11 @@
 
 ``trail.npz`` holds the path ``xy`` (N, 2) [m, world frame], each step's max |vertical
 acceleration| ``vertical_acc`` [m/s^2], the steps at which adapted weights were swapped in
-(``updates``), each step's max |roll|, |pitch| rate ``rates`` [rad/s], and, for the learned map,
-its scored labels ``scored`` [x, y, predicted, measured] and ``scored_region`` (the terrain region
-of each), for the benchmarks' figures. Every file is written atomically.
+(``updates``) with, per swap, ``update_delay_s`` (s from the newest label those weights used to
+their publication) and ``update_window_s`` (their window M, s), each step's max |roll|, |pitch|
+rate ``rates`` [rad/s], the terrain region under the car at each step ``step_region``, and, for the
+learned map, its scored labels ``scored`` [x, y, predicted, measured] and ``scored_region`` (the
+terrain region of each), for the benchmarks' figures. Every file is written atomically.
 """
 from __future__ import annotations
 
@@ -55,7 +57,13 @@ def scored_labels(env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
     log = getattr(env.unwrapped.provider, "scored_labels_log", None)  # the learned map's only
     scored = log() if log is not None else np.zeros((0, 4), np.float32)
     plan = env.unwrapped.world.plan
-    return scored, plan.region_raster[plan.raster_index(scored[:, 0], scored[:, 1])].astype(int)
+    return scored, regions_at(plan, scored[:, :2])
+
+
+def regions_at(plan, xy: np.ndarray) -> np.ndarray:
+    """The terrain region index at world points ``xy`` (N, 2) [m] (the plan's region raster)."""
+    xy = np.asarray(xy, dtype=float).reshape(-1, 2)
+    return plan.region_raster[plan.raster_index(xy[:, 0], xy[:, 1])].astype(int)
 
 
 def write_attempt(out: Path, env: gym.Env, recorder: AttemptRecorder, summary: dict) -> None:
@@ -63,9 +71,7 @@ def write_attempt(out: Path, env: gym.Env, recorder: AttemptRecorder, summary: d
     arrays = recorder.arrays()
     save_plot(env, arrays["xy"], arrays["vertical_acc"], out / "trajectory.png", arrays["updates"])
     scored, region = scored_labels(env)
-    plan = env.unwrapped.world.plan
-    xy = arrays["xy"].astype(float)
-    step_region = plan.region_raster[plan.raster_index(xy[:, 0], xy[:, 1])].astype(int) if len(xy) else np.zeros(0, int)
+    step_region = regions_at(env.unwrapped.world.plan, arrays["xy"])
     with atomic_path(out / "trail.npz") as tmp:
         np.savez(tmp, **arrays, scored=scored, scored_region=region, step_region=step_region)
     if recorder.frames:

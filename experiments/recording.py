@@ -67,6 +67,7 @@ class AttemptRecorder:
 
 
 def _finite_or_nan(value: Any) -> float:
+    """``value`` as a float where it is a finite number, else NaN (a counter not measured yet)."""
     return float(value) if isinstance(value, (int, float)) and np.isfinite(value) else float("nan")
 
 

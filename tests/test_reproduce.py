@@ -76,8 +76,17 @@ def test_table4_bump_types_come_from_the_scored_labels(quick) -> None:
         # adaptation swapped weights in at least once (first at step ~42, then every 2 s), the static map never
         assert (len(tr["updates"]) >= 1) == (row == "metaverse")
         assert len(tr["step_region"]) == len(tr["xy"]) and len(tr["update_delay_s"]) == len(tr["updates"])
-    match = summary["weights_type_match"]  # pooled over the adapted trial
-    assert match is not None and match["steps"] > 0 and 0.0 <= match["all_same"] <= match["mean_share"] <= 1.0
+        assert tr["step_region"][0] == 0  # the drive starts at the course's arc 0, in region 0
+    tr = np.load(out / "table4" / "metaverse" / "2000" / "trail.npz")
+    from traversability.online_config import OnlineConfig
+
+    # each swap's newest label had settled (settle_s) before the update that used it was submitted
+    assert np.all(tr["update_delay_s"] >= OnlineConfig().settle_s - 1e-6) and np.all(tr["update_window_s"] > 0)
+    from experiments.adaptation import weights_type_match
+
+    match = summary["weights_type_match"]  # pooled over the one adapted trial: that trial's figures
+    expected = weights_type_match(tr["step_region"] % 3, tr["updates"], tr["update_delay_s"], tr["update_window_s"])
+    assert match == {**expected, "trials": 1, "trials_skipped": 0} and match["steps"] > 0
     assert (out / "table4" / "vertical_acc.png").exists() and (out / "table4" / "rotation.png").exists()
 
 
@@ -94,6 +103,11 @@ def test_weights_type_match_reads_each_swaps_label_window() -> None:
     assert m["steps"] == 70 and m["all_same"] == pytest.approx(20 / 70)
     assert m["mean_share"] == pytest.approx((20 + 10 * 0.0 + 40 * 0.5) / 70)
     assert weights_type_match(types, np.array([], int), np.array([]), np.array([])) is None  # the static map
+    # a window reaching back before the first step is cut at step 0: swap at 10 reads steps 0-4
+    m = weights_type_match(np.array([1] * 5 + [0] * 95), np.array([10]), np.array([0.5]), np.array([1.0]))
+    assert m["steps"] == 90 and m["all_same"] == 0.0 and m["mean_share"] == 0.0
+    # a swap whose delay was not measured credits no step
+    assert weights_type_match(types, np.array([30]), np.array([np.nan]), np.array([1.0])) is None
 
 
 def test_table2_has_the_pointwise_row_and_the_report_every_table(quick) -> None:
