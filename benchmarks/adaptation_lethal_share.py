@@ -27,7 +27,7 @@ import numpy as np
 
 from controllers.costs import CostConfig
 
-from _fused_raster import raster_cell_centres, require_fused_raster
+from _fused_raster import raster_cell_centres
 from _replay import add_replay_arguments, replay_trial
 
 
@@ -36,7 +36,6 @@ class LethalShare(gym.Wrapper):
 
     def __init__(self, env: gym.Env, near: float, far: float, threshold: float | None = None) -> None:
         super().__init__(env)
-        require_fused_raster(env.unwrapped.provider)
         self.near, self.far, self.log, self.stds = near, far, [], []
         # the std the controller treats as lethal: read from the map's contract, as the attempt does
         self.threshold = (CostConfig.for_map(env.unwrapped.cost_map_contract).uncertainty_threshold

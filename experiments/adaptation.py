@@ -35,8 +35,9 @@ SETTINGS = {"metaverse_static": "without adaptation", "metaverse": "with online 
 BUMP_TYPES = ("bump #1 (hard)", "bump #2 (soft)", "bump #3 (springy)")  # region index % 3, ADAPTATION_BUMP_PARAMS
 
 
-def bump_table(out: Path, rows: dict) -> dict:
-    """Per setting and bump type: mean predicted vs measured cost and the MSE of the scored labels."""
+def bump_table(out: Path, rows: dict, footer: str = "") -> dict:
+    """Per setting and bump type: mean predicted vs measured cost and the MSE of the scored labels;
+    ``bump_types.md`` gets the table, then ``footer``."""
     table: dict[str, dict] = {}
     for row in SETTINGS:
         pred, meas, kind = [], [], []
@@ -66,7 +67,7 @@ def bump_table(out: Path, rows: dict) -> dict:
         meas = (a["measured_mean"] * a["labels"] + b["measured_mean"] * b["labels"]) / (a["labels"] + b["labels"])
         lines.append(f"| {name} | {meas:.2f} | {a['predicted_mean']:.2f} | {a['mse']:.1f} | {b['predicted_mean']:.2f} | "
                      f"{b['mse']:.1f} | {a['labels']} / {b['labels']} |")
-    atomic_write_text(out / "bump_types.md", "\n".join(lines) + "\n")
+    atomic_write_text(out / "bump_types.md", "\n".join(lines) + "\n" + footer)
     return table
 
 
@@ -187,14 +188,13 @@ def run_adaptation(out: str | Path, seeds: tuple[int, ...] = (2000, 2001, 2002, 
                                           max_steps=max_steps, workers=workers, out=str(out), force=force,
                                           planner=planner, quick=quick, ray=ray, sample_budget_ms=sample_budget_ms))
     out = Path(out)
-    table = bump_table(out, result["rows"])
     match = type_match_table(out, result["rows"])
-    if match is not None:
-        atomic_write_text(out / "bump_types.md", (out / "bump_types.md").read_text()
-                          + f"\nAdapted weights in use learned wholly on the bump type under the car: "
-                          f"{match['all_same']:.2f} of {match['steps']} steps after the first update "
-                          f"(mean share of their window on it {match['mean_share']:.2f}; {match['trials']} trials, "
-                          f"{match['trials_skipped']} recorded without the swaps' delays skipped).\n")
+    footer = "" if match is None else (
+        f"\nAdapted weights in use learned wholly on the bump type under the car: "
+        f"{match['all_same']:.2f} of {match['steps']} steps after the first update "
+        f"(mean share of their window on it {match['mean_share']:.2f}; {match['trials']} trials, "
+        f"{match['trials_skipped']} recorded without the swaps' delays skipped).\n")
+    table = bump_table(out, result["rows"], footer)
     plot_figures(out, seeds[0], preset)
     summary = {"meta": {**result["meta"], "benchmark": "adaptation"}, "bump_types": table, "weights_type_match": match,
                "rows": {row: {k: v for k, v in r.items() if k != "runs"} for row, r in result["rows"].items()}}
