@@ -47,7 +47,7 @@ class AttemptRecorder:
         if adaptation and adaptation["weights_version_in_use"] != self._version:
             self._version = adaptation["weights_version_in_use"]
             self.updates.append(self.steps - 1)
-            self.update_delays.append(_finite_or_nan(adaptation.get("last_delay_s")))
+            self.update_delays.append(_finite_or_nan(adaptation.get("delay_s_in_use")))
             self.update_windows.append(_finite_or_nan(adaptation.get("window_s")))
         if self.video and self.steps % 2 == 0:
             self.frames.append(video_frame(self.env, self.planner.controller))

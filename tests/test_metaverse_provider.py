@@ -23,7 +23,7 @@ from offroad_env.env import OffRoadEnv
 from traversability.model.checkpoint import CheckpointError, save_checkpoint
 from traversability.model.config import model_preset
 from traversability.model.network import MetaVerseNet
-from traversability.online import OnlineAdapter, OnlineConfig
+from traversability.online import OnlineAdapter, OnlineConfig, PublishedWeights
 
 FAST_ONLINE = {"mode": "sync", "window_s": 4.0, "interval_s": 1.0, "settle_s": 1.0}
 
@@ -232,6 +232,8 @@ def test_a_process_that_never_closes_its_adapter_exits_cleanly_mid_update():
 
 
 def test_the_swap_is_atomic_under_concurrent_inference():
+    """Inference never mixes two versions, and the weights in use carry their own delay while
+    newer versions are published."""
     ad = _adapter()
     names = list(ad.meta_params)
     stop = threading.Event()
@@ -242,7 +244,7 @@ def test_the_swap_is_atomic_under_concurrent_inference():
             k += 1
             new = {n: torch.full_like(ad.meta_params[n], float(k)) for n in names}
             with ad._lock:  # what the worker does when an update is accepted
-                ad._published = (k, new)
+                ad._published = PublishedWeights(k, new, float(k))
 
     t = threading.Thread(target=publish)
     t.start()
@@ -255,6 +257,8 @@ def test_the_swap_is_atomic_under_concurrent_inference():
                 continue
             values = {float(p.detach().flatten()[0]) for p in ad.model.parameters()}
             assert len(values) == 1, "inference saw parameters of two versions"
+            # the delay reported with the weights in use is theirs, not the newest publication's
+            assert values == {ad.loaded_delay_s} and ad.loaded_version == ad.loaded_delay_s
             seen |= values
     finally:
         stop.set()

@@ -27,6 +27,7 @@ This module is the public entry; the code lives in modules of one job each:
 from __future__ import annotations
 
 from .online_config import MODES, OnlineConfig
-from .online_worker import AdaptationStats, OnlineAdapter, predict_shared, shares_dense
+from .online_worker import AdaptationStats, OnlineAdapter, PublishedWeights, predict_shared, shares_dense
 
-__all__ = ["OnlineConfig", "OnlineAdapter", "AdaptationStats", "MODES", "predict_shared", "shares_dense"]
+__all__ = ["OnlineConfig", "OnlineAdapter", "AdaptationStats", "PublishedWeights", "MODES", "predict_shared",
+           "shares_dense"]

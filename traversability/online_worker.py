@@ -30,7 +30,7 @@ import threading
 import time
 import weakref
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -69,6 +69,14 @@ class AdaptationStats:
         d = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in self.__dict__.items()}
         d["update_times"] = list(self.update_times)
         return d
+
+
+class PublishedWeights(NamedTuple):
+    """One published version of the adapted parameters, immutable once published."""
+
+    version: int  # 0: the meta-learned weights
+    params: dict  # name -> tensor, the adapted parameters (the meta-learned ones for version 0)
+    delay_s: float  # s (driving clock) from the newest label these weights used to their publication; NaN for 0
 
 
 class OnlineAdapter:
@@ -112,10 +120,10 @@ class OnlineAdapter:
             self.queues = SelfLabelQueues(self.cfg, self.imu_rate, self._lock)
             self._last_submit = -math.inf
             if force or self.cfg.reset_per_episode:
-                self._published = (0, self.meta_params)
+                self._published = PublishedWeights(0, self.meta_params, math.nan)
                 self.stats = AdaptationStats()
                 self._epoch += 1
-        self._loaded_version = -1
+        self._loaded = PublishedWeights(-1, {}, math.nan)
         self._sync_inference_weights()
 
     # -------------------------------------------------------------------------- inputs
@@ -231,11 +239,12 @@ class OnlineAdapter:
                 s.updates_rejected += 1
                 return
             s.version += 1
-            self._published = (s.version, new)
+            published = max(self._now, job.now)
+            self._published = PublishedWeights(s.version, new, published - job.label_end)
             s.updates_applied += 1
             s.last_update_time = job.label_end
-            s.last_delay_s = max(self._now, job.now) - job.label_end
-            s.update_times.append(max(self._now, job.now))
+            s.last_delay_s = published - job.label_end
+            s.update_times.append(published)
 
     def _adapt(self, batch: FrameBatch) -> tuple[dict | None, float, float]:
         """Adapted weights (or None if rejected) and eq. 3 before / after on the batch."""
@@ -260,19 +269,27 @@ class OnlineAdapter:
     def _sync_inference_weights(self) -> None:
         """Copy the newest published weights into the inference model (between two predictions)."""
         with self._lock:
-            version, params = self._published
-        if version == self._loaded_version:
+            published = self._published
+        if published.version == self._loaded.version:
             return
         with torch.no_grad():
             own = dict(self.model.named_parameters())
-            for n, p in params.items():
+            for n, p in published.params.items():
                 own[n].copy_(p)
-        self._loaded_version = version
+        self._loaded = published
 
     @property
     def loaded_version(self) -> int:
         """The weights version the last :meth:`predict` used."""
-        return self._loaded_version
+        return self._loaded.version
+
+    @property
+    def loaded_delay_s(self) -> float:
+        """s (driving clock) from the newest label of the weights the last :meth:`predict` used to
+        their publication; NaN for the meta-learned weights. Unlike ``stats.last_delay_s`` (the
+        newest publication's), it belongs to the weights in use even when a newer version was
+        published after that prediction."""
+        return self._loaded.delay_s
 
     def predict(self, cloud: np.ndarray, speed: float, speeds: tuple[float, ...] = ()) -> Prediction:
         """The network's maps for one sweep with the newest published weights (never a mix);
@@ -284,7 +301,7 @@ class OnlineAdapter:
     def _sigma_params(self) -> dict[str, torch.Tensor] | None:
         """The meta-learned sigma's parameters where ``OnlineConfig.sigma = "meta"`` and adapted
         weights are in use, else None (call after :meth:`_sync_inference_weights`)."""
-        meta_sigma = self.cfg.sigma == "meta" and self._loaded_version != 0
+        meta_sigma = self.cfg.sigma == "meta" and self._loaded.version != 0
         return {n: self.meta_params[n] for n in self._names} if meta_sigma else None
 
     @property

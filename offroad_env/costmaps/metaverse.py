@@ -372,6 +372,8 @@ class MetaverseProvider(CostMapProvider):
         a = self.adapter.stats.as_info()
         a["worker_alive"] = self.adapter.worker_alive
         a["weights_version_in_use"] = self.adapter.loaded_version
+        delay = self.adapter.loaded_delay_s  # s from the newest label of the weights in use to their publication
+        a["delay_s_in_use"] = delay if math.isfinite(delay) else None
         a["window_s"] = self.adapter.cfg.window_s  # s, M: the self-labelled past one update reads
         return {"online_mse": self._sq_err / self._n_err if self._n_err else None,
                 "online_mse_latest": self._recent_err[-1] if self._recent_err else None,
