@@ -8,6 +8,7 @@ the weights were trained on.
 
     .venv/bin/python benchmarks/bench_dynamics_accuracy.py
     .venv/bin/python benchmarks/bench_dynamics_accuracy.py --data data/dyn --holdout 0.2
+    .venv/bin/python benchmarks/bench_dynamics_accuracy.py --data DIR --holdout 1.0 --by-speed  # + by start speed
 """
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ import torch
 from controllers.dynamics.bicycle import KinematicBicycle
 from controllers.dynamics.data import sequences_from_episodes
 from controllers.dynamics.checkpoint import load_ensemble
-from controllers.dynamics.evaluation import REPORT_BICYCLE, format_table, heldout_table
+from controllers.dynamics.evaluation import (REPORT_BICYCLE, format_speed_table, format_table, heldout_table,
+                                             speed_table)
 from traversability.dataset import Episode, open_dataset
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
@@ -33,6 +35,7 @@ def main() -> None:
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--holdout", type=float, default=0.2)
+    ap.add_argument("--by-speed", action="store_true", help="also the errors 0.5 s and 1 s ahead by start speed")
     args = ap.parse_args()
     torch.set_num_threads(1)
     model = load_ensemble(args.weights)
@@ -54,6 +57,11 @@ def main() -> None:
           f"({eps[0].path.name} .. {eps[-1].path.name}), {steps} steps; bicycle {REPORT_BICYCLE}")
     table = heldout_table(model, KinematicBicycle(REPORT_BICYCLE), seqs, 40, 10)
     print(format_table(table, 40))
+    if args.by_speed:
+        bicycle = KinematicBicycle(REPORT_BICYCLE)
+        for horizon in (5, 10):
+            print()
+            print(format_speed_table(speed_table(model, bicycle, seqs, horizon), horizon, model.config.dt))
 
 
 if __name__ == "__main__":

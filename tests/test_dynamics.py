@@ -220,3 +220,19 @@ def test_batched_members_equal_a_loop_over_members():
                 h = torch.relu(h @ w[e] + b[e])
             alone = h @ model.weights[-1][e, :, :4] + model.biases[-1][e, :, :4]
             assert torch.allclose(batched[e], alone, atol=1e-6), float((batched[e] - alone).abs().max())
+
+
+def test_speed_table_bins_every_window_by_its_start_speed_and_reports_empty_bins():
+    from controllers.dynamics.evaluation import REPORT_BICYCLE, format_speed_table, speed_table
+
+    seqs = synthetic_sequences(4, 30, np.random.default_rng(1))
+    model = ProbabilisticEnsemble(EnsembleConfig(hidden=16))
+    horizon, H = 5, model.config.history
+    rows = speed_table(model, KinematicBicycle(REPORT_BICYCLE), seqs, horizon, bins=(0.0, 4.0, 100.0, 200.0))
+    # a window from every step that has H - 1 past steps and horizon steps ahead
+    assert sum(r["n"] for r in rows) == sum(len(s) - horizon - (H - 1) for s, _ in seqs)
+    starts = np.concatenate([s[H - 1: len(s) - horizon, 3] for s, _ in seqs])
+    assert rows[0]["n"] == int((starts < 4.0).sum()) and rows[2]["n"] == 0  # no start at 100-200 m/s
+    assert all(np.isfinite(r[k]) for r in rows[:2] if r["n"] for k in ("pos_e", "pos_b", "dv_mean", "dv_abs"))
+    text = format_speed_table(rows, horizon)
+    assert "| 100-200 | 0 | - | - |" in text and "0.5 s" in text

@@ -4,10 +4,12 @@ Open-loop rollouts from true starts (speed, yaw rate and the past ``H - 1`` feat
 controllers/dynamics/transitions.py), the ensemble's member-mean trajectory (TS-inf means) beside
 the bicycle's, compared in the start's body frame: :func:`open_loop_errors` (the trainer's
 report), :func:`rollout_errors` and the per-terrain-class :func:`heldout_table` /
-:func:`format_table` (the CLI's and bench_dynamics_accuracy's table). Positions in m, yaws in rad.
+:func:`format_table` (the CLI's and bench_dynamics_accuracy's table), and :func:`speed_table` /
+:func:`format_speed_table` (the errors by start speed). Positions in m, yaws in rad, speeds in m/s.
 """
 from __future__ import annotations
 
+import math
 from typing import Optional
 
 import numpy as np
@@ -152,4 +154,51 @@ def format_table(table: dict[str, dict[str, float]], horizon: int = 40) -> str:
                      f"{g(r, 'yaw_e_1'):.4f} / {g(r, 'yaw_b_1'):.4f} | {r.get('n_' + h, 0)} | "
                      f"{g(r, 'pos_e_' + h):.2f} / {g(r, 'pos_b_' + h):.2f} | "
                      f"{g(r, 'yaw_e_' + h):.3f} / {g(r, 'yaw_b_' + h):.3f} |")
+    return "\n".join(lines)
+
+
+SPEED_BINS = (0.0, 0.5, 2.0, 5.0, 8.0, float("inf"))  # m/s, start-speed edges of speed_table
+
+
+@torch.no_grad()
+def speed_table(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequences, horizon: int = 5,
+                bins: tuple[float, ...] = SPEED_BINS) -> list[dict[str, float]]:
+    """Open-loop errors ``horizon`` steps ahead (a window from every step), binned by the true
+    start speed [m/s]: per bin ``[lo, hi)`` the number of windows, the ensemble's and the
+    bicycle's mean position error [m], and the ensemble's mean and mean absolute speed error [m/s]
+    (predicted - true). A bin without windows is reported with ``n = 0``: where the data hold no
+    start at that speed, the model's behaviour there was never trained."""
+    H, dt = model.config.history, model.config.dt
+    w = _windows(sequences, H, horizon, 1, dt)
+    rows = []
+    if w is None:
+        return [{"lo": lo, "hi": hi, "n": 0} for lo, hi in zip(bins[:-1], bins[1:])]
+    st, pa, ac, tp, _, where = w
+    pe, pb = _rollout_pair(model, bicycle, st, pa, ac, horizon)
+    v_true = torch.tensor([float(np.asarray(sequences[i][0])[t0 + horizon, 3]) for i, t0 in where])
+    pos_e = (pe[:, -1, :2] - tp[:, -1]).norm(dim=-1)
+    pos_b = (pb[:, -1, :2] - tp[:, -1]).norm(dim=-1)
+    dv = pe[:, -1, 3] - v_true
+    for lo, hi in zip(bins[:-1], bins[1:]):
+        m = (st[:, 0] >= lo) & (st[:, 0] < hi)
+        n = int(m.sum())
+        row = {"lo": lo, "hi": hi, "n": n}
+        if n:
+            row.update(pos_e=float(pos_e[m].mean()), pos_b=float(pos_b[m].mean()), dv_mean=float(dv[m].mean()),
+                       dv_abs=float(dv[m].abs().mean()))
+        rows.append(row)
+    return rows
+
+
+def format_speed_table(rows: list[dict[str, float]], horizon: int, dt: float = 0.1) -> str:
+    """Markdown table of :func:`speed_table`."""
+    lines = [f"| start speed [m/s] | windows | pos err {horizon * dt:.1f} s ens / bic [m] | "
+             "speed err ens mean / mean abs [m/s] |", "|---|---|---|---|"]
+    for r in rows:
+        span = f"{r['lo']:g}-{r['hi']:g}" if math.isfinite(r["hi"]) else f">= {r['lo']:g}"
+        if r["n"]:
+            lines.append(f"| {span} | {r['n']} | {r['pos_e']:.3f} / {r['pos_b']:.3f} | "
+                         f"{r['dv_mean']:+.3f} / {r['dv_abs']:.3f} |")
+        else:
+            lines.append(f"| {span} | 0 | - | - |")
     return "\n".join(lines)
