@@ -242,8 +242,7 @@ class OnlineAdapter:
             published = max(self._now, job.now)
             self._published = PublishedWeights(s.version, new, published - job.label_end)
             s.updates_applied += 1
-            s.last_update_time = job.label_end
-            s.last_delay_s = published - job.label_end
+            s.last_update_time, s.last_delay_s = job.label_end, self._published.delay_s
             s.update_times.append(published)
 
     def _adapt(self, batch: FrameBatch) -> tuple[dict | None, float, float]:

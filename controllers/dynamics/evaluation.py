@@ -76,9 +76,9 @@ def open_loop_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, se
 
 def _windows(sequences, H: int, horizon: int, stride: int, dt: float):
     """Open-loop windows: start speeds/yaw rates (N, 2), pasts (N, H-1, 4), actions (N, horizon, 2),
-    true body-frame positions (N, horizon, 2) and yaws (N, horizon) relative to the start, and
-    ``(sequence index, t0)`` of each window."""
-    st, pa, ac, tp, ty, where = [], [], [], [], [], []
+    true body-frame positions (N, horizon, 2), yaws (N, horizon) relative to the start and speeds
+    (N, horizon), and ``(sequence index, t0)`` of each window."""
+    st, pa, ac, tp, ty, tv, where = [], [], [], [], [], [], []
     for i, seq in enumerate(sequences):
         s = torch.as_tensor(np.asarray(seq[0]), dtype=torch.float64)
         a = torch.as_tensor(np.asarray(seq[1]), dtype=torch.float32)
@@ -92,10 +92,12 @@ def _windows(sequences, H: int, horizon: int, stride: int, dt: float):
             d = s[t0 + 1: t0 + horizon + 1, :2] - s[t0, :2]
             tp.append(torch.stack((c * d[:, 0] + sn * d[:, 1], -sn * d[:, 0] + c * d[:, 1]), dim=1).float())
             ty.append((yaw[t0 + 1: t0 + horizon + 1] - yaw[t0]).float())
+            tv.append(s[t0 + 1: t0 + horizon + 1, 3].float())
             where.append((i, t0))
     if not st:
         return None
-    return torch.stack(st), torch.stack(pa), torch.stack(ac), torch.stack(tp), torch.stack(ty), where
+    return (torch.stack(st), torch.stack(pa), torch.stack(ac), torch.stack(tp), torch.stack(ty), torch.stack(tv),
+            where)
 
 
 @torch.no_grad()
@@ -103,17 +105,18 @@ def rollout_errors(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequ
                    stride: int) -> Optional[dict]:
     """Position (m) and |yaw| (rad) errors at step ``horizon`` of open-loop rollouts from true
     starts, ensemble (member-mean trajectory, TS-inf means) vs bicycle: dict of (N,) arrays
-    ``pos_e, pos_b, yaw_e, yaw_b`` plus ``where`` [(sequence index, t0)]; None if no window fits."""
+    ``pos_e, pos_b, yaw_e, yaw_b``, the ensemble's speed error ``dv_e`` (predicted - true, m/s) and
+    the true start speed ``v0`` (m/s), plus ``where`` [(sequence index, t0)]; None if no window fits."""
     H, dt = model.config.history, model.config.dt
     w = _windows(sequences, H, horizon, stride, dt)
     if w is None:
         return None
-    st, pa, ac, tp, ty, where = w
+    st, pa, ac, tp, ty, tv, where = w
     pe, pb = _rollout_pair(model, bicycle, st, pa, ac, horizon)
     e, b_state = pe[:, -1], pb[:, -1]
     return {"pos_e": (e[:, :2] - tp[:, -1]).norm(dim=-1).numpy(), "pos_b": (b_state[:, :2] - tp[:, -1]).norm(dim=-1).numpy(),
             "yaw_e": wrap_angle(e[:, 2] - ty[:, -1]).abs().numpy(), "yaw_b": wrap_angle(b_state[:, 2] - ty[:, -1]).abs().numpy(),
-            "where": where}
+            "dv_e": (e[:, 3] - tv[:, -1]).numpy(), "v0": st[:, 0].numpy(), "where": where}
 
 
 def _window_class(meta, t0: int, horizon: int, purity: float = 0.75) -> str:
@@ -160,32 +163,21 @@ def format_table(table: dict[str, dict[str, float]], horizon: int = 40) -> str:
 SPEED_BINS = (0.0, 0.5, 2.0, 5.0, 8.0, float("inf"))  # m/s, start-speed edges of speed_table
 
 
-@torch.no_grad()
 def speed_table(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequences, horizon: int = 5,
                 bins: tuple[float, ...] = SPEED_BINS) -> list[dict[str, float]]:
-    """Open-loop errors ``horizon`` steps ahead (a window from every step), binned by the true
+    """:func:`rollout_errors` ``horizon`` steps ahead (a window from every step), binned by the true
     start speed [m/s]: per bin ``[lo, hi)`` the number of windows, the ensemble's and the
     bicycle's mean position error [m], and the ensemble's mean and mean absolute speed error [m/s]
     (predicted - true). A bin without windows is reported with ``n = 0``: where the data hold no
     start at that speed, the model's behaviour there was never trained."""
-    H, dt = model.config.history, model.config.dt
-    w = _windows(sequences, H, horizon, 1, dt)
+    r = rollout_errors(model, bicycle, sequences, horizon, 1)
     rows = []
-    if w is None:
-        return [{"lo": lo, "hi": hi, "n": 0} for lo, hi in zip(bins[:-1], bins[1:])]
-    st, pa, ac, tp, _, where = w
-    pe, pb = _rollout_pair(model, bicycle, st, pa, ac, horizon)
-    v_true = torch.tensor([float(np.asarray(sequences[i][0])[t0 + horizon, 3]) for i, t0 in where])
-    pos_e = (pe[:, -1, :2] - tp[:, -1]).norm(dim=-1)
-    pos_b = (pb[:, -1, :2] - tp[:, -1]).norm(dim=-1)
-    dv = pe[:, -1, 3] - v_true
     for lo, hi in zip(bins[:-1], bins[1:]):
-        m = (st[:, 0] >= lo) & (st[:, 0] < hi)
-        n = int(m.sum())
-        row = {"lo": lo, "hi": hi, "n": n}
-        if n:
-            row.update(pos_e=float(pos_e[m].mean()), pos_b=float(pos_b[m].mean()), dv_mean=float(dv[m].mean()),
-                       dv_abs=float(dv[m].abs().mean()))
+        m = (r["v0"] >= lo) & (r["v0"] < hi) if r is not None else np.zeros(0, bool)
+        row = {"lo": lo, "hi": hi, "n": int(m.sum())}
+        if row["n"]:
+            row.update(pos_e=float(r["pos_e"][m].mean()), pos_b=float(r["pos_b"][m].mean()),
+                       dv_mean=float(r["dv_e"][m].mean()), dv_abs=float(np.abs(r["dv_e"][m]).mean()))
         rows.append(row)
     return rows
 
