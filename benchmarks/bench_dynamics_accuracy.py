@@ -24,7 +24,7 @@ from controllers.dynamics.bicycle import KinematicBicycle
 from controllers.dynamics.data import sequences_from_episodes
 from controllers.dynamics.checkpoint import load_ensemble
 from controllers.dynamics.evaluation import (REPORT_BICYCLE, format_speed_table, format_table, heldout_table,
-                                             speed_table)
+                                             speed_table, standstill_spread)
 from traversability.dataset import Episode, open_dataset
 
 WEIGHTS = Path(__file__).resolve().parents[1] / "controllers" / "dynamics" / "weights" / "ensemble.pt"
@@ -35,7 +35,7 @@ def main() -> None:
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--holdout", type=float, default=0.2)
-    ap.add_argument("--by-speed", action="store_true", help="also the errors 0.5 s and 1 s ahead by start speed")
+    ap.add_argument("--by-speed", action="store_true", help="also the errors 0.5 s and 1 s ahead by start speed, and the members from a standstill")
     args = ap.parse_args()
     torch.set_num_threads(1)
     model = load_ensemble(args.weights)
@@ -62,6 +62,9 @@ def main() -> None:
         for horizon in (5, 10):
             print()
             print(format_speed_table(speed_table(model, bicycle, seqs, horizon), horizon, model.config.dt))
+        print("\nfrom a standstill, each member's speed 0.5 s ahead [m/s] under a constant straight speed command a1:")
+        for a1, vs in standstill_spread(model).items():
+            print(f"  a1 = {a1:+.0f}: " + ", ".join(f"{v:.2f}" for v in vs))
 
 
 if __name__ == "__main__":

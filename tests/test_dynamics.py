@@ -236,3 +236,13 @@ def test_speed_table_bins_every_window_by_its_start_speed_and_reports_empty_bins
     assert all(np.isfinite(r[k]) for r in rows[:2] if r["n"] for k in ("pos_e", "pos_b", "dv_mean", "dv_abs"))
     text = format_speed_table(rows, horizon)
     assert "| 100-200 | 0 | - | - |" in text and "0.5 s" in text
+
+
+def test_standstill_spread_gives_every_members_speed_per_command():
+    from controllers.dynamics.evaluation import standstill_spread
+
+    model = ProbabilisticEnsemble(EnsembleConfig(hidden=16))
+    spread = standstill_spread(model, commands=(-1.0, 1.0), steps=3)
+    assert sorted(spread) == [-1.0, 1.0]
+    assert all(len(v) == model.config.n_members and np.all(np.isfinite(v)) for v in spread.values())
+    assert spread == standstill_spread(model, commands=(-1.0, 1.0), steps=3)  # means only: no sampling

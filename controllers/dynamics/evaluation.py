@@ -5,7 +5,8 @@ controllers/dynamics/transitions.py), the ensemble's member-mean trajectory (TS-
 the bicycle's, compared in the start's body frame: :func:`open_loop_errors` (the trainer's
 report), :func:`rollout_errors` and the per-terrain-class :func:`heldout_table` /
 :func:`format_table` (the CLI's and bench_dynamics_accuracy's table), and :func:`speed_table` /
-:func:`format_speed_table` (the errors by start speed). Positions in m, yaws in rad, speeds in m/s.
+:func:`format_speed_table` (the errors by start speed), :func:`standstill_spread` (the members
+from a standstill). Positions in m, yaws in rad, speeds in m/s.
 """
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from controllers.dynamics.base import wrap_angle
+from controllers.dynamics.base import PastContext, wrap_angle
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
 from controllers.dynamics.ensemble import EnsembleHistory, ProbabilisticEnsemble
 from controllers.dynamics.transitions import step_features
@@ -194,3 +195,22 @@ def format_speed_table(rows: list[dict[str, float]], horizon: int, dt: float = 0
         else:
             lines.append(f"| {span} | 0 | - | - |")
     return "\n".join(lines)
+
+
+@torch.no_grad()
+def standstill_spread(model: ProbabilisticEnsemble, commands: tuple[float, ...] = (-1.0, 0.0, 1.0),
+                      steps: int = 5) -> dict[float, list[float]]:
+    """Each member's predicted speed [m/s] ``steps`` periods after a standstill (speed, yaw rate
+    and past actions zero, as the controller's first call sees them) under a constant straight
+    action with speed command ``a1`` in ``commands``: ``{a1: [v of member 0, 1, ...]}``. Members
+    that disagree here are extrapolating; a sampling planner's weights favour the most optimistic."""
+    E, H = model.config.n_members, model.config.history
+    past = PastContext(torch.zeros(H), torch.zeros(H), torch.zeros(H, 2))
+    out = {}
+    for a1 in commands:
+        hist = model.init_history(E, past, torch.device("cpu"))
+        x = torch.zeros(E, 4)
+        for _ in range(steps):
+            x, hist = model.step_with(x, torch.tensor([[0.0, float(a1)]] * E), hist, False, False)
+        out[float(a1)] = [float(v) for v in x[:, 3]]
+    return out
