@@ -35,7 +35,8 @@ def main() -> None:
     ap.add_argument("--weights", type=Path, default=WEIGHTS)
     ap.add_argument("--data", type=Path, default=None)
     ap.add_argument("--holdout", type=float, default=0.2)
-    ap.add_argument("--by-speed", action="store_true", help="also the errors 0.5 s and 1 s ahead by start speed, and the members from a standstill")
+    ap.add_argument("--by-speed", action="store_true",
+                    help="also the errors 0.5 s and 1 s ahead by start speed, and the members from a standstill")
     args = ap.parse_args()
     torch.set_num_threads(1)
     model = load_ensemble(args.weights)
@@ -55,10 +56,9 @@ def main() -> None:
     steps = sum(len(s) for s, *_ in seqs)
     print(f"weights {args.weights} ({args.weights.stat().st_size / 1024:.0f} KiB); {len(eps)} held-out episodes "
           f"({eps[0].path.name} .. {eps[-1].path.name}), {steps} steps; bicycle {REPORT_BICYCLE}")
-    table = heldout_table(model, KinematicBicycle(REPORT_BICYCLE), seqs, 40, 10)
-    print(format_table(table, 40))
+    bicycle = KinematicBicycle(REPORT_BICYCLE)
+    print(format_table(heldout_table(model, bicycle, seqs, 40, 10), 40))
     if args.by_speed:
-        bicycle = KinematicBicycle(REPORT_BICYCLE)
         for horizon in (5, 10):
             print()
             print(format_speed_table(speed_table(model, bicycle, seqs, horizon), horizon, model.config.dt))

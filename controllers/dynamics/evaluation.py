@@ -16,7 +16,7 @@ from typing import Optional
 import numpy as np
 import torch
 
-from controllers.dynamics.base import PastContext, wrap_angle
+from controllers.dynamics.base import wrap_angle
 from controllers.dynamics.bicycle import BicycleConfig, KinematicBicycle
 from controllers.dynamics.ensemble import EnsembleHistory, ProbabilisticEnsemble
 from controllers.dynamics.transitions import step_features
@@ -172,9 +172,10 @@ def speed_table(model: ProbabilisticEnsemble, bicycle: KinematicBicycle, sequenc
     (predicted - true). A bin without windows is reported with ``n = 0``: where the data hold no
     start at that speed, the model's behaviour there was never trained."""
     r = rollout_errors(model, bicycle, sequences, horizon, 1)
+    v0 = r["v0"] if r is not None else np.zeros(0)
     rows = []
     for lo, hi in zip(bins[:-1], bins[1:]):
-        m = (r["v0"] >= lo) & (r["v0"] < hi) if r is not None else np.zeros(0, bool)
+        m = (v0 >= lo) & (v0 < hi)
         row = {"lo": lo, "hi": hi, "n": int(m.sum())}
         if row["n"]:
             row.update(pos_e=float(r["pos_e"][m].mean()), pos_b=float(r["pos_b"][m].mean()),
@@ -200,15 +201,15 @@ def format_speed_table(rows: list[dict[str, float]], horizon: int, dt: float = 0
 @torch.no_grad()
 def standstill_spread(model: ProbabilisticEnsemble, commands: tuple[float, ...] = (-1.0, 0.0, 1.0),
                       steps: int = 5) -> dict[float, list[float]]:
-    """Each member's predicted speed [m/s] ``steps`` periods after a standstill (speed, yaw rate
-    and past actions zero, as the controller's first call sees them) under a constant straight
-    action with speed command ``a1`` in ``commands``: ``{a1: [v of member 0, 1, ...]}``. Members
-    that disagree here are extrapolating; a sampling planner's weights favour the most optimistic."""
-    E, H = model.config.n_members, model.config.history
-    past = PastContext(torch.zeros(H), torch.zeros(H), torch.zeros(H, 2))
+    """Each member's predicted speed [m/s] ``steps`` periods after a standstill (the model's own
+    standstill history: speed, yaw rate and past actions zero, as the controller's first call sees
+    them) under a constant straight action with speed command ``a1`` in ``commands``:
+    ``{a1: [v of member 0, 1, ...]}``. Members that disagree here are extrapolating; a sampling
+    planner's weights favour the most optimistic."""
+    E = model.config.n_members
     out = {}
     for a1 in commands:
-        hist = model.init_history(E, past, torch.device("cpu"))
+        hist = model.init_history(E, None, torch.device("cpu"))
         x = torch.zeros(E, 4)
         for _ in range(steps):
             x, hist = model.step_with(x, torch.tensor([[0.0, float(a1)]] * E), hist, False, False)
