@@ -153,6 +153,7 @@ def test_driver_keeps_the_vehicle_on_a_tiny_course(index):
         for _ in range(200):  # 20 s
             rec = w.advance(drv.command(0.1), 0.1, rng)
             s = w.vehicle_state()
+            _SPEEDS.append(s.forward_speed)
             assert drv.check(rec, s) is None  # no collision, rollover, leaving the course or stall
             offsets.append(w.course.query(float(s.position[0]), float(s.position[1]), s.yaw).lateral_offset)
             speeds.append(s.forward_speed)
@@ -224,20 +225,27 @@ def test_config_validation_names_the_field(bad, field):
     assert dataclasses.asdict(CollectConfig())["family"]["mass"] == (1500.0, 2600.0)
 
 
-def _drive_tiny(excitation: float, index: int, steps: int = 150) -> tuple[np.ndarray, float, float]:
-    """(normalised actions (steps, 2), max |lateral offset| m, half-width m) of ``steps`` x 0.1 s on a tiny course."""
+_SPEEDS: list[float] = []  # forward speeds [m/s] after each period of the last _drive_tiny
+
+
+def _drive_tiny(excitation: float, index: int, steps: int = 150,
+                driver: DriverConfig | None = None) -> tuple[np.ndarray, float, float]:
+    """(normalised actions (steps, 2), max |lateral offset| m, half-width m) of ``steps`` x 0.1 s on a tiny
+    course (``driver`` replaces ``DriverConfig(excitation=excitation)``); the forward speeds go to ``_SPEEDS``."""
     from offroad_env.collect.driver import normalised_action
 
     plan = plan_episode(CollectConfig(preset="tiny", seed=7), index)
     rng, vc = np.random.default_rng(index), plan.sim.vehicle
     with World(plan.sim, plan.world_seed) as w:
-        drv = CollectionDriver(w, rng, DriverConfig(excitation=excitation))
+        drv = CollectionDriver(w, rng, driver or DriverConfig(excitation=excitation))
         acts, offs = [], []
+        _SPEEDS.clear()
         for _ in range(steps):
             cmd = drv.command(0.1)
             acts.append(normalised_action(cmd, vc.max_steer, vc.max_speed))
             rec = w.advance(cmd, 0.1, rng)
             s = w.vehicle_state()
+            _SPEEDS.append(s.forward_speed)
             assert drv.check(rec, s) is None  # no collision, rollover, leaving the course or stall
             offs.append(w.course.query(float(s.position[0]), float(s.position[1]), s.yaw).lateral_offset)
             assert abs(drv.last_steer) <= vc.max_steer + 1e-12
@@ -256,3 +264,20 @@ def test_excitation_widens_the_actions_and_stays_on_course(index):
     assert DriverConfig().excitation == 0.0  # off by default: the plain driver is unchanged
     assert "excitation" not in CollectConfig().pinned()["driver"]  # older manifests still resume
     assert CollectConfig(driver=DriverConfig(excitation=0.5)).pinned()["driver"]["excitation"] == 0.5
+
+
+def test_standing_stops_hold_the_vehicle_at_rest_then_step_the_command():
+    cfg = DriverConfig(stops=1.0, speed_range=(4.0, 6.0), speed_hold=(2.0, 2.0), stop_hold=(1.5, 1.5))
+    acts, off, hw = _drive_tiny(0.0, 0, steps=300, driver=cfg)
+    assert off < hw
+    v = np.asarray(_SPEEDS)
+    rest = v < cfg.stop_rest_speed
+    runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], rest[20:].astype(int), [0]]))))[::2]
+    assert runs.size >= 2 and runs.max() >= 10  # at rest for >= 1 s, more than once after the start
+    jumps = np.diff(acts[:, 1])
+    assert jumps.max() > 0.25  # ~2 m/s of command (max_speed 15) in one 0.1 s period; the slew allows 0.15 m/s
+    assert acts[int(np.argmax(jumps)), 1] <= -0.99  # ... taken from a zero command (a1 = -1)
+    assert "stops" not in CollectConfig().pinned()["driver"]  # off: older manifests still resume
+    assert CollectConfig(driver=cfg).pinned()["driver"]["stop_hold"] == [1.5, 1.5]
+    with pytest.raises(ValueError, match="stops"):
+        DriverConfig(stops=-0.1)

@@ -189,13 +189,22 @@ def test_ensemble_fast_rollout_matches_steps(activation, batch, layers_history):
 SHIPPED = "controllers/dynamics/weights/ensemble.pt"
 
 
-def test_loading_flushes_subnormal_weights_without_changing_rollouts():
-    """The shipped file holds subnormal weights (slow on x86); loading zeroes them and the
-    rollout of the flushed model is bit-identical to that of the raw state dict."""
+def test_loading_flushes_subnormal_weights_without_changing_rollouts(tmp_path):
+    """Trained weights can hold subnormal values (slow on x86; an earlier shipped file had 127):
+    loading zeroes them and the rollout of the flushed model is bit-identical to that of the raw
+    state dict. Here the shipped file with 60 of its weights set to +-1e-40."""
     raw_sd = torch.load(SHIPPED, weights_only=True)
+    g0 = torch.Generator().manual_seed(5)
+    for k in [k for k in raw_sd if k.startswith("weights")][:3]:
+        flat = raw_sd[k].view(-1)
+        idx = torch.randperm(flat.numel(), generator=g0)[:20]
+        flat[idx] = torch.where(flat[idx] < 0, -1e-40, 1e-40)
     tiny = torch.finfo(torch.float32).tiny
-    assert sum(int(((v != 0) & (v.abs() < tiny)).sum()) for v in raw_sd.values()) > 0
-    model = load_ensemble(SHIPPED)
+    assert sum(int(((v != 0) & (v.abs() < tiny)).sum()) for v in raw_sd.values()) == 60
+    meta = Path(SHIPPED).with_suffix(".json")
+    torch.save(raw_sd, tmp_path / "ensemble.pt")
+    (tmp_path / "ensemble.json").write_text(meta.read_text())
+    model = load_ensemble(tmp_path / "ensemble.pt")
     assert all(not ((v != 0) & (v.abs() < tiny)).any() for v in model.state_dict().values())
     raw = ProbabilisticEnsemble(model.config)
     raw.load_state_dict(raw_sd)
@@ -246,3 +255,14 @@ def test_standstill_spread_gives_every_members_speed_per_command():
     assert sorted(spread) == [-1.0, 1.0]
     assert all(len(v) == model.config.n_members and np.all(np.isfinite(v)) for v in spread.values())
     assert spread == standstill_spread(model, commands=(-1.0, 1.0), steps=3)  # means only: no sampling
+
+
+def test_shipped_members_agree_from_a_standstill():
+    """The shipped ensemble was trained on starts from rest (standing stops in its data): 0.5 s
+    after a standstill at full throttle its members agree within 0.6 m/s and all predict the car
+    moving (0.5-2 m/s; the car made 1.3 at OffRoad-v0 world 4). Weights trained without such starts
+    spread 0.0-2.5 m/s, and the sampling planner followed the fastest member."""
+    from controllers.dynamics.evaluation import standstill_spread
+
+    speeds = standstill_spread(load_ensemble(SHIPPED), commands=(1.0,), steps=5)[1.0]
+    assert max(speeds) - min(speeds) < 0.6 and 0.5 < min(speeds) and max(speeds) < 2.0, speeds

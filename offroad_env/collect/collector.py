@@ -315,8 +315,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--excitation", type=float, default=0.0,
                     help="driver excitation in [0, 1]: std (action units) of a random steering perturbation, "
                          "plus speed steps over 1-15 m/s (DriverConfig.excitation; default 0 = off)")
+    ap.add_argument("--stops", type=float, default=0.0,
+                    help="probability in [0, 1] that a speed segment is a standing stop followed by a step start "
+                         "from rest (DriverConfig.stops; default 0 = off)")
     a = ap.parse_args(argv)
-    extra = {"driver": DriverConfig(excitation=a.excitation)} if a.excitation else {}
+    extra = ({"driver": DriverConfig(excitation=a.excitation, stops=a.stops)} if a.excitation or a.stops else {})
     rep = collect(a.out, a.episodes, a.seconds, a.seed, a.workers, a.preset, progress=not a.no_progress,
                   ray_address=a.ray, frame_rate=a.frame_rate, lead_in=a.lead_in, lead_out=a.lead_out, compression=a.compression,
                   **extra)

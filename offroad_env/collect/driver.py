@@ -30,6 +30,12 @@ vehicle driving for long unattended runs.
   scaled down to 0 as the offset predicted 1 s ahead nears ``d_max``, ``p`` is scaled by
   ``excitation_obstacle_scale`` while an obstacle is within ``obstacle_approach`` m ahead, and it
   is off while recovering.
+- Standing stops (``stops = P > 0``, default 0 = off): a planner commands full throttle or full
+  lock from rest, so a dynamics model needs starts from rest in its data. With probability ``P``
+  a new speed segment is a stop: the command eases to 0 at the usual slew, the vehicle is held at
+  rest (forward speed below ``stop_rest_speed``) for ``stop_hold`` s (the stop ends
+  ``STOP_DEADLINE`` s after it began in any case), and the next segment's target
+  is then commanded at once, without the slew (a step from rest, as a sampled plan gives it).
 - Recovery: none. :meth:`CollectionDriver.check` reports why an episode must end (off course,
   collision, rollover, stuck); the collector then ends the episode and keeps what was driven
   (re-placing the vehicle would put a jump into the pose trajectory the labels are built from).
@@ -46,6 +52,9 @@ import numpy as np
 from offroad_env.sim.vehicle import VehicleCommand
 from offroad_env.sim.world import StepRecord, VehicleState, World
 from traversability.pure_pursuit import pure_pursuit_steer
+
+
+STOP_DEADLINE = 15.0  # s, a standing stop ends after this even if the vehicle never came to rest
 
 
 @dataclass(frozen=True)
@@ -76,11 +85,14 @@ class DriverConfig:
     excitation_speed_slew: float = 4.0  # m/s^2, command slew while exciting
     excitation_edge_band: float = 1.5  # m, the outward perturbation fades to 0 over this band inside d_max
     excitation_obstacle_scale: float = 0.3  # perturbation factor while an obstacle is ahead, in [0, 1]
+    stops: float = 0.0  # probability in [0, 1] that a new speed segment is a standing stop; 0 = off
+    stop_hold: tuple[float, float] = (1.0, 3.0)  # s held at rest per stop
+    stop_rest_speed: float = 0.1  # m/s, forward speed below which a stopping vehicle counts as at rest
 
     def __post_init__(self) -> None:
         for name in ("lookahead_base", "max_lateral_accel", "speed_slew", "obstacle_approach", "max_tilt", "recovery_speed", "recovery_heading",
                      "stuck_speed", "stuck_time", "excitation_tau", "excitation_speed_slew",
-                     "excitation_edge_band"):
+                     "excitation_edge_band", "stop_rest_speed"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"DriverConfig.{name} must be a finite number > 0, got {v!r}")
@@ -89,12 +101,12 @@ class DriverConfig:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ValueError(f"DriverConfig.{name} must be a finite number >= 0, got {v!r}")
-        for name in ("excitation", "excitation_obstacle_scale"):
+        for name in ("excitation", "excitation_obstacle_scale", "stops"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and 0 <= v <= 1):
                 raise ValueError(f"DriverConfig.{name} must be a finite number in [0, 1], got {v!r}")
         for name in ("speed_range", "speed_hold", "detour_spacing", "excitation_speed_range",
-                     "excitation_speed_hold"):
+                     "excitation_speed_hold", "stop_hold"):
             lo, hi = getattr(self, name)
             if not (0 < lo <= hi and math.isfinite(hi)):
                 raise ValueError(f"DriverConfig.{name} must be (lo, hi) with 0 < lo <= hi, got {(lo, hi)}")
@@ -141,6 +153,8 @@ class CollectionDriver:
         self._knots_d = [float(np.clip(q.lateral_offset, -self.d_max, self.d_max))]
         self._extend_knots(200.0)
         self.speed_target, self._speed_until = 0.0, 0.0
+        self.stopping, self._at_rest = False, False  # the current speed segment is a standing stop; reached
+        self._launch = False  # the next command steps to its target without the slew
         self.time, self._slow_since = 0.0, None
         self.last_steer = 0.0
         self.command_speed = max(self.world.vehicle_state().forward_speed, 0.0)  # m/s, slew-limited
@@ -236,13 +250,21 @@ class CollectionDriver:
         self.distance += course.progress_delta(self.index, q.index)
         self.index = q.index
         exciting = cfg.excitation > 0
-        if self.time >= self._speed_until:
-            rng_v, hold = ((cfg.excitation_speed_range, cfg.excitation_speed_hold) if exciting
-                           else (cfg.speed_range, cfg.speed_hold))
-            self.speed_target = float(self.rng.uniform(*rng_v))
-            self._speed_until = self.time + float(self.rng.uniform(*hold))
-        self.time += dt
         v = max(state.forward_speed, 0.0)
+        if self.stopping and not self._at_rest and v < cfg.stop_rest_speed and self.command_speed == 0.0:
+            self._at_rest = True  # hold it there (or until the stop's deadline)
+            self._speed_until = min(self._speed_until, self.time + float(self.rng.uniform(*cfg.stop_hold)))
+        if self.time >= self._speed_until:
+            self._launch, self.stopping = self.stopping, False
+            if cfg.stops > 0 and not self._launch and self.rng.uniform() < cfg.stops:
+                self.stopping, self._at_rest, self.speed_target = True, False, 0.0
+                self._speed_until = self.time + STOP_DEADLINE
+            else:
+                rng_v, hold = ((cfg.excitation_speed_range, cfg.excitation_speed_hold) if exciting
+                               else (cfg.speed_range, cfg.speed_hold))
+                self.speed_target = float(self.rng.uniform(*rng_v))
+                self._speed_until = self.time + float(self.rng.uniform(*hold))
+        self.time += dt
         ld = cfg.lookahead_base + cfg.lookahead_gain * v
         arc_t = q.arc_length + ld
         x, y, yaw = course.pose_at(arc_t)
@@ -266,6 +288,8 @@ class CollectionDriver:
             speed = min(speed, cfg.recovery_speed)
         # ease onto the new speed (hard braking on low-friction ground spins the vehicle)
         step = (cfg.excitation_speed_slew if exciting and not recovering else cfg.speed_slew) * dt
+        if self._launch:  # a step from rest
+            step, self._launch = math.inf, False
         self.command_speed = min(max(speed, self.command_speed - step), self.command_speed + step)
         speed = self.command_speed
         return VehicleCommand(steer=steer, target_speed=speed)

@@ -89,10 +89,12 @@ class CollectConfig:
 
     def pinned(self) -> dict:
         """The settings a resumed collection must share (JSON-able). With the driver's excitation off
-        its ``excitation*`` fields are left out, so manifests written before the option existed still match."""
+        its ``excitation*`` fields are left out, and with its stops off its ``stop*`` fields, so manifests
+        written before those options existed still match."""
         d = json.loads(json.dumps(dataclasses.asdict(self)))
-        if not self.driver.excitation:
-            d["driver"] = {k: v for k, v in d["driver"].items() if not k.startswith("excitation")}
+        for option, prefix in (("excitation", "excitation"), ("stops", "stop")):
+            if not getattr(self.driver, option):
+                d["driver"] = {k: v for k, v in d["driver"].items() if not k.startswith(prefix)}
         return d
 
 
