@@ -90,7 +90,10 @@ def main() -> None:
     for seed in a.seeds:
         s, rec = replay_trial(a.provider, seed, SlipRecorder, steps=a.steps, preset=a.preset,
                               controller_seed=a.controller_seed)
-        slip = np.asarray(rec.rows)[:, 1]
+        slip = np.asarray(rec.rows, dtype=float).reshape(-1, 2)[:, 1]
+        if slip.size == 0:
+            print(f"| {seed} | {s['ended_by']} | {s['progress_m']:.1f} | 0 | - | - | - |")
+            continue
         print(f"| {seed} | {s['ended_by']} | {s['progress_m']:.1f} | {len(slip)} | {np.mean(slip > 2):.3f} | "
               f"{np.mean(slip > 5):.3f} | {int(np.sum(slip[:30] > 5))} |")
 

@@ -3,6 +3,7 @@
     python -m experiments.reproduce                  # the full protocol (see below for its time)
     python -m experiments.reproduce --quick          # a smoke run of every stage (tiny worlds, minutes)
     python -m experiments.reproduce --stages table3  # one stage; the others' outputs are kept
+    python -m experiments.reproduce --stages table3 --nav-seeds 1015 1016 ...  # Table III on other worlds
 
 Stages, each resumable (a trial or an evaluation whose outputs exist is reused while the weight
 files it read keep the sha256 it recorded: new shipped weights rerun what reads them; ``--force``
@@ -226,6 +227,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--planner", choices=("inline", "process"), default=d.planner)
     ap.add_argument("--workers", type=int, default=d.workers)
     ap.add_argument("--heldout", default=d.heldout)
+    ap.add_argument("--nav-seeds", type=int, nargs="+", default=list(d.nav_seeds), metavar="SEED",
+                    help="Table III's evaluation worlds (reset seeds; default 1000-1014)")
     ap.add_argument("--force", action="store_true")
     ap.add_argument("--ray", default=None, metavar="ADDRESS", help="run the trials on a Ray cluster (auto, host:port, local)")
     ap.add_argument("--sample-budget-ms", type=float, default=None, metavar="MS",
@@ -234,6 +237,7 @@ def main(argv: list[str] | None = None) -> dict:
     a = ap.parse_args(argv)
     cfg = ReproduceConfig(out=a.out or ("outputs/results_quick" if a.quick else d.out), stages=tuple(a.stages),
                           quick=a.quick, samples=a.samples, planner=a.planner, workers=a.workers, heldout=a.heldout,
+                          nav_seeds=tuple(a.nav_seeds),
                           force=a.force, ray=a.ray, sample_budget_ms=a.sample_budget_ms)
     summary = reproduce(cfg, "python -m experiments.reproduce " + shlex.join(argv if argv is not None else sys.argv[1:]))
     print(Path(summary["report"]).read_text())

@@ -153,7 +153,6 @@ def test_driver_keeps_the_vehicle_on_a_tiny_course(index):
         for _ in range(200):  # 20 s
             rec = w.advance(drv.command(0.1), 0.1, rng)
             s = w.vehicle_state()
-            _SPEEDS.append(s.forward_speed)
             assert drv.check(rec, s) is None  # no collision, rollover, leaving the course or stall
             offsets.append(w.course.query(float(s.position[0]), float(s.position[1]), s.yaw).lateral_offset)
             speeds.append(s.forward_speed)
@@ -225,37 +224,33 @@ def test_config_validation_names_the_field(bad, field):
     assert dataclasses.asdict(CollectConfig())["family"]["mass"] == (1500.0, 2600.0)
 
 
-_SPEEDS: list[float] = []  # forward speeds [m/s] after each period of the last _drive_tiny
-
-
 def _drive_tiny(excitation: float, index: int, steps: int = 150,
-                driver: DriverConfig | None = None) -> tuple[np.ndarray, float, float]:
-    """(normalised actions (steps, 2), max |lateral offset| m, half-width m) of ``steps`` x 0.1 s on a tiny
-    course (``driver`` replaces ``DriverConfig(excitation=excitation)``); the forward speeds go to ``_SPEEDS``."""
+                driver: DriverConfig | None = None) -> tuple[np.ndarray, float, float, np.ndarray]:
+    """(normalised actions (steps, 2), max |lateral offset| m, half-width m, forward speeds (steps,) m/s) of
+    ``steps`` x 0.1 s on a tiny course (``driver`` replaces ``DriverConfig(excitation=excitation)``)."""
     from offroad_env.collect.driver import normalised_action
 
     plan = plan_episode(CollectConfig(preset="tiny", seed=7), index)
     rng, vc = np.random.default_rng(index), plan.sim.vehicle
     with World(plan.sim, plan.world_seed) as w:
         drv = CollectionDriver(w, rng, driver or DriverConfig(excitation=excitation))
-        acts, offs = [], []
-        _SPEEDS.clear()
+        acts, offs, speeds = [], [], []
         for _ in range(steps):
             cmd = drv.command(0.1)
             acts.append(normalised_action(cmd, vc.max_steer, vc.max_speed))
             rec = w.advance(cmd, 0.1, rng)
             s = w.vehicle_state()
-            _SPEEDS.append(s.forward_speed)
+            speeds.append(s.forward_speed)
             assert drv.check(rec, s) is None  # no collision, rollover, leaving the course or stall
             offs.append(w.course.query(float(s.position[0]), float(s.position[1]), s.yaw).lateral_offset)
             assert abs(drv.last_steer) <= vc.max_steer + 1e-12
-        return np.asarray(acts), float(np.max(np.abs(offs))), w.course.half_width
+        return np.asarray(acts), float(np.max(np.abs(offs))), w.course.half_width, np.asarray(speeds)
 
 
 @pytest.mark.parametrize("index", [0, 5])
 def test_excitation_widens_the_actions_and_stays_on_course(index):
-    plain, _, _ = _drive_tiny(0.0, index)
-    excited, off, hw = _drive_tiny(0.5, index)  # 15 s
+    plain, *_ = _drive_tiny(0.0, index)
+    excited, off, hw, _ = _drive_tiny(0.5, index)  # 15 s
     assert off < hw  # the reference point never left the course
     assert np.std(excited[:, 0]) > 2.0 * np.std(plain[:, 0])  # steering spread
     assert np.max(np.abs(excited[:, 0])) > 0.8 > np.max(np.abs(plain[:, 0]))
@@ -268,9 +263,8 @@ def test_excitation_widens_the_actions_and_stays_on_course(index):
 
 def test_standing_stops_hold_the_vehicle_at_rest_then_step_the_command():
     cfg = DriverConfig(stops=1.0, speed_range=(4.0, 6.0), speed_hold=(2.0, 2.0), stop_hold=(1.5, 1.5))
-    acts, off, hw = _drive_tiny(0.0, 0, steps=300, driver=cfg)
+    acts, off, hw, v = _drive_tiny(0.0, 0, steps=300, driver=cfg)
     assert off < hw
-    v = np.asarray(_SPEEDS)
     rest = v < cfg.stop_rest_speed
     runs = np.diff(np.flatnonzero(np.diff(np.concatenate([[0], rest[20:].astype(int), [0]]))))[::2]
     assert runs.size >= 2 and runs.max() >= 10  # at rest for >= 1 s, more than once after the start

@@ -33,9 +33,10 @@ vehicle driving for long unattended runs.
 - Standing stops (``stops = P > 0``, default 0 = off): a planner commands full throttle or full
   lock from rest, so a dynamics model needs starts from rest in its data. With probability ``P``
   a new speed segment is a stop: the command eases to 0 at the usual slew, the vehicle is held at
-  rest (forward speed below ``stop_rest_speed``) for ``stop_hold`` s (the stop ends
-  ``STOP_DEADLINE`` s after it began in any case), and the next segment's target
-  is then commanded at once, without the slew (a step from rest, as a sampled plan gives it).
+  rest (|forward speed| below ``stop_rest_speed``) for ``stop_hold`` s (the stop ends
+  ``STOP_DEADLINE`` s after it began in any case, which can cut the hold short), and the next
+  segment's target is then commanded at once, without the slew (a step from rest, as a sampled
+  plan gives it; not while recovering, and not if the car never came to rest).
 - Recovery: none. :meth:`CollectionDriver.check` reports why an episode must end (off course,
   collision, rollover, stuck); the collector then ends the episode and keeps what was driven
   (re-placing the vehicle would put a jump into the pose trajectory the labels are built from).
@@ -251,11 +252,12 @@ class CollectionDriver:
         self.index = q.index
         exciting = cfg.excitation > 0
         v = max(state.forward_speed, 0.0)
-        if self.stopping and not self._at_rest and v < cfg.stop_rest_speed and self.command_speed == 0.0:
+        if (self.stopping and not self._at_rest and abs(state.forward_speed) < cfg.stop_rest_speed
+                and self.command_speed == 0.0):
             self._at_rest = True  # hold it there (or until the stop's deadline)
             self._speed_until = min(self._speed_until, self.time + float(self.rng.uniform(*cfg.stop_hold)))
         if self.time >= self._speed_until:
-            self._launch, self.stopping = self.stopping, False
+            self._launch, self.stopping = self.stopping and self._at_rest, False  # a step only from rest
             if cfg.stops > 0 and not self._launch and self.rng.uniform() < cfg.stops:
                 self.stopping, self._at_rest, self.speed_target = True, False, 0.0
                 self._speed_until = self.time + STOP_DEADLINE
@@ -288,8 +290,9 @@ class CollectionDriver:
             speed = min(speed, cfg.recovery_speed)
         # ease onto the new speed (hard braking on low-friction ground spins the vehicle)
         step = (cfg.excitation_speed_slew if exciting and not recovering else cfg.speed_slew) * dt
-        if self._launch:  # a step from rest
-            step, self._launch = math.inf, False
+        if self._launch and not recovering:  # a step from rest
+            step = math.inf
+        self._launch = False
         self.command_speed = min(max(speed, self.command_speed - step), self.command_speed + step)
         speed = self.command_speed
         return VehicleCommand(steer=steer, target_speed=speed)
