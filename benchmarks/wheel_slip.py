@@ -21,7 +21,6 @@ import math
 
 import gymnasium as gym
 import numpy as np
-import pybullet as pb
 
 import offroad_env  # noqa: F401  (registers the envs)
 from _replay import replay_trial
@@ -30,9 +29,8 @@ from _replay import replay_trial
 def wheel_surface_speeds(env: gym.Env) -> tuple[float, np.ndarray]:
     """(chassis forward speed [m/s], the four wheels' rate x radius [m/s]) of an OffRoad env."""
     world = env.unwrapped.world
-    veh, radius = world.vehicle, world.config.vehicle.wheel_radius
-    rates = [s[1] for s in pb.getJointStates(veh.body, veh.wheels, physicsClientId=world.client)]
-    return world.vehicle_state().forward_speed, np.asarray(rates) * radius
+    rates = np.asarray(world.vehicle.wheel_rates())
+    return world.vehicle_state().forward_speed, rates * world.config.vehicle.wheel_radius
 
 
 class SlipRecorder(gym.Wrapper):

@@ -182,10 +182,13 @@ class Vehicle:
         if torque >= 0:
             torques = [torque] * 4
         else:  # a brake opposes each wheel's own spin and never drives it backwards
-            rates = [st[1] for st in pb.getJointStates(self.body, self.wheels, physicsClientId=cid)]
-            torques = [-math.copysign(min(-torque, 2000.0 * abs(w)), w) for w in rates]
+            torques = [-math.copysign(min(-torque, 2000.0 * abs(w)), w) for w in self.wheel_rates()]
         pb.setJointMotorControlArray(self.body, self.wheels, pb.TORQUE_CONTROL, forces=torques,
                                      physicsClientId=cid)
+
+    def wheel_rates(self) -> list[float]:
+        """The four wheels' spin rates [rad/s] (``CORNERS`` order; x the wheel radius: surface speed)."""
+        return [st[1] for st in pb.getJointStates(self.body, self.wheels, physicsClientId=self.client)]
 
     @property
     def steer_angle(self) -> float:

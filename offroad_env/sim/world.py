@@ -197,9 +197,8 @@ class World:
                 pose_rows.append([self.time, *pos, *pb.getEulerFromQuaternion(quat)])
             if drag > 0:
                 state = self.vehicle_state()
-        wheel_rates = [s[1] for s in pb.getJointStates(veh.body, veh.wheels, physicsClientId=cid)]
         return StepRecord(np.asarray(imu_rows).reshape(-1, 7), np.asarray(motion_rows).reshape(-1, 5),
-                          np.asarray(pose_rows).reshape(-1, 7), self.odometry.read(np.asarray(wheel_rates), rng),
+                          np.asarray(pose_rows).reshape(-1, 7), self.odometry.read(np.asarray(veh.wheel_rates()), rng),
                           collided)
 
     def scan(self, rng: np.random.Generator) -> np.ndarray:
