@@ -150,6 +150,28 @@ def test_turning_radius_matches_kinematic_bicycle(delta: float) -> None:
     assert abs(radius / expected - 1) < 0.10, (radius, expected)
 
 
+def _launch_slip(traction_control: bool) -> tuple[float, float]:
+    """(largest wheel surface speed minus the chassis's forward speed, final forward speed) [m/s]
+    over a 2 s full-drive launch from rest on slippery flat ground (tyre friction 0.3)."""
+    vehicle = replace(FLAT_CFG.vehicle, tyre_friction=0.3, traction_control=traction_control)
+    with World(replace(FLAT_CFG, vehicle=vehicle), seed=4) as world:
+        rng, excess = np.random.default_rng(0), 0.0
+        for _ in range(20):
+            world.advance(VehicleCommand(0.0, vehicle.max_speed), 0.1, rng)
+            v = world.vehicle_state().forward_speed
+            excess = max(excess, max(world.vehicle.wheel_rates()) * vehicle.wheel_radius - v)
+        return excess, world.vehicle_state().forward_speed
+
+
+def test_traction_control_keeps_the_wheels_near_the_ground_speed() -> None:
+    spin, v_spin = _launch_slip(False)
+    held, v_held = _launch_slip(True)
+    assert spin > 5.0, spin  # without it the drive torque spins the wheels up (measured: 37 m/s over 3.8 m/s of car speed)
+    cfg = FLAT_CFG.vehicle
+    assert held < cfg.traction_slip * max(v_held, 1.0) + cfg.traction_margin + cfg.traction_band + 0.5, held
+    assert v_held > 0.9 * v_spin, (v_held, v_spin)  # and the car still accelerates as well (measured: 1.6 m/s, 4.2 m/s)
+
+
 def test_ackermann_inner_wheel_turns_more() -> None:
     left, right = ackermann_angles(0.3, 2.9, 1.65)
     assert left > 0.3 > right > 0
@@ -297,6 +319,8 @@ def test_create_close_cycles_leave_no_client() -> None:
     "make, field",
     [
         (lambda: VehicleConfig(mass=-1.0), "mass"),
+        (lambda: VehicleConfig(traction_control=1), "traction_control"),
+        (lambda: VehicleConfig(traction_band=0.0), "traction_band"),
         (lambda: TerrainConfig(base_resolution=0.0), "base_resolution"),
         (lambda: LidarConfig(beams=0), "beams"),
         (lambda: ImuConfig(rate=float("nan")), "rate"),

@@ -157,12 +157,22 @@ class VehicleConfig:
     max_brake_torque: float = 3000.0  # N m per wheel
     speed_gain: float = 2500.0  # N m per (m/s) of speed error, proportional speed controller
     speed_integral_gain: float = 600.0  # N m per (m), integral term of the speed controller
+    # Traction control (per wheel, drive torque only): a wheel whose surface speed (rate x radius)
+    # passes the chassis's forward speed x (1 + traction_slip) + traction_margin loses its drive
+    # torque linearly over the next traction_band m/s (all of it beyond). False: one torque on all
+    # four wheels whatever they do (an unloaded wheel spins up to tens of m/s).
+    traction_control: bool = True
+    traction_slip: float = 0.15  # ratio of the chassis speed (covers the outer wheels of a tight turn)
+    traction_margin: float = 0.5  # m/s, allowance at low speed (a launch from rest)
+    traction_band: float = 0.5  # m/s, from full drive torque to none
 
     def __post_init__(self) -> None:
         _validate_positive(
             self,
-            tuple(f.name for f in fields(self)),
+            tuple(f.name for f in fields(self) if f.name != "traction_control"),
         )
+        _check(isinstance(self.traction_control, bool), "VehicleConfig", "traction_control",
+               f"must be True or False, got {self.traction_control!r}")
         _check(self.max_steer < 1.2, "VehicleConfig", "max_steer", "must be < 1.2 rad")
         radius = self.wheelbase / math.tan(self.max_steer)  # m, tightest turn of the bicycle
         _check(

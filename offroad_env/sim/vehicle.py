@@ -10,7 +10,9 @@ and roll over.
 Commands: steering angle δ (bicycle front angle, + = left; turned into the two Ackermann
 wheel angles ``tan δ_in = L / (R - t/2)``, ``tan δ_out = L / (R + t/2)``, ``R = L / tan δ``,
 rate-limited) and a target speed tracked by a PI speed controller that sets an equal drive or
-brake torque on the four wheels.
+brake torque on the four wheels; traction control takes the drive torque off a wheel that spins
+faster than the ground beneath it (``VehicleConfig.traction_control``), as the brake never
+drives a wheel backwards.
 """
 
 from __future__ import annotations
@@ -180,11 +182,20 @@ class Vehicle:
         if self.command.target_speed < 0.05 and abs(speed) < 0.3:
             torque = -cfg.speed_gain * speed  # hold still
         if torque >= 0:
-            torques = [torque] * 4
+            torques = self._traction_limited(torque, speed) if cfg.traction_control else [torque] * 4
         else:  # a brake opposes each wheel's own spin and never drives it backwards
             torques = [-math.copysign(min(-torque, 2000.0 * abs(w)), w) for w in self.wheel_rates()]
         pb.setJointMotorControlArray(self.body, self.wheels, pb.TORQUE_CONTROL, forces=torques,
                                      physicsClientId=cid)
+
+    def _traction_limited(self, torque: float, speed: float) -> list[float]:
+        """The drive ``torque`` [N m] per wheel after traction control: full up to a surface speed
+        of ``|speed| (1 + traction_slip) + traction_margin`` [m/s], none from ``traction_band`` m/s
+        above it, linear between (the wheel then slows to the ground's speed, and gets it back)."""
+        cfg = self.cfg
+        allowed = abs(speed) * (1.0 + cfg.traction_slip) + cfg.traction_margin
+        r, band = cfg.wheel_radius, cfg.traction_band
+        return [torque * min(max((allowed + band - w * r) / band, 0.0), 1.0) for w in self.wheel_rates()]
 
     def wheel_rates(self) -> list[float]:
         """The four wheels' spin rates [rad/s] (``CORNERS`` order; x the wheel radius: surface speed)."""
