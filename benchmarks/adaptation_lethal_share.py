@@ -28,7 +28,7 @@ import numpy as np
 from controllers.costs import CostConfig
 
 from _fused_raster import raster_cell_centres
-from _replay import add_replay_arguments, replay_trial
+from _replay import add_replay_arguments, replay_options, replay_trial
 
 
 class LethalShare(gym.Wrapper):
@@ -80,9 +80,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|")
     for provider in a.providers:
         for seed in a.seeds:
-            s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far, a.threshold), steps=a.steps,
-                                    samples=a.samples, provider_options=a.provider_options, preset=a.preset,
-                                    controller_seed=a.controller_seed)
+            s, probe = replay_trial(provider, seed, lambda env: LethalShare(env, a.near, a.far, a.threshold),
+                                    **replay_options(a))
             log = np.array(probe.log)
             tail = log[-30:]
             stds = np.concatenate(probe.stds) if probe.stds else np.empty(0)

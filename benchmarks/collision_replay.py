@@ -24,7 +24,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from _replay import add_replay_arguments, replay_trial
+from _replay import add_replay_arguments, replay_options, replay_trial
 
 
 class PoseAndObstacle(gym.Wrapper):
@@ -60,9 +60,7 @@ def main() -> None:
     add_replay_arguments(ap, provider="privileged", seed=1014, steps=400)
     ap.add_argument("--last", type=int, default=25)
     a = ap.parse_args()
-    s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, steps=a.steps, samples=a.samples,
-                          controller_seed=a.controller_seed, cost_options=a.cost_options,
-                          provider_options=a.provider_options, preset=a.preset)
+    s, env = replay_trial(a.provider, a.seed, PoseAndObstacle, **replay_options(a))
     res, log = env.resolution, env.log
     end = log[-1][0]
     f = min(env.obstacles, key=lambda o: math.hypot(o.x - end[0], o.y - end[1]))

@@ -21,7 +21,7 @@ import gymnasium as gym
 import numpy as np
 
 from _fused_raster import footprint_peak, raster_cell_centres
-from _replay import add_replay_arguments, replay_trial
+from _replay import add_replay_arguments, replay_options, replay_trial
 
 MARGIN = 0.3  # m around the footprint, as benchmarks/metaverse_obstacles.py (the privileged raster's margin)
 
@@ -52,9 +52,7 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=5)
     ap.add_argument("--all", action="store_true", help="every obstacle followed, not only the nearest at the end")
     a = ap.parse_args()
-    s, probe = replay_trial(a.provider, a.seed, lambda env: ObstacleFlags(env, a.radius), steps=a.steps,
-                            samples=a.samples, provider_options=a.provider_options, preset=a.preset,
-                            controller_seed=a.controller_seed)
+    s, probe = replay_trial(a.provider, a.seed, lambda env: ObstacleFlags(env, a.radius), **replay_options(a))
     print(f"ended by {s['ended_by']} at {s['progress_m']:.1f} m after {s['steps']} steps; trace {s['trace_sha256']}")
     log = probe.log
     end = log[-1][2]

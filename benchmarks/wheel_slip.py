@@ -1,8 +1,9 @@
 """How often the simulated drive spins a wheel: the wheels' surface speed against the chassis.
 
 The vehicle applies one drive torque to all four wheels (a PI speed controller on the chassis
-speed, torque-limited; ``offroad_env/sim/vehicle.py``) with no slip control, so a wheel that is
-unloaded, airborne or on low-friction ground spins up. Two measurements:
+speed, torque-limited; ``offroad_env/sim/vehicle.py``); without traction control
+(``--vehicle-options '{"traction_control": false}'``) a wheel that is unloaded, airborne or on
+low-friction ground spins up. Two measurements:
 
 * ``--launch``: from each world's reset, a straight full-throttle command (``a = (0, 1)``) for 2 s,
   no controller: the yaw the car picks up with no steering, its direction of motion, its speed
@@ -11,7 +12,7 @@ unloaded, airborne or on low-friction ground spins up. Two measurements:
   5000, the shipped ensemble, ``--overlap --planner inline``), and the share of its control steps
   at which some wheel's surface speed exceeds the chassis's forward speed by more than 2 and 5 m/s.
 
-    .venv/bin/python benchmarks/wheel_slip.py --launch --preset default --seeds 0 2 4 9
+    .venv/bin/python benchmarks/wheel_slip.py --launch --preset default --seeds 0 2 4 9 [--vehicle-options JSON]
     .venv/bin/python benchmarks/wheel_slip.py --provider metaverse --preset default --seeds 0 4 --steps 400
 """
 from __future__ import annotations
@@ -23,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import offroad_env  # noqa: F401  (registers the envs)
-from _replay import replay_trial
+from _replay import add_replay_arguments, replay_options, replay_trial
 
 
 def wheel_surface_speeds(env: gym.Env) -> tuple[float, np.ndarray]:
@@ -47,11 +48,12 @@ class SlipRecorder(gym.Wrapper):
         return out
 
 
-def launch(preset: str, seed: int, seconds: float = 2.0) -> dict[str, float]:
-    """A straight full-throttle command from ``seed``'s reset for ``seconds`` s, no controller."""
+def launch(preset: str, seed: int, vehicle_options: dict, seconds: float = 2.0) -> dict[str, float]:
+    """A straight full-throttle command from ``seed``'s reset (``vehicle_options``: VehicleConfig
+    fields over the preset's) for ``seconds`` s, no controller."""
     env = gym.make("OffRoad-v0", preset=preset)
     try:
-        env.reset(seed=seed)
+        env.reset(seed=seed, options={"vehicle": vehicle_options} if vehicle_options else None)
         world = env.unwrapped.world
         s0 = world.vehicle_state()
         p0, yaw0, spin = s0.position[:2].copy(), s0.yaw, 0.0
@@ -70,24 +72,21 @@ def launch(preset: str, seed: int, seconds: float = 2.0) -> dict[str, float]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--launch", action="store_true", help="open-loop straight launches instead of trials")
-    ap.add_argument("--provider", default="metaverse")
-    ap.add_argument("--preset", default="default")
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 4])
-    ap.add_argument("--controller-seed", type=int, default=None)
-    ap.add_argument("--steps", type=int, default=400)
+    add_replay_arguments(ap, provider="metaverse", steps=400)
+    ap.set_defaults(preset="default")
     a = ap.parse_args()
     if a.launch:
         print("| world | yaw after 2 s [rad] | direction of motion [rad] | speed [m/s] | distance [m] | largest wheel surface speed [m/s] |\n"
               "|---|---|---|---|---|---|")
         for seed in a.seeds:
-            r = launch(a.preset, seed)
+            r = launch(a.preset, seed, a.vehicle_options)
             print(f"| {seed} | {r['yaw']:+.3f} | {r['direction']:+.3f} | {r['speed']:.2f} | {r['distance']:.2f} | {r['wheel_max']:.1f} |")
         return
     print("| world | ended by | progress [m] | steps | steps with a wheel > 2 m/s faster than the chassis | > 5 m/s | in the first 30 steps > 5 m/s |\n"
           "|---|---|---|---|---|---|---|")
     for seed in a.seeds:
-        s, rec = replay_trial(a.provider, seed, SlipRecorder, steps=a.steps, preset=a.preset,
-                              controller_seed=a.controller_seed)
+        s, rec = replay_trial(a.provider, seed, SlipRecorder, **replay_options(a))
         slip = np.asarray(rec.rows, dtype=float).reshape(-1, 2)[:, 1]
         if slip.size == 0:
             print(f"| {seed} | {s['ended_by']} | {s['progress_m']:.1f} | 0 | - | - | - |")

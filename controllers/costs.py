@@ -20,6 +20,9 @@
   to ``[map_speeds[0], map_speeds[-1]]`` and interpolated linearly between neighbouring speeds, so
   that slowing over a costly patch costs what the map predicts at the slower speed.
 * Speed = min(((v - v_target) / v_target)^2, 1).
+* With a finite ``lateral_accel_limit`` (an addition to the paper), a rollout step whose lateral
+  acceleration ``|v| |yaw rate|`` passes the limit costs ``alpha1`` as a Track step does: plans
+  that take a bend faster than the tyres can hold are as bad as leaving the course.
 
 Both terms come from one bilinear ``grid_sample`` of two fields (``align_corners=False``),
 with the cell convention of docs/INTERFACES.md: cell (i, j) centre
@@ -73,6 +76,11 @@ class CostConfig:
     # checked; (0.0,): a point vehicle (the paper); (-1.6, 0.0, 1.6) with obstacle_inflation covers
     # the 4.8 x 1.9 m chassis
     footprint_offsets: tuple[float, ...] = (0.0,)
+    # m/s^2; a rollout step whose lateral acceleration |v yaw_rate| passes it costs alpha_track, as a
+    # Track step does (inf: no limit, the paper). The yaw rate is the yaw change between successive
+    # states over control_period.
+    lateral_accel_limit: float = math.inf
+    control_period: float = 0.1  # s between successive rollout states (SMPPIConfig.dt)
 
     def __post_init__(self) -> None:
         offs = tuple(self.footprint_offsets) if isinstance(self.footprint_offsets, (tuple, list)) else None
@@ -90,8 +98,11 @@ class CostConfig:
             v = getattr(self, name)
             if not (math.isfinite(v) and v >= 0):
                 raise ValueError(f"CostConfig.{name} must be finite and >= 0, got {v!r}")
+        if not (isinstance(self.lateral_accel_limit, (int, float)) and self.lateral_accel_limit > 0
+                and not math.isnan(self.lateral_accel_limit)):
+            raise ValueError(f"CostConfig.lateral_accel_limit must be > 0 m/s^2 (inf: none), got {self.lateral_accel_limit!r}")
         for name in ("map_resolution", "cost_scale", "std_scale", "uncertainty_threshold",
-                     "obstacle_threshold", "path_raster_resolution", "default_target_speed"):
+                     "obstacle_threshold", "path_raster_resolution", "default_target_speed", "control_period"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"CostConfig.{name} must be a finite number > 0, got {v!r}")
@@ -298,5 +309,18 @@ class RunningCost:
         """Summed running cost over time: states (T, K, 4) -> (K,).  Non-finite positions are
         caught at the last step: every rollout integrates its positions, so a NaN or inf at
         any step reaches x_T."""
-        q = self(states, propagate_nonfinite=False).sum(0)
+        q = self(states, propagate_nonfinite=False)
+        limit = self.config.lateral_accel_limit
+        if math.isfinite(limit) and states.shape[0] > 1:
+            q[1:].add_(self.lateral_excess(states), alpha=self.config.alpha_track)
+        q = q.sum(0)
         return q.add_((states[-1, :, 0] + states[-1, :, 1]).mul_(0.0))
+
+    def lateral_excess(self, states: torch.Tensor) -> torch.Tensor:
+        """1 where a rollout step's lateral acceleration ``|v| |d yaw| / control_period`` [m/s^2]
+        passes ``lateral_accel_limit``, else 0: states (T, K, 4) -> (T - 1, K), for the steps
+        1..T-1 (the yaw change from the state before; wrapped to (-pi, pi])."""
+        c = self.config
+        dyaw = torch.diff(states[..., 2], dim=0).add_(math.pi).remainder_(2 * math.pi).sub_(math.pi)
+        lateral = dyaw.abs_().mul_(states[1:, :, 3].abs()).mul_(1.0 / c.control_period)
+        return (lateral > c.lateral_accel_limit).to(states.dtype)

@@ -51,6 +51,9 @@ class ControllerConfig:
     def __post_init__(self) -> None:
         if not (isinstance(self.history, int) and self.history >= 1):
             raise ValueError(f"ControllerConfig.history must be an int >= 1, got {self.history!r}")
+        if math.isfinite(self.cost.lateral_accel_limit) and abs(self.cost.control_period - self.smppi.dt) > 1e-9:
+            raise ValueError(f"ControllerConfig: cost.control_period ({self.cost.control_period} s) must equal "
+                             f"smppi.dt ({self.smppi.dt} s) when cost.lateral_accel_limit is set")
 
 
 def _as_tensor(name: str, v, device: torch.device) -> torch.Tensor:
@@ -81,6 +84,8 @@ class SMPPIController:
         self.optimizer = cls(config.smppi, dynamics, device=self.device, generator=generator)
         self.dynamics = dynamics
         self.last_cost: Optional[RunningCost] = None
+        # the last plan's start: the state (4,) it was rolled out from and the history it read
+        self.last_start: Optional[tuple[torch.Tensor, PastContext]] = None
         self._cost_scratch = ScratchBuffers()  # the running cost's buffers, reused every act()
         self.reset()
 
@@ -236,6 +241,7 @@ class SMPPIController:
         s0 = state0.tolist()
         cands = (self.ancillary_plans(path, s0[3], v_target, pose=(s0[0], s0[1], s0[2]))
                  if self.config.ancillary_speeds else None)
+        self.last_start = (state0, past)
         action = self.optimizer.command(state0, cost.total, past=past, a_prev=a_prev, candidates=cands)
         out = action.detach().cpu().numpy().astype(np.float32)
         if not np.isfinite(out).all():  # defensive: the optimiser never returns NaN

@@ -39,6 +39,7 @@ from controllers.sample_budget import SampleBudgetConfig
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig
 from offroad_env.costmaps import CostMapSpec
+from offroad_env.sim.config import VehicleConfig
 
 from .planners import InlinePlanner, ProcessPlanner
 from .recording import AttemptRecorder
@@ -70,8 +71,14 @@ def sample_budget_config(ms: float | None, planner: str, samples: int,
 # stopped car pays at most 1 a step against up to alpha2 = 10 for a sample over costly ground, so
 # waiting before an obstacle can be the cheapest plan. Chosen on OffRoad-v0's worlds 0-9 (20
 # real-time attempts: learned map 16 laps against 14, oracle map 18 against 16; docs/RESULTS.md);
-# ``AttemptSpec(cost_options={"alpha_speed": 1.0})`` restores the paper's weights.
-HARNESS_COST: dict = {"off_map_is_track": False, "unknown_cost": 0.0, "track_edge_ramp": 0.5, "alpha_speed": 2.0}
+# ``AttemptSpec(cost_options={"alpha_speed": 1.0})`` restores the paper's weights. A rollout step
+# over 5 m/s^2 of lateral acceleration (lateral_accel_limit [m/s^2], about half a g: the grip of
+# the slipperiest regions is near 4, of the best near 9) costs what a Track step does: at 9-10
+# m/s the shipped ensemble turns a bend 20-40 % less than the car does at the limit, and the car
+# ran into trees on the bend's inside (docs/CONTROLLER.md, "Bends at the grip limit");
+# ``{"lateral_accel_limit": float("inf")}`` removes it.
+HARNESS_COST: dict = {"off_map_is_track": False, "unknown_cost": 0.0, "track_edge_ramp": 0.5, "alpha_speed": 2.0,
+                      "lateral_accel_limit": 5.0}
 
 
 @dataclass(frozen=True)
@@ -84,6 +91,7 @@ class AttemptSpec:
     provider_options: dict = field(default_factory=dict)  # the provider's keyword arguments
     map_speeds: tuple[float, ...] = ()  # m/s; per-speed maps, read by SMPPI's Stable term at each sample's speed
     cost_options: dict = field(default_factory=dict)  # CostConfig fields over the attempt's own (e.g. {"alpha_speed": 5.0})
+    vehicle_options: dict = field(default_factory=dict)  # VehicleConfig fields over the preset's (e.g. {"traction_control": False})
     lidar_rate: float | None = None  # Hz, the control rate divided by a whole number; None: the preset's
     max_steps: int = 1200  # control steps (10 Hz: 120 s)
     stall_seconds: float = 30.0  # s with < 1 m of course progress that end the attempt ("stalled", the env's rule)
@@ -109,6 +117,9 @@ class AttemptSpec:
         unknown = sorted(set(self.cost_options) - {f.name for f in dataclasses.fields(CostConfig)})
         if unknown:
             raise ValueError(f"AttemptSpec.cost_options: not CostConfig fields: {unknown}")
+        unknown = sorted(set(self.vehicle_options) - {f.name for f in dataclasses.fields(VehicleConfig)})
+        if unknown:
+            raise ValueError(f"AttemptSpec.vehicle_options: not VehicleConfig fields: {unknown}")
         for name in ("max_steps", "samples", "threads"):
             if int(getattr(self, name)) < 1:
                 raise ValueError(f"AttemptSpec.{name} must be >= 1, got {getattr(self, name)}")
@@ -116,6 +127,7 @@ class AttemptSpec:
         if not (math.isfinite(self.stall_seconds) and self.stall_seconds >= 0):
             raise ValueError(f"AttemptSpec.stall_seconds must be finite and >= 0, got {self.stall_seconds}")
         object.__setattr__(self, "provider_options", dict(self.provider_options or {}))
+        object.__setattr__(self, "vehicle_options", dict(self.vehicle_options or {}))
         object.__setattr__(self, "map_speeds", tuple(float(v) for v in self.map_speeds))
 
     @property
@@ -140,7 +152,7 @@ class AttemptSpec:
 def make_env(spec: AttemptSpec, provider_options: dict | None = None) -> gym.Env:
     """The env ``spec`` drives: its preset with the 64 m cost map (128 x 128 at 0.5 m), its step
     limit, stall rule, provider (``provider_options`` in place of the spec's, e.g. with a worker
-    placement), per-speed maps and LiDAR rate."""
+    placement), per-speed maps, LiDAR rate and vehicle options."""
     # the step limit is the config's (the env ends the attempt and says so in info["ended_by"]);
     # Gymnasium's TimeLimit gets the same number
     overrides: dict[str, Any] = {"cost_map": CostMapSpec(size=128, resolution=0.5), "max_episode_steps": spec.max_steps,
@@ -151,8 +163,13 @@ def make_env(spec: AttemptSpec, provider_options: dict | None = None) -> gym.Env
     if options:
         overrides["provider_options"] = dict(options)
     config = offroad_env.env_preset(spec.preset_name)
+    sim = config.sim
     if spec.lidar_rate is not None:  # Hz, the control rate divided by a whole number
-        overrides["sim"] = replace(config.sim, lidar=replace(config.sim.lidar, rate=spec.lidar_rate))
+        sim = replace(sim, lidar=replace(sim.lidar, rate=spec.lidar_rate))
+    if spec.vehicle_options:
+        sim = replace(sim, vehicle=replace(sim.vehicle, **spec.vehicle_options))
+    if sim is not config.sim:
+        overrides["sim"] = sim
     config = config.with_overrides(**overrides)
     return gym.make(spec.env_id, config=config, render_mode="rgb_array" if spec.video else None,
                     max_episode_steps=config.max_episode_steps)
@@ -200,11 +217,14 @@ def _placed_options(spec: AttemptSpec, cpus: list[int]) -> dict:
 
 
 def run_attempt(spec: AttemptSpec, out: str | os.PathLike | None = None,
-                wrap: Callable[[gym.Env], gym.Env] | None = None) -> dict:
+                wrap: Callable[[gym.Env], gym.Env] | None = None, on_plan: Callable | None = None) -> dict:
     """Drive one attempt; return its summary (see the module docstring) and, with ``out``, write
     ``summary.json``, ``trail.npz``, ``trajectory.png`` (and ``lap.mp4`` with ``spec.video``) there.
     ``wrap``: applied to the env before the drive (e.g. a ``gymnasium.Wrapper`` that records what
-    the map held at each step); it must not change what the env returns, or the trial is another."""
+    the map held at each step); it must not change what the env returns, or the trial is another.
+    ``on_plan``: :class:`InlinePlanner`'s hook after each plan (inline planners only)."""
+    if on_plan is not None and spec.planner == "process":
+        raise ValueError("run_attempt: on_plan needs an inline planner (AttemptSpec.planner='inline')")
     torch.set_num_threads(spec.threads)
     cpus = _cores()
     env = make_env(spec, _placed_options(spec, cpus))
@@ -215,7 +235,8 @@ def run_attempt(spec: AttemptSpec, out: str | os.PathLike | None = None,
         if spec.planner == "process":  # the planner on the other core(s), the env on this one
             planner = ProcessPlanner(planner_spec, env, cpus)
         else:
-            planner = InlinePlanner(planner_process.build_controller(planner_spec), overlap=spec.overlap)
+            planner = InlinePlanner(planner_process.build_controller(planner_spec), overlap=spec.overlap,
+                                    on_plan=on_plan)
         try:
             summary, recorder = _drive(env, spec, planner)
         finally:

@@ -19,7 +19,7 @@ import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import replace
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import gymnasium as gym
 import numpy as np
@@ -29,10 +29,15 @@ from controllers.smppi_controller import SMPPIController
 
 
 class InlinePlanner:
-    """The controller in this process; ``act_ms`` holds each ``act()``'s wall time [ms]."""
+    """The controller in this process; ``act_ms`` holds each ``act()``'s wall time [ms].
+    ``on_plan(controller, obs, action)``, when given, is called after each ``act()`` (in the
+    planning thread with ``overlap``), while the controller still holds that plan's
+    ``optimizer.last_states`` / ``last_weights``, ``last_cost`` and ``last_start``."""
 
-    def __init__(self, controller: SMPPIController, overlap: bool = False) -> None:
+    def __init__(self, controller: SMPPIController, overlap: bool = False,
+                 on_plan: Callable[[SMPPIController, Mapping[str, Any], np.ndarray], None] | None = None) -> None:
         self.controller = controller
+        self.on_plan = on_plan
         self.overlaps = bool(overlap)
         self.act_ms: list[float] = []
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="planner") if overlap else None
@@ -42,6 +47,8 @@ class InlinePlanner:
         t0 = time.perf_counter()
         a = self.controller.act(obs, committed_action=committed)
         self.act_ms.append((time.perf_counter() - t0) * 1e3)
+        if self.on_plan is not None:
+            self.on_plan(self.controller, obs, a)
         return a
 
     def reset(self) -> None:

@@ -8,6 +8,7 @@ import json
 import gymnasium as gym
 import pytest
 
+from controllers.costs import CostConfig
 from experiments import AttemptSpec, controller_spec, make_env, run_attempt
 
 
@@ -33,6 +34,12 @@ def test_one_attempt_in_a_few_lines(tmp_path) -> None:
 
     watched = run_attempt(spec, wrap=Counting)  # a recording wrapper sees every step, changes nothing
     assert len(seen) == 15 and watched["trace_sha256"] == summary["trace_sha256"]
+    plans: list[int] = []  # the plan hook sees every plan with its rollouts and start, changes nothing
+    hooked = run_attempt(spec, on_plan=lambda ctl, obs, a: plans.append(
+        ctl.optimizer.last_states.shape[1] - len(ctl.config.ancillary_speeds) if ctl.last_start is not None else -1))
+    assert hooked["trace_sha256"] == summary["trace_sha256"] and len(plans) == 15 and set(plans) == {200}  # K
+    spun = run_attempt(AttemptSpec(**{**spec.__dict__, "vehicle_options": {"traction_control": False}}))
+    assert spun["spec"]["vehicle_options"] == {"traction_control": False}  # another vehicle, recorded
 
 
 def test_the_controller_reads_the_maps_contract() -> None:
@@ -46,6 +53,7 @@ def test_the_controller_reads_the_maps_contract() -> None:
             assert cost.map_speeds == (2.0, 6.0) == c.speeds
             assert (cost.obstacle_threshold <= cost.cost_scale) == lethal
             assert cost.alpha_speed == 2.0 and cost.alpha_track > cost.alpha_stable > cost.alpha_speed
+            assert cost.lateral_accel_limit == 5.0 and CostConfig().lateral_accel_limit == float("inf")
             paper = controller_spec(env, AttemptSpec(preset="tiny", provider=provider,
                                                      cost_options={"alpha_speed": 1.0})).config.cost
             assert (paper.alpha_track, paper.alpha_stable, paper.alpha_speed) == (10000.0, 10.0, 1.0)  # eq. 4
@@ -63,6 +71,10 @@ def test_bad_specs_name_the_field() -> None:
         AttemptSpec(samples=0)
     with pytest.raises(ValueError, match="alpha_sped"):
         AttemptSpec(cost_options={"alpha_sped": 5.0})
+    with pytest.raises(ValueError, match="traction_contol"):
+        AttemptSpec(vehicle_options={"traction_contol": False})
+    with pytest.raises(ValueError, match="on_plan"):
+        run_attempt(AttemptSpec(planner="process"), on_plan=lambda *a: None)
 
 
 def test_every_episode_says_how_it_ended() -> None:

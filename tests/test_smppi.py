@@ -189,6 +189,31 @@ def test_track_edge_ramp_and_total_over_layouts():
     assert not torch.isfinite(tot[4]) and torch.isfinite(tot[torch.arange(9) != 4]).all()
 
 
+def test_lateral_acceleration_limit_costs_a_track_step_per_step_over_it():
+    """A 10 m circle (yaw rate v / 10) at 5 m/s holds 2.5 m/s^2, at 9 m/s 8.1: with a 5 m/s^2
+    limit only the fast rollout pays, alpha_track for each of its steps after the first; the
+    wrap of the yaw at +-pi changes nothing, and the default (no limit) charges neither."""
+    cm = torch.zeros(3, 80, 80)
+    cm[2] = 1.0
+    path = torch.tensor([[-20.0, 0.0], [20.0, 0.0]])
+    T, dt, radius = 6, 0.1, 10.0
+    def circle(v: float, yaw0: float = 0.0) -> torch.Tensor:
+        yaw = yaw0 + torch.arange(T) * v * dt / radius
+        yaw = torch.remainder(yaw + math.pi, 2 * math.pi) - math.pi
+        return torch.stack((torch.zeros(T), torch.zeros(T), yaw, torch.full((T,), v)), -1)
+    states = torch.stack((circle(5.0), circle(9.0), circle(9.0, yaw0=math.pi - 0.05)), 1)  # (T, 3, 4)
+    free = CostConfig(map_resolution=0.5, alpha_speed=0.0)
+    limited = CostConfig(map_resolution=0.5, alpha_speed=0.0, lateral_accel_limit=5.0)
+    base = RunningCost(free, cm, path, half_width=4.0, target_speed=5.0).total(states)
+    got = RunningCost(limited, cm, path, half_width=4.0, target_speed=5.0).total(states) - base
+    assert got[0] == pytest.approx(0.0) and got[1] == pytest.approx((T - 1) * limited.alpha_track)
+    assert got[2] == pytest.approx(got[1])
+    with pytest.raises(ValueError, match="lateral_accel_limit"):
+        CostConfig(lateral_accel_limit=0.0)
+    with pytest.raises(ValueError, match="control_period"):
+        ControllerConfig(smppi=SMPPIConfig(dt=0.05), cost=limited)
+
+
 def test_unknown_cells_cost_but_are_not_lethal():
     cm = torch.zeros(3, 20, 30)
     cm[1] = 1.0  # unknown cells carry maximal std (docs/INTERFACES.md) ...
