@@ -1,9 +1,10 @@
 """``SMPPIController.act()`` latency with the shipped ensemble: median and p99, K = 5000 and 2000,
 the weights as loaded (subnormals flushed) against the same weights as stored in the file, and the
 cost's three footprint points (``CostConfig.footprint_offsets=(-1.6, 0.0, 1.6)``) against the
-default one.
+default one, and the harness's lateral-acceleration limit (``CostConfig.lateral_accel_limit=5``)
+against none.
 
-    .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N] [--tables weights footprint] [--keep-freed-memory on|off]
+    .venv/bin/python benchmarks/bench_act_latency.py [--repeats 60] [--threads 1] [--cpu N] [--tables weights footprint lateral] [--keep-freed-memory on|off]
 
 The observation is the toy course's (controllers/toy_course.py), the cost configuration the
 example's defaults; each configuration runs ``--repeats`` calls after 5 warm-up calls, all in one
@@ -40,12 +41,11 @@ def unflushed(path: Path) -> ProbabilisticEnsemble:
     return model.eval()
 
 
-def latency(model, samples: int, repeats: int, footprint: tuple[float, ...] | None = None) -> tuple[float, float]:
+def latency(model, samples: int, repeats: int, **cost_fields) -> tuple[float, float]:
+    """act() median and p99 [ms] on the toy course, ``cost_fields`` over the example's cost."""
     course = ToyCourse.straight_with_blob()
     obs = course.observe(np.zeros(3), 8.0, 0.0, np.zeros(2))
-    cost = CostConfig(map_resolution=course.map_resolution)
-    if footprint is not None:
-        cost = CostConfig(map_resolution=course.map_resolution, footprint_offsets=footprint)
+    cost = CostConfig(map_resolution=course.map_resolution, **cost_fields)
     cfg = ControllerConfig(smppi=SMPPIConfig(num_samples=samples), cost=cost)
     ctl = SMPPIController(cfg, model, generator=torch.Generator().manual_seed(0))
     t = np.asarray(sample_seconds(lambda: ctl.act(obs), repeats=repeats, warmup=5)) * 1e3
@@ -56,7 +56,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeats", type=int, default=60)
     ap.add_argument("--weights", type=Path, default=SHIPPED)
-    ap.add_argument("--tables", nargs="+", choices=("weights", "footprint"), default=["weights", "footprint"])
+    ap.add_argument("--tables", nargs="+", choices=("weights", "footprint", "lateral"),
+                    default=["weights", "footprint", "lateral"])
     add_process_options(ap, "the planner process, PlannerSpec.keep_freed_memory")
     args = ap.parse_args()
     apply_process_options(args)
@@ -74,7 +75,13 @@ def main() -> None:
         print("\n| lethal cells checked at | K | act() median ms | act() p99 ms |\n|---|---|---|---|")
         for name, offsets in (("the position alone (0.0,)", (0.0,)), ("three points (-1.6, 0, 1.6) m", (-1.6, 0.0, 1.6))):
             for k in (5000, 2000):
-                med, p99 = latency(loaded, k, args.repeats, offsets)
+                med, p99 = latency(loaded, k, args.repeats, footprint_offsets=offsets)
+                print(f"| {name} | {k} | {med:.1f} | {p99:.1f} |", flush=True)
+    if "lateral" in args.tables:
+        print("\n| lateral-acceleration limit | K | act() median ms | act() p99 ms |\n|---|---|---|---|")
+        for name, limit in (("none (inf, the paper)", float("inf")), ("5 m/s^2 (the harness's)", 5.0)):
+            for k in (5000, 2000):
+                med, p99 = latency(loaded, k, args.repeats, lateral_accel_limit=limit)
                 print(f"| {name} | {k} | {med:.1f} | {p99:.1f} |", flush=True)
 
 

@@ -9,8 +9,9 @@ the shipped ensemble, ``--overlap --planner inline``) and, for each of the last 
 relative to the obstacle nearest the car at the end (``obstacle`` below; placed in the plan's
 frame by the estimated pose):
 
-* ``feasible``: the share of the K sampled rollouts that never reach a Track cost (off course, an
-  inflated lethal cell or off the map): 0 means every sample the plan could weigh ends badly;
+* ``feasible``: the share of the K sampled rollouts that never pay alpha1 (off course, on an
+  inflated lethal cell, off the map, or over the lateral-acceleration limit when the cost has
+  one): 0 means every sample the plan could weigh ends badly;
 * ``clearance``: the softmax-weighted mean rollout's smallest distance to the obstacle's edge [m];
 * ``model yaw`` / ``car yaw``: the heading change [deg] over the next ``--ahead`` control periods
   that the controller's dynamics model predicts for the actions that were then *applied* (every
@@ -73,8 +74,10 @@ class PlanLog:
     def __call__(self, controller, obs, action) -> None:
         opt = controller.optimizer
         states = opt.last_states
-        q = controller.last_cost(states, propagate_nonfinite=False)  # (T, K) running cost
-        hit = (q >= 0.5 * controller.config.cost.alpha_track).any(0)
+        cost = controller.last_cost
+        hit = (cost(states, propagate_nonfinite=False) >= 0.5 * controller.config.cost.alpha_track).any(0)
+        if math.isfinite(controller.config.cost.lateral_accel_limit):
+            hit |= cost.lateral_excess(states).any(0).bool()
         self.plans.append(dict(index=self.count, states=states[..., :3].clone(), speeds=states[..., 3].clone(),
                                weights=None if opt.last_weights is None else opt.last_weights.clone(),
                                hit=hit, cost_map=np.array(obs["cost_map"]), path=np.array(obs["path"]),
