@@ -74,8 +74,8 @@ def sample_budget_config(ms: float | None, planner: str, samples: int,
 # ``AttemptSpec(cost_options={"alpha_speed": 1.0})`` restores the paper's weights. A rollout step
 # over 5 m/s^2 of lateral acceleration (lateral_accel_limit [m/s^2], about half a g: the grip of
 # the slipperiest regions is near 4, of the best near 9) costs what a Track step does: at 9-10
-# m/s the shipped ensemble turns a bend 20-40 % less than the car does at the limit, and the car
-# ran into trees on the bend's inside (docs/CONTROLLER.md, "Bends at the grip limit");
+# m/s and 0.8-0.9 g the car turned 30-50 % more than the ensemble predicted for the same actions
+# and ran into trees on the bend's inside (docs/CONTROLLER.md, "Bends at the grip limit");
 # ``{"lateral_accel_limit": float("inf")}`` removes it.
 HARNESS_COST: dict = {"off_map_is_track": False, "unknown_cost": 0.0, "track_edge_ramp": 0.5, "alpha_speed": 2.0,
                       "lateral_accel_limit": 5.0}
