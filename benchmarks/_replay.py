@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from typing import Callable, TypeVar
 
 import gymnasium as gym
@@ -63,3 +64,15 @@ def replay_options(a: argparse.Namespace) -> dict:
     into ``a`` (all of them, so that no script accepts an option and drops it)."""
     return dict(steps=a.steps, samples=a.samples, controller_seed=a.controller_seed, cost_options=a.cost_options,
                 provider_options=a.provider_options, preset=a.preset, vehicle_options=a.vehicle_options)
+
+
+def wrap_angle(angle: float) -> float:
+    """``angle`` [rad] wrapped to [-pi, pi)."""
+    return (angle + math.pi) % (2 * math.pi) - math.pi
+
+
+def in_vehicle_frame(pose, x: float, y: float) -> tuple[float, float]:
+    """World point (x, y) [m] in the frame of ``pose`` (x, y, yaw): forward, left [m]."""
+    c, s = math.cos(pose[2]), math.sin(pose[2])
+    dx, dy = x - pose[0], y - pose[1]
+    return c * dx + s * dy, -s * dx + c * dy

@@ -33,7 +33,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from _replay import add_replay_arguments, replay_options, replay_trial
+from _replay import add_replay_arguments, in_vehicle_frame, replay_options, replay_trial, wrap_angle
 
 
 class TruePath(gym.Wrapper):
@@ -87,16 +87,6 @@ class PlanLog:
         self.count += 1
 
 
-def _in_frame(pose: np.ndarray, x: float, y: float) -> tuple[float, float]:
-    c, s = math.cos(pose[2]), math.sin(pose[2])
-    dx, dy = x - pose[0], y - pose[1]
-    return c * dx + s * dy, -s * dx + c * dy
-
-
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
 @torch.no_grad()
 def model_ahead(plan: dict, actions: np.ndarray, copies: int) -> tuple[np.ndarray, np.ndarray]:
     """Heading changes [rad] and end speeds [m/s] of ``copies`` rollouts of the plan's dynamics
@@ -113,7 +103,7 @@ def plan_rows(log: PlanLog, path: TruePath, obstacle, ahead: int, copies: int) -
     for p in log.plans:
         j = p["index"]  # planned on the observation after j steps; its answer is applied at step j + 1
         est = path.estimated[j]
-        ox, oy = _in_frame(est, obstacle.x, obstacle.y)
+        ox, oy = in_vehicle_frame(est, obstacle.x, obstacle.y)
         row = dict(plan=j, speed=float(p["speeds"][0].mean()), feasible=float((~p["hit"]).float().mean()),
                    clearance=math.nan, model_yaw=math.nan, model_lo=math.nan, model_hi=math.nan,
                    car_yaw=math.nan, model_v=math.nan, car_v=math.nan)
@@ -124,7 +114,7 @@ def plan_rows(log: PlanLog, path: TruePath, obstacle, ahead: int, copies: int) -
             dyaw, v = model_ahead(p, np.stack(path.actions[j + 1:j + 1 + ahead]), copies)
             t0, t1 = path.true[j + 1], path.true[j + 1 + ahead]
             row.update(model_yaw=math.degrees(dyaw.mean()), model_lo=math.degrees(np.percentile(dyaw, 5)),
-                       model_hi=math.degrees(np.percentile(dyaw, 95)), car_yaw=math.degrees(_wrap(t1[2] - t0[2])),
+                       model_hi=math.degrees(np.percentile(dyaw, 95)), car_yaw=math.degrees(wrap_angle(t1[2] - t0[2])),
                        model_v=float(v.mean()), car_v=math.hypot(*(t1[:2] - path.true[j + ahead][:2])) / p["dt"])
         rows.append(row)
     return rows
@@ -157,10 +147,10 @@ def draw(log: PlanLog, path: TruePath, file: str) -> None:
         ax.plot(p["path"][:, 1], p["path"][:, 0], "g--")
         est = path.estimated[p["index"]]
         for ob in path.obstacles:
-            x, y = _in_frame(est, ob.x, ob.y)
+            x, y = in_vehicle_frame(est, ob.x, ob.y)
             if abs(x) < half_x and abs(y) < half_y:
                 ax.add_patch(plt.Circle((y, x), ob.dims[0], fill=False, color="m", lw=2))
-        fut = np.array([_in_frame(est, *t[:2]) for t in path.true[p["index"]:p["index"] + 40]])
+        fut = np.array([in_vehicle_frame(est, *t[:2]) for t in path.true[p["index"]:p["index"] + 40]])
         ax.plot(fut[:, 1], fut[:, 0], "k", lw=2)
         ax.set_xlim(12, -12)
         ax.set_ylim(-4, 24)

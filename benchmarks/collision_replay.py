@@ -24,7 +24,7 @@ import math
 import gymnasium as gym
 import numpy as np
 
-from _replay import add_replay_arguments, replay_options, replay_trial
+from _replay import add_replay_arguments, in_vehicle_frame, replay_options, replay_trial, wrap_angle
 
 
 class PoseAndObstacle(gym.Wrapper):
@@ -51,10 +51,6 @@ class PoseAndObstacle(gym.Wrapper):
         return obs, r, term, trunc, info
 
 
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % (2 * math.pi) - math.pi
-
-
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_replay_arguments(ap, provider="privileged", seed=1014, steps=400)
@@ -76,10 +72,8 @@ def main() -> None:
     for k in range(max(0, len(log) - a.last), len(log)):
         true, est, v, cm = log[k]
         d = math.hypot(f.x - true[0], f.y - true[1])
-        bearing = math.degrees(_wrap(math.atan2(f.y - true[1], f.x - true[0]) - true[2]))
-        c, sn = math.cos(est[2]), math.sin(est[2])
-        dx, dy = f.x - est[0], f.y - est[1]
-        x, y = c * dx + sn * dy, -sn * dx + c * dy  # the obstacle in the estimated vehicle frame
+        bearing = math.degrees(wrap_angle(math.atan2(f.y - true[1], f.x - true[0]) - true[2]))
+        x, y = in_vehicle_frame(est, f.x, f.y)  # the obstacle in the estimated vehicle frame
         H, W = cm.shape[1:]
         i, j = int(math.floor(H / 2 - x / res)), int(math.floor(W / 2 - y / res))
         if 0 <= i < H and 0 <= j < W:
@@ -90,7 +84,7 @@ def main() -> None:
         else:
             std, known, flagged = "-", "-", "-"
         err = math.hypot(est[0] - true[0], est[1] - true[1])
-        print(f"| {k} | {d:.2f} | {bearing:.0f} | {v:.1f} | {err:.2f} | {math.degrees(_wrap(est[2] - true[2])):.1f} "
+        print(f"| {k} | {d:.2f} | {bearing:.0f} | {v:.1f} | {err:.2f} | {math.degrees(wrap_angle(est[2] - true[2])):.1f} "
               f"| {std} | {known} | {flagged} |")
 
 

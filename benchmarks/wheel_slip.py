@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 import offroad_env  # noqa: F401  (registers the envs)
-from _replay import add_replay_arguments, replay_options, replay_trial
+from _replay import add_replay_arguments, replay_options, replay_trial, wrap_angle
 
 
 def wheel_surface_speeds(env: gym.Env) -> tuple[float, np.ndarray]:
@@ -62,8 +62,7 @@ def launch(preset: str, seed: int, vehicle_options: dict, seconds: float = 2.0) 
             spin = max(spin, float(np.max(wheel_surface_speeds(env)[1])))
         s = world.vehicle_state()
         d = s.position[:2] - p0
-        wrap = lambda a: (a + math.pi) % (2 * math.pi) - math.pi  # noqa: E731
-        return {"yaw": wrap(s.yaw - yaw0), "direction": wrap(math.atan2(d[1], d[0]) - yaw0),
+        return {"yaw": wrap_angle(s.yaw - yaw0), "direction": wrap_angle(math.atan2(d[1], d[0]) - yaw0),
                 "speed": s.forward_speed, "distance": float(np.hypot(*d)), "wheel_max": spin}
     finally:
         env.close()
