@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import json
 import math
 import os
 import sys
@@ -39,7 +40,7 @@ from controllers.sample_budget import SampleBudgetConfig
 from controllers.smppi import SMPPIConfig
 from controllers.smppi_controller import ControllerConfig
 from offroad_env.costmaps import CostMapSpec
-from offroad_env.sim.config import VehicleConfig
+from offroad_env.sim.config import SimConfig, VehicleConfig
 
 from .planners import InlinePlanner, ProcessPlanner
 from .recording import AttemptRecorder
@@ -149,6 +150,25 @@ class AttemptSpec:
         return self.preset or offroad_env.ENV_IDS.get(self.env_id, "default")
 
 
+def attempt_sim_config(spec: AttemptSpec) -> SimConfig:
+    """The simulator configuration ``spec`` drives: its preset's, with the spec's LiDAR rate and
+    vehicle options."""
+    sim = offroad_env.env_preset(spec.preset_name).sim
+    if spec.lidar_rate is not None:  # Hz, the control rate divided by a whole number
+        sim = replace(sim, lidar=replace(sim.lidar, rate=spec.lidar_rate))
+    if spec.vehicle_options:
+        sim = replace(sim, vehicle=replace(sim.vehicle, **spec.vehicle_options))
+    return sim
+
+
+def sim_config_digest(sim: SimConfig) -> str:
+    """sha256 of a simulator configuration's fields (vehicle, physics, sensors, world), so that a
+    saved trial is not taken for one of a simulator whose defaults changed since (e.g. a vehicle
+    that gained traction control)."""
+    text = json.dumps(dataclasses.asdict(sim), sort_keys=True, default=repr)
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
 def make_env(spec: AttemptSpec, provider_options: dict | None = None) -> gym.Env:
     """The env ``spec`` drives: its preset with the 64 m cost map (128 x 128 at 0.5 m), its step
     limit, stall rule, provider (``provider_options`` in place of the spec's, e.g. with a worker
@@ -163,12 +183,8 @@ def make_env(spec: AttemptSpec, provider_options: dict | None = None) -> gym.Env
     if options:
         overrides["provider_options"] = dict(options)
     config = offroad_env.env_preset(spec.preset_name)
-    sim = config.sim
-    if spec.lidar_rate is not None:  # Hz, the control rate divided by a whole number
-        sim = replace(sim, lidar=replace(sim.lidar, rate=spec.lidar_rate))
-    if spec.vehicle_options:
-        sim = replace(sim, vehicle=replace(sim.vehicle, **spec.vehicle_options))
-    if sim is not config.sim:
+    sim = attempt_sim_config(spec)
+    if sim != config.sim:
         overrides["sim"] = sim
     config = config.with_overrides(**overrides)
     return gym.make(spec.env_id, config=config, render_mode="rgb_array" if spec.video else None,
@@ -332,6 +348,7 @@ def summarise(env: gym.Env, spec: AttemptSpec, info: dict, recorder: AttemptReco
         "spec": {k: (list(v) if isinstance(v, tuple) else v) for k, v in dataclasses.asdict(spec).items()},
         "weights": attempt_weights(env, spec),
         "harness_cost": dict(HARNESS_COST),  # the running cost's fields under spec.cost_options
+        "sim_config_sha256": sim_config_digest(cfg.sim),
     }
     map_info = info.get("cost_map_info")
     if map_info:

@@ -39,10 +39,12 @@ from pathlib import Path
 
 import numpy as np
 
+import offroad_env
 from offroad_env.metrics import STAT_NAMES, STAT_UNITS, wilson_interval
 from traversability.atomic import atomic_path, atomic_write_json, atomic_write_text
 
-from .attempt import HARNESS_COST, AttemptSpec, digests_hold, sample_budget_config
+from .attempt import (HARNESS_COST, AttemptSpec, attempt_sim_config, digests_hold, sample_budget_config,
+                      sim_config_digest)
 from .trials import run_trials
 
 # Constants of the rule-based maps, chosen by experiments/tune_rule_maps.py on tuning worlds
@@ -130,8 +132,8 @@ def spec_record(spec: AttemptSpec) -> dict:
 
 
 def reusable(task: dict, args: argparse.Namespace) -> dict | None:
-    """The trial's saved summary if it was run with the same settings and the same weight files
-    (their sha256 as recorded in the summary)."""
+    """The trial's saved summary if it was run with the same settings, the same simulator
+    configuration and the same weight files (their sha256 as recorded in the summary)."""
     f = Path(task["dir"]) / "summary.json"
     if args.force or not f.exists():
         return None
@@ -139,10 +141,13 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
     if task["kind"] == "sb3":
         same = (s.get("preset") == args.preset and s.get("seed") == task["seed"] and s.get("provider") == task["provider"]
                 and s.get("controller") == f"sb3:{Path(task['model']).name}")
+        sim = offroad_env.env_preset(args.preset).sim
     else:
         # a field added to AttemptSpec after the trial ran counts as its default there
         recorded = {**spec_record(AttemptSpec()), **(s.get("spec") or {})}
         same = recorded == spec_record(task["spec"]) and s.get("harness_cost") == HARNESS_COST
+        sim = attempt_sim_config(task["spec"])
+    same = same and s.get("sim_config_sha256") == sim_config_digest(sim)  # unrecorded: run again
     if not same or not (Path(task["dir"]) / "trail.npz").exists() or not digests_hold(s.get("weights")):
         return None  # other settings or running cost, a missing trail, or weights that changed since (or unrecorded)
     s["row"] = task["row"]

@@ -14,7 +14,7 @@ import numpy as np
 import offroad_env
 from traversability.atomic import atomic_path, atomic_write_json
 
-from .attempt import file_digests
+from .attempt import file_digests, sim_config_digest
 
 
 def load_policy(path: str | Path):
@@ -63,7 +63,8 @@ def policy_attempt(model_path: str | Path, seed: int, out: str | Path, preset: s
                    "controller": f"sb3:{Path(model_path).name}", "seed": seed, "controller_seed": seed,
                    "preset": preset, "world_seed": env.unwrapped.world.seed,
                    "simulated_s": len(trail) / config.control_rate,
-                   "weights": file_digests((str(model_path), *env.unwrapped.provider.weights_files))}
+                   "weights": file_digests((str(model_path), *env.unwrapped.provider.weights_files)),
+                   "sim_config_sha256": sim_config_digest(config.sim)}
     finally:
         env.close()
     with atomic_path(out / "trail.npz") as tmp:

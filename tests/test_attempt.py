@@ -107,6 +107,27 @@ def _tiny_task(out) -> dict:
     return {"kind": "smppi", "spec": spec, "row": "slope", "seed": 0, "dir": str(out)}
 
 
+def test_a_saved_trial_is_reused_only_under_the_same_simulator(tmp_path) -> None:
+    """The navigation benchmark reuses a trial on disk only if the simulator it ran had the same
+    configuration (a vehicle whose defaults changed since drives another trial)."""
+    import argparse
+
+    from experiments.navigation import reusable
+
+    task = _tiny_task(tmp_path / "trial")
+    run_attempt(task["spec"], out=task["dir"])
+    args = argparse.Namespace(force=False, preset="tiny")
+    assert reusable(task, args)["row"] == "slope"
+    summary_file = tmp_path / "trial" / "summary.json"
+    saved = json.loads(summary_file.read_text())
+    saved["sim_config_sha256"] = "0" * 64  # as if run before a change of the vehicle's defaults
+    summary_file.write_text(json.dumps(saved))
+    assert reusable(task, args) is None
+    del saved["sim_config_sha256"]  # a summary that predates the record
+    summary_file.write_text(json.dumps(saved))
+    assert reusable(task, args) is None
+
+
 def test_a_trial_on_another_node_sends_its_files_back(tmp_path) -> None:
     """What a Ray worker runs: the trial in a temporary folder, its summary and files returned."""
     from experiments.trials import trial_with_files
