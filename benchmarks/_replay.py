@@ -11,6 +11,7 @@ from typing import Callable, TypeVar
 import gymnasium as gym
 
 from experiments.attempt import AttemptSpec, run_attempt
+from offroad_env.sim.track import wrap_angle as track_wrap_angle
 
 W = TypeVar("W", bound=gym.Wrapper)
 
@@ -67,8 +68,8 @@ def replay_options(a: argparse.Namespace) -> dict:
 
 
 def wrap_angle(angle: float) -> float:
-    """``angle`` [rad] wrapped to [-pi, pi)."""
-    return (angle + math.pi) % (2 * math.pi) - math.pi
+    """``angle`` [rad] wrapped to [-pi, pi) (the simulator's :func:`offroad_env.sim.track.wrap_angle`)."""
+    return float(track_wrap_angle(angle))
 
 
 def in_vehicle_frame(pose, x: float, y: float) -> tuple[float, float]:

@@ -29,11 +29,9 @@ from __future__ import annotations
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
+from .track import wrap_angle
+
 GRAVITY = 9.81  # m/s^2
-
-
-def _wrap(a: float) -> float:
-    return float((a + np.pi) % (2 * np.pi) - np.pi)
 
 
 def yaw_rate(body_rates: np.ndarray, roll: np.ndarray, pitch: np.ndarray) -> np.ndarray:
@@ -120,7 +118,7 @@ class PlanarEkf:
         aw = np.array([c * a[0] - s * a[1], s * a[0] + c * a[1]])  # world frame
         x_new = x + np.array([x[3] * dt + 0.5 * aw[0] * dt**2, x[4] * dt + 0.5 * aw[1] * dt**2,
                               (yaw_rate - x[5]) * dt, aw[0] * dt, aw[1] * dt, 0.0])
-        x_new[2] = _wrap(x_new[2])
+        x_new[2] = float(wrap_angle(x_new[2]))
         F = np.eye(6)
         F[0, 3] = F[1, 4] = dt
         F[2, 5] = -dt
@@ -181,7 +179,7 @@ class PlanarEkf:
             return False
         self._streak[sensor] = 0
         self.ekf.update(z, lambda _x: H, lambda x: H @ x, R=R)
-        self.ekf.x[2, 0] = _wrap(self.ekf.x[2, 0])
+        self.ekf.x[2, 0] = float(wrap_angle(self.ekf.x[2, 0]))
         return True
 
     def correct(self, wheel_speed: float, gnss: np.ndarray, gnss_velocity: np.ndarray | None,

@@ -16,8 +16,8 @@ from scipy.spatial import cKDTree
 from .config import CourseConfig
 
 
-def _wrap(angle: np.ndarray | float) -> np.ndarray | float:
-    """Wrap angles to [-π, π)."""
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray | float:
+    """Wrap angles [rad] to [-π, π)."""
     return (np.asarray(angle) + np.pi) % (2 * np.pi) - np.pi
 
 
@@ -99,7 +99,7 @@ class Course:
             index=i,
             arc_length=float(self.arc[i]),
             lateral_offset=float(offset),
-            heading_error=float(_wrap(yaw - self.tangent_yaw[i])),
+            heading_error=float(wrap_angle(yaw - self.tangent_yaw[i])),
             on_course=bool(abs(offset) <= self.half_width),
         )
 
