@@ -131,6 +131,17 @@ def spec_record(spec: AttemptSpec) -> dict:
     return json.loads(json.dumps(dataclasses.asdict(spec)))
 
 
+def summary_sim_digest(summary: dict) -> str:
+    """``sim_config_sha256`` of the simulator a saved trial's settings give today: its spec's
+    preset, LiDAR rate and vehicle options (an SMPPI attempt), or its preset's (an SB3 one, which
+    records no spec). A saved trial whose recorded digest differs ran under other defaults."""
+    spec = summary.get("spec")
+    if spec is None:
+        return sim_config_digest(offroad_env.env_preset(summary["preset"]).sim)
+    fields = {k: spec[k] for k in ("env_id", "preset", "lidar_rate", "vehicle_options") if k in spec}
+    return sim_config_digest(attempt_sim_config(AttemptSpec(**fields)))
+
+
 def reusable(task: dict, args: argparse.Namespace) -> dict | None:
     """The trial's saved summary if it was run with the same settings, the same simulator
     configuration and the same weight files (their sha256 as recorded in the summary)."""

@@ -154,10 +154,13 @@ def _table2_weights_hold(out: Path, now: dict[str, str] | None = None) -> bool:
 
 
 def stale_reason(out: Path, stage: str) -> str | None:
-    """Why the saved outputs of ``stage`` under ``out`` no longer describe the shipped weights
-    (None when they do): Table II scored with other weight files, or trials of Tables III / IV that
-    read weight files whose sha256 changed since."""
+    """Why the saved outputs of ``stage`` under ``out`` no longer describe the shipped weights and
+    the current simulator (None when they do): Table II scored with other weight files, or trials
+    of Tables III / IV that read weight files whose sha256 changed since, or that ran under a
+    simulator configuration other than the one their settings give today (the test
+    :func:`experiments.navigation.reusable` applies before it reuses a trial)."""
     from .attempt import digests_hold
+    from .navigation import summary_sim_digest
 
     if stage == "table2":
         return None if _table2_weights_hold(out) else "scored with weight files other than the shipped ones"
@@ -166,8 +169,14 @@ def stale_reason(out: Path, stage: str) -> str | None:
         return None
     known: dict[str, str | None] = {}  # each weight file hashed once for all the trials
     runs = [r for row in json.loads(results.read_text())["rows"].values() for r in row["runs"]]
+    reasons = []
     stale = sum(not digests_hold(r.get("weights"), known) for r in runs)
-    return f"{stale} of {len(runs)} trials read weight files that changed since" if stale else None
+    if stale:
+        reasons.append(f"{stale} of {len(runs)} trials read weight files that changed since")
+    other_sim = sum(r.get("sim_config_sha256") != summary_sim_digest(r) for r in runs)
+    if other_sim:
+        reasons.append(f"{other_sim} of {len(runs)} trials ran under another simulator configuration")
+    return "; ".join(reasons) or None
 
 
 def write_report(cfg: ReproduceConfig, walls: dict[str, float], command: str) -> Path:

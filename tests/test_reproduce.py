@@ -203,3 +203,8 @@ def test_the_report_marks_a_stage_it_did_not_rerun_and_drops_a_stale_one(quick) 
     assert "| Method | Adaptation |" not in text and "stale: scored with weight files" in text
     assert "stale: 1 of 2 trials read weight files that changed since" in text
     assert "## Table III" in text and "| Elevation Based |" in text  # the stage this call ran
+    run["sim_config_sha256"] = "0" * 64  # a trial of a simulator whose defaults changed since
+    results.write_text(json.dumps(r))
+    text = rep.write_report(cfg, {"table3": 1.0}, "cmd").read_text()
+    assert ("stale: 1 of 2 trials read weight files that changed since; "
+            "1 of 2 trials ran under another simulator configuration") in text
