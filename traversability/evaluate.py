@@ -60,6 +60,7 @@ from .model.config import NONTRAV_THRESHOLD
 from .model.loss import LossConfig
 from .model.network import MetaVerseNet
 from .normalise import CostNormaliser
+from .online_config import adaptation_lr
 from .windows import WindowConfig, WindowDataset
 
 ROLES = ("obstacle", "vegetation", "bump", "puddle", "ground")
@@ -130,12 +131,6 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
     return {"acc": {name: a.sum(axis=0) for name, a in by_ep.items()}, "labels": label_ep.sum(axis=0),
             "categories": cats, "windows": len(idx), "spearman": ranks,
             "by_episode": {name: a[used] for name, a in by_ep.items()}, "labels_by_episode": label_ep[used]}
-
-
-def adaptation_lr(train_config: dict) -> float:
-    """The SGD step a METAVerse checkpoint is adapted with after training: its ``adapt_lr`` (chosen
-    on the validation split, docs/MODEL_CARD.md) where recorded, else the meta-training alpha."""
-    return float(train_config.get("adapt_lr", train_config.get("config", {}).get("inner_lr", 3e-3)))
 
 
 def window_of(train_config: dict) -> tuple[float, float]:

@@ -13,6 +13,13 @@ MODES = ("thread", "sync")
 SIGMA_SOURCES = ("adapted", "meta")
 
 
+def adaptation_lr(train_config: dict) -> float:
+    """The SGD step a METAVerse checkpoint is adapted with after training: its ``adapt_lr`` (chosen
+    on the validation split and recorded by :mod:`traversability.checkpoint_notes`,
+    docs/MODEL_CARD.md) where recorded, else the meta-training alpha."""
+    return float(train_config.get("adapt_lr", train_config.get("config", {}).get("inner_lr", 3e-3)))
+
+
 @dataclass(frozen=True)
 class OnlineConfig:
     """Deployment-time adaptation (Sec. III-B). ``None`` fields come from the checkpoint's
@@ -78,6 +85,6 @@ class OnlineConfig:
 
         return dataclasses.replace(
             self, steps=self.steps if self.steps is not None else int(tc.get("inner_steps", 3)),
-            lr=self.lr if self.lr is not None else float((train_config or {}).get("adapt_lr", tc.get("inner_lr", 3e-3))),
+            lr=self.lr if self.lr is not None else adaptation_lr(train_config or {}),
             grad_clip=self.grad_clip if self.grad_clip is not None else float(tc.get("inner_grad_clip", 10.0)),
             window_s=self.window_s if self.window_s is not None else float(tc.get("window_s", 8.0)))
