@@ -204,7 +204,7 @@ from traversability.model import MetaVerseNet, model_preset
 from traversability.online import OnlineAdapter, OnlineConfig
 torch.manual_seed(0)
 ad = OnlineAdapter(MetaVerseNet(model_preset("tiny")), 10.0, OnlineConfig(
-    steps=100, lr=0.05, grad_clip=10.0, window_s=4.0, interval_s=1.0, settle_s=1.0))
+    steps=1_000_000, lr=0.05, grad_clip=10.0, window_s=4.0, interval_s=1.0, settle_s=1.0))
 rng = np.random.default_rng(0)
 for k in range(60):  # 6 s of synthetic driving: the first update starts after 1 s + settling
     t = ad._now + 0.1
@@ -224,11 +224,15 @@ def test_a_process_that_never_closes_its_adapter_exits_cleanly_mid_update():
     """A script that leaves while the worker thread is inside an update (no close(), as a user's
     script that never closes its env): the adapter is closed at exit, not torn down under torch
     (without the exit hook this aborted with "terminate called without an active exception",
-    status 134, three runs of three). The update is kept well inside close()'s 10 s join: with 400
-    inner steps it outlasted the join once under the full suite's load and the process aborted."""
+    status 134, three runs of three). The update (a million inner steps, hours of work) is
+    abandoned at its next inner step, so the exit neither waits for it nor outlasts close()'s join
+    (with the join alone, 100 inner steps outlasted it once under the suite's load beside a training
+    run and the process aborted)."""
+    t0 = time.perf_counter()
     run = subprocess.run([sys.executable, "-c", _EXIT_WHILE_ADAPTING], capture_output=True, text=True, timeout=120)
     assert "worker busy at exit: True" in run.stdout, run.stdout + run.stderr
     assert run.returncode == 0 and "terminate called" not in run.stderr, run.stderr[-2000:]
+    assert time.perf_counter() - t0 < 60.0  # no 10 s join timed out before the exit
 
 
 def test_the_swap_is_atomic_under_concurrent_inference():

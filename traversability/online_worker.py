@@ -226,6 +226,8 @@ class OnlineAdapter:
             t0 = time.perf_counter()
             new, before, after = self._adapt(batch)
             compute = time.perf_counter() - t0
+        except _Closed:
+            return  # closed mid-update: nothing is published
         except Exception as exc:  # noqa: BLE001  the worker must survive any single update
             self.stats.worker_errors += 1
             self.stats.last_error = f"{type(exc).__name__}: {exc}"
@@ -245,6 +247,13 @@ class OnlineAdapter:
             s.last_update_time, s.last_delay_s = job.label_end, self._published.delay_s
             s.update_times.append(published)
 
+    def _stop_if_closed(self, step: int, loss: float) -> None:
+        """``adapt``'s per-step hook: once :meth:`close` was called the update is abandoned at the
+        next inner step, so that close() (and the exit hook below) never waits for a long update
+        and the thread is out of torch before the interpreter tears it down."""
+        if self._closed:
+            raise _Closed
+
     def _adapt(self, batch: FrameBatch) -> tuple[dict | None, float, float]:
         """Adapted weights (or None if rejected) and eq. 3 before / after on the batch."""
         c, m = self.cfg, self._worker_model
@@ -253,7 +262,8 @@ class OnlineAdapter:
         with torch.no_grad():
             before = float(frame_loss(m, params, batch, self.loss_cfg, nontrav=False))
         try:
-            new = adapt(m, params, batch, c.steps, c.lr, c.scope, self.loss_cfg, grad_clip=c.grad_clip)
+            new = adapt(m, params, batch, c.steps, c.lr, c.scope, self.loss_cfg, grad_clip=c.grad_clip,
+                        on_step=self._stop_if_closed)
         except FloatingPointError:
             return None, before, math.nan
         with torch.no_grad():
@@ -340,6 +350,10 @@ class OnlineAdapter:
             self.close()
         except Exception:  # noqa: BLE001
             pass
+
+
+class _Closed(Exception):
+    """Raised inside an update's inner loop once its adapter is closed."""
 
 
 # Adapters whose worker thread was started and not closed. The thread is a daemon, but one still
