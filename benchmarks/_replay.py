@@ -11,7 +11,7 @@ from typing import Callable, TypeVar
 import gymnasium as gym
 
 from experiments.attempt import AttemptSpec, run_attempt
-from offroad_env.sim.track import wrap_angle as track_wrap_angle
+from offroad_env.sim.track import wrap_angle  # noqa: F401  the replays' angle wrap, re-exported
 
 W = TypeVar("W", bound=gym.Wrapper)
 
@@ -65,11 +65,6 @@ def replay_options(a: argparse.Namespace) -> dict:
     into ``a`` (all of them, so that no script accepts an option and drops it)."""
     return dict(steps=a.steps, samples=a.samples, controller_seed=a.controller_seed, cost_options=a.cost_options,
                 provider_options=a.provider_options, preset=a.preset, vehicle_options=a.vehicle_options)
-
-
-def wrap_angle(angle: float) -> float:
-    """``angle`` [rad] wrapped to [-pi, pi) (the simulator's :func:`offroad_env.sim.track.wrap_angle`)."""
-    return float(track_wrap_angle(angle))
 
 
 def in_vehicle_frame(pose, x: float, y: float) -> tuple[float, float]:

@@ -134,7 +134,8 @@ def spec_record(spec: AttemptSpec) -> dict:
 def summary_sim_digest(summary: dict) -> str:
     """``sim_config_sha256`` of the simulator a saved trial's settings give today: its spec's
     preset, LiDAR rate and vehicle options (an SMPPI attempt), or its preset's (an SB3 one, which
-    records no spec). A saved trial whose recorded digest differs ran under other defaults."""
+    records no spec). A saved trial whose recorded digest differs ran under other defaults: it is
+    not reused (:func:`reusable`) and a table of it is stale (``experiments.reproduce``)."""
     spec = summary.get("spec")
     if spec is None:
         return sim_config_digest(offroad_env.env_preset(summary["preset"]).sim)
@@ -152,13 +153,12 @@ def reusable(task: dict, args: argparse.Namespace) -> dict | None:
     if task["kind"] == "sb3":
         same = (s.get("preset") == args.preset and s.get("seed") == task["seed"] and s.get("provider") == task["provider"]
                 and s.get("controller") == f"sb3:{Path(task['model']).name}")
-        sim = offroad_env.env_preset(args.preset).sim
     else:
         # a field added to AttemptSpec after the trial ran counts as its default there
         recorded = {**spec_record(AttemptSpec()), **(s.get("spec") or {})}
         same = recorded == spec_record(task["spec"]) and s.get("harness_cost") == HARNESS_COST
-        sim = attempt_sim_config(task["spec"])
-    same = same and s.get("sim_config_sha256") == sim_config_digest(sim)  # unrecorded: run again
+    # with the settings equal, the record's simulator is the task's; unrecorded: run again
+    same = same and "sim_config_sha256" in s and s["sim_config_sha256"] == summary_sim_digest(s)
     if not same or not (Path(task["dir"]) / "trail.npz").exists() or not digests_hold(s.get("weights")):
         return None  # other settings or running cost, a missing trail, or weights that changed since (or unrecorded)
     s["row"] = task["row"]
