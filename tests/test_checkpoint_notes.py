@@ -10,7 +10,8 @@ import torch
 from traversability.checkpoint_notes import main
 from traversability.model import MetaVerseNet, load_checkpoint, model_preset, save_checkpoint
 from traversability.normalise import fit_normaliser
-from traversability.online_config import OnlineConfig, adaptation_lr
+from traversability.online_config import OnlineConfig, adaptation_lr, inner_loop_of
+from traversability.train_config import TrainConfig
 
 
 @pytest.fixture
@@ -38,6 +39,26 @@ def test_the_step_and_notes_are_recorded_and_the_rest_kept(checkpoint, tmp_path,
     assert payload["extra"] == {"epoch": 3} and payload["label_transform"] == before["label_transform"]
     assert all(torch.equal(a, b) for a, b in zip(model.state_dict().values(), before_model.state_dict().values()))
     assert "adapt_lr" not in load_checkpoint(checkpoint)[1]["train_config"]  # --out: the source untouched
+
+
+def test_the_evaluation_and_the_vehicle_read_one_inner_loop_from_a_checkpoint() -> None:
+    """What a checkpoint records is used as recorded; what it lacks (trained before the option
+    existed) is the training default such a run used, for the evaluation and the vehicle alike."""
+    cpu = TrainConfig.for_preset("meta", "cpu")
+    recorded = {"config": {"inner_steps": cpu.inner_steps, "inner_lr": cpu.inner_lr, "inner_grad_clip": 10.0,
+                           "window_s": 3.0, "scope": "head"}, "adapt_lr": 0.001}
+    inner = inner_loop_of(recorded)
+    assert (inner.steps, inner.lr, inner.grad_clip, inner.window_s, inner.scope) == (3, 0.001, 10.0, 3.0, "head")
+    online = OnlineConfig().resolved(recorded)
+    assert (online.steps, online.lr, online.grad_clip, online.window_s) == (3, 0.001, 10.0, 3.0)
+    old = inner_loop_of({"config": {}})
+    paper = TrainConfig()
+    assert (old.steps, old.lr, old.grad_clip, old.window_s, old.scope) == (
+        paper.inner_steps, paper.inner_lr, paper.inner_grad_clip, paper.window_s, paper.scope)
+    assert old.grad_clip == 0.0  # no clip before the option: the vehicle no longer assumes 10
+    lacking = OnlineConfig().resolved({"config": {}})
+    assert (lacking.steps, lacking.lr, lacking.grad_clip, lacking.window_s) == (old.steps, old.lr, 0.0, old.window_s)
+    assert OnlineConfig(lr=0.5, grad_clip=2.0).resolved(recorded).lr == 0.5  # the user's value wins
 
 
 def test_bad_input_names_the_field_and_leaves_the_file_alone(checkpoint, capsys) -> None:

@@ -60,7 +60,7 @@ from .model.config import NONTRAV_THRESHOLD
 from .model.loss import LossConfig
 from .model.network import MetaVerseNet
 from .normalise import CostNormaliser
-from .online_config import adaptation_lr
+from .online_config import inner_loop_of
 from .windows import WindowConfig, WindowDataset
 
 ROLES = ("obstacle", "vegetation", "bump", "puddle", "ground")
@@ -87,7 +87,8 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
     count. Every model is adapted alike in its own units: plain SGD steps at ``lr`` (inner gradient
     clipped at ``grad_clip``). ``norm``: the units of the scores (default: the first model's).
     ``keep_steps``: steps whose (prediction, label) pairs are kept per category for rank statistics.
-    ``window``: (M, K) [s], the meta-train and meta-eval spans (the checkpoint's, :func:`window_of`);
+    ``window``: (M, K) [s], the meta-train and meta-eval spans (the checkpoint's,
+    :func:`~traversability.online_config.inner_loop_of`);
     ``scope``: the adapted parameters ("all" or "head", METAVerse's meta-training scope)."""
     wc = WindowConfig(past_s=window[0], future_s=window[1], n_train=n_frames, n_eval=n_frames, stride_s=cfg.stride_s)
     any_model = next(iter(models.values()))[0]
@@ -131,12 +132,6 @@ def adaptation_curves(models: dict[str, tuple[MetaVerseNet, dict]], episodes: Se
     return {"acc": {name: a.sum(axis=0) for name, a in by_ep.items()}, "labels": label_ep.sum(axis=0),
             "categories": cats, "windows": len(idx), "spearman": ranks,
             "by_episode": {name: a[used] for name, a in by_ep.items()}, "labels_by_episode": label_ep[used]}
-
-
-def window_of(train_config: dict) -> tuple[float, float]:
-    """(M, K) [s] a METAVerse checkpoint was meta-trained with (8 s each before the option existed)."""
-    w = float(train_config.get("window_s", 8.0))
-    return w, w
 
 
 def spearman(pairs: np.ndarray) -> float:
@@ -289,17 +284,18 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     if not test:
         raise ValueError(f"{data}: none of the checkpoint's {split} episodes {parts.get(split)} are there")
     mcfg = m_pay["train_config"]["config"]
-    n_steps = int(mcfg["inner_steps"])
+    inner = inner_loop_of(m_pay["train_config"])
+    n_steps = inner.steps
     if cfg.max_steps < n_steps:  # the table's adapted row is the curve at N_A steps
         cfg = dataclasses.replace(cfg, max_steps=n_steps)
     models = {"baseline": (b_model, b_pay), "metaverse": (m_model, m_pay)}
     for label, path in (extra or {}).items():
         models[label] = load_checkpoint(path)  # any kind: a second METAVerse run, the point-wise network
     labels = list(extra or {})
-    lr = cfg.adapt_lr if cfg.adapt_lr > 0 else adaptation_lr(m_pay["train_config"])
-    res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, lr,
-                            float(mcfg.get("inner_grad_clip", 0.0)), progress, norm=m_pay["normaliser"],
-                            keep_steps=(0, n_steps), window=window_of(mcfg), scope=str(mcfg.get("scope", "all")))
+    lr = cfg.adapt_lr if cfg.adapt_lr > 0 else inner.lr
+    res = adaptation_curves(models, test, int(mcfg["n_frames"]), cfg, lr, inner.grad_clip, progress,
+                            norm=m_pay["normaliser"], keep_steps=(0, n_steps), window=(inner.window_s, inner.window_s),
+                            scope=inner.scope)
     rows = write_table2(res, n_steps, out, labels)
     boot = episode_bootstrap(res, n_steps, labels) if len(res["labels_by_episode"]) >= 2 else None
     if boot is not None:

@@ -13,17 +13,48 @@ MODES = ("thread", "sync")
 SIGMA_SOURCES = ("adapted", "meta")
 
 
+@dataclass(frozen=True)
+class InnerLoop:
+    """The inner loop of Algorithm 1 as a METAVerse checkpoint records it: N_A ``steps``, the
+    SGD step ``lr`` (alpha), ``grad_clip`` (L2 norm of an inner gradient; 0 = off), the window
+    ``window_s`` [s] (M = K) and the adapted parameters' ``scope``."""
+
+    steps: int
+    lr: float
+    grad_clip: float
+    window_s: float
+    scope: str
+
+
+def inner_loop_of(train_config: dict | None) -> InnerLoop:
+    """The one reader of a checkpoint's meta-training settings (its ``train_config``), shared by
+    the evaluation and the on-vehicle adaptation. ``lr`` is the step the checkpoint is adapted
+    with after training: its ``adapt_lr`` (chosen on the validation split and recorded by
+    :mod:`traversability.checkpoint_notes`, docs/MODEL_CARD.md) where recorded, else the
+    meta-training alpha. A setting the checkpoint lacks (it was trained before the option
+    existed) takes :class:`~traversability.train_config.TrainConfig`'s default, the value such a
+    run used."""
+    from .train_config import TrainConfig
+
+    train_config = train_config or {}
+    tc = train_config.get("config", {})
+    return InnerLoop(steps=int(tc.get("inner_steps", TrainConfig.inner_steps)),
+                     lr=float(train_config.get("adapt_lr", tc.get("inner_lr", TrainConfig.inner_lr))),
+                     grad_clip=float(tc.get("inner_grad_clip", TrainConfig.inner_grad_clip)),
+                     window_s=float(tc.get("window_s", TrainConfig.window_s)),
+                     scope=str(tc.get("scope", TrainConfig.scope)))
+
+
 def adaptation_lr(train_config: dict) -> float:
-    """The SGD step a METAVerse checkpoint is adapted with after training: its ``adapt_lr`` (chosen
-    on the validation split and recorded by :mod:`traversability.checkpoint_notes`,
-    docs/MODEL_CARD.md) where recorded, else the meta-training alpha."""
-    return float(train_config.get("adapt_lr", train_config.get("config", {}).get("inner_lr", 3e-3)))
+    """The SGD step a METAVerse checkpoint is adapted with after training (:func:`inner_loop_of`)."""
+    return inner_loop_of(train_config).lr
 
 
 @dataclass(frozen=True)
 class OnlineConfig:
     """Deployment-time adaptation (Sec. III-B). ``None`` fields come from the checkpoint's
-    meta-training config (the inner loop's alpha, N_A and clip) via :meth:`resolved`."""
+    meta-training config (the inner loop's alpha, N_A and clip) via :meth:`resolved`; without a
+    checkpoint config, :class:`~traversability.train_config.TrainConfig`'s defaults (the paper's)."""
 
     mode: str = "thread"  # "thread" (background worker) or "sync" (inline, reproducible)
     scope: str = "head"  # "all" (the paper) or "head" (per-cell MLP only: 106 vs 502 ms for 3 steps, cpu preset)
@@ -78,13 +109,13 @@ class OnlineConfig:
             raise ValueError(f"OnlineConfig.steps and lr must be >= 0, got {self.steps}, {self.lr}")
 
     def resolved(self, train_config: dict | None) -> "OnlineConfig":
-        """Fill ``steps``/``lr``/``grad_clip``/``window_s`` from a checkpoint's ``train_config['config']``
-        (``lr``: the checkpoint's ``adapt_lr`` where recorded, else its meta-training alpha)."""
-        tc = (train_config or {}).get("config", {})
+        """Fill ``steps``/``lr``/``grad_clip``/``window_s`` from a checkpoint's meta-training settings
+        (:func:`inner_loop_of`)."""
         import dataclasses
 
+        inner = inner_loop_of(train_config)
         return dataclasses.replace(
-            self, steps=self.steps if self.steps is not None else int(tc.get("inner_steps", 3)),
-            lr=self.lr if self.lr is not None else adaptation_lr(train_config or {}),
-            grad_clip=self.grad_clip if self.grad_clip is not None else float(tc.get("inner_grad_clip", 10.0)),
-            window_s=self.window_s if self.window_s is not None else float(tc.get("window_s", 8.0)))
+            self, steps=self.steps if self.steps is not None else inner.steps,
+            lr=self.lr if self.lr is not None else inner.lr,
+            grad_clip=self.grad_clip if self.grad_clip is not None else inner.grad_clip,
+            window_s=self.window_s if self.window_s is not None else inner.window_s)
