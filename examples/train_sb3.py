@@ -12,7 +12,8 @@ with the same penalty, a lateral-offset term), whatever the id's own (``--reward
 OffRoad-v0's lap reward). Worlds: a pool of 4 per env, drawn per reset (OffRoad-fast-v0).
 
 Outputs in ``--run-dir``: checkpoints ``<algo>_<steps>_steps.zip`` every ``--checkpoint-every``
-steps (``--resume`` continues from the newest), ``monitor/`` (SB3 Monitor CSVs: return, length
+steps and at the end of training (SAC's replay buffer beside each, and at the end when a time box
+stopped it; ``--resume`` continues from the newest), ``monitor/`` (SB3 Monitor CSVs: return, length
 and course progress of every training episode), TensorBoard logs in ``tb/``, and after training
 ``<algo>_final.zip``, ``eval.json`` (the deterministic policy on ``--episodes`` worlds it never
 trained on: reset seeds from ``--eval-seed``, 1000 by default) and ``curve.json`` /
@@ -84,7 +85,8 @@ def WallClockLimit(seconds: float):
     return _Limit()
 
 
-def train(args: argparse.Namespace) -> Path:
+def train(args: argparse.Namespace) -> tuple[Path, int]:
+    """Train (or resume) one run; the final model's path and its environment steps."""
     import torch
     from stable_baselines3 import PPO, SAC
     from stable_baselines3.common.callbacks import CheckpointCallback
@@ -118,9 +120,19 @@ def train(args: argparse.Namespace) -> Path:
     model.learn(total_timesteps=remaining, callback=callback, reset_num_timesteps=ckpt is None,
                 progress_bar=_has("rich") and _has("tqdm"))
     final = run_dir / f"{args.algo}_final.zip"
-    model.save(final)
+    with atomic_path(final) as tmp:
+        model.save(tmp)
+    # the end point as a checkpoint too: the learning curve ends at the policy a run ships, and
+    # --resume after a time box goes on from here, not from the last periodic checkpoint
+    end = run_dir / f"{args.algo}_{model.num_timesteps}_steps.zip"
+    if not end.exists():
+        with atomic_path(end) as tmp:
+            model.save(tmp)
+    if args.algo == "sac" and model.num_timesteps < args.steps:  # stopped early: keep the buffer to go on with
+        with atomic_path(run_dir / f"{args.algo}_replay_buffer_{model.num_timesteps}_steps.pkl") as tmp:
+            model.save_replay_buffer(tmp)
     venv.close()
-    return final
+    return final, int(model.num_timesteps)
 
 
 def evaluate(path: str | Path, env_id: str, episodes: int, seed: int, config: offroad_env.EnvConfig,
@@ -184,16 +196,17 @@ def training_episodes(run_dir: Path) -> dict[str, list[float]]:
 
 
 def learning_curve(run_dir: Path, algo: str, env_id: str, episodes: int, seed: int,
-                   config: offroad_env.EnvConfig) -> dict:
+                   config: offroad_env.EnvConfig, known: dict[int, dict] | None = None) -> dict:
     """Evaluate every checkpoint deterministically (cached in ``curve.json``) and plot it with the
-    training episodes' progress in ``learning_curve.png``."""
+    training episodes' progress in ``learning_curve.png``. ``known``: evaluations already made
+    (steps -> :func:`evaluate`'s result, e.g. the final model's), not run again."""
     run_dir = Path(run_dir)
     cache = run_dir / "curve.json"
     curve = json.loads(cache.read_text()) if cache.exists() else {"checkpoints": {}}
     for steps, path in checkpoints(run_dir, algo):
         key = str(steps)
         if key not in curve["checkpoints"] or curve["checkpoints"][key].get("episodes") != episodes:
-            r = evaluate(path, env_id, episodes, seed, config, verbose=False)
+            r = (known or {}).get(steps) or evaluate(path, env_id, episodes, seed, config, verbose=False)
             curve["checkpoints"][key] = {k: r[k] for k in ("progress_mean_m", "success_rate", "episodes")}
             print(f"{path.name}: mean progress {r['progress_mean_m']:.1f} m", flush=True)
             atomic_write_json(cache, curve)
@@ -272,11 +285,12 @@ def main(argv: list[str] | None = None) -> dict:
         return evaluate(args.evaluate, args.env, args.episodes, args.eval_seed, config)
     if args.curve:
         return learning_curve(Path(args.curve), args.algo, args.env, args.episodes, args.eval_seed, config)
-    final = train(args)
+    final, steps = train(args)
     print(f"saved {final}")
     result = evaluate(final, args.env, args.episodes, args.eval_seed, config)
     atomic_write_json(Path(args.run_dir) / "eval.json", result)
-    learning_curve(Path(args.run_dir), args.algo, args.env, args.episodes, args.eval_seed, config)
+    learning_curve(Path(args.run_dir), args.algo, args.env, args.episodes, args.eval_seed, config,
+                   known={steps: result})
     return result
 
 

@@ -54,6 +54,31 @@ def test_train_sb3_sac_smoke_and_export_drives_alike(tmp_path) -> None:
     env.close()
 
 
+def test_train_sb3_time_box_resumes_where_it_stopped_and_the_curve_ends_at_the_final_policy(tmp_path) -> None:
+    """A run ended by --max-minutes keeps its end point as a checkpoint (SAC: with its replay
+    buffer), so --resume goes on from there rather than from the last periodic checkpoint, and the
+    learning curve's last point is the final policy's evaluation, not run twice."""
+    import train_sb3
+    from stable_baselines3 import SAC
+
+    run = tmp_path / "run"
+    args = ["--algo", "sac", "--preset", "tiny-fast", "--steps", "100000", "--envs", "1", "--buffer-size", "300",
+            "--run-dir", str(run), "--checkpoint-every", "100000", "--episodes", "1"]
+    result = train_sb3.main(args + ["--max-minutes", "0.05"])
+    stopped = train_sb3.checkpoints(run, "sac")
+    assert len(stopped) == 1  # no periodic checkpoint in 100,000 steps: only the end point
+    steps, path = stopped[0]
+    assert 0 < steps < 100000
+    assert SAC.load(run / "sac_final.zip").num_timesteps == steps == SAC.load(path).num_timesteps
+    assert (run / f"sac_replay_buffer_{steps}_steps.pkl").exists()
+    curve = json.loads((run / "curve.json").read_text())
+    assert curve["checkpoints"][str(steps)]["progress_mean_m"] == result["progress_mean_m"]
+    train_sb3.main(args + ["--max-minutes", "0.05", "--resume"])
+    ends = [s for s, _ in train_sb3.checkpoints(run, "sac")]
+    assert ends[0] == steps and len(ends) == 2 and ends[1] > steps  # went on from the stop, not from 0
+    assert SAC.load(run / "sac_final.zip").num_timesteps == ends[1]
+
+
 def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:
     """The reference controller finishes a lap of the easy tiny course from the observation
     alone (OffRoad-v0's default map, the online-adapted METAVerse map from the LiDAR; EKF state),
