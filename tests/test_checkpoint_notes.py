@@ -10,7 +10,7 @@ import torch
 from traversability.checkpoint_notes import main
 from traversability.model import MetaVerseNet, load_checkpoint, model_preset, save_checkpoint
 from traversability.normalise import fit_normaliser
-from traversability.online_config import OnlineConfig, adaptation_lr, inner_loop_of
+from traversability.online_config import OnlineConfig, inner_loop_of
 from traversability.train_config import TrainConfig
 
 
@@ -26,13 +26,13 @@ def checkpoint(tmp_path):
 
 def test_the_step_and_notes_are_recorded_and_the_rest_kept(checkpoint, tmp_path, capsys) -> None:
     before_model, before = load_checkpoint(checkpoint)
-    assert adaptation_lr(before["train_config"]) == 0.01  # no recorded step: the meta-training alpha
+    assert inner_loop_of(before["train_config"]).lr == 0.01  # no recorded step: the meta-training alpha
     out = tmp_path / "noted.pt"
     main([str(checkpoint), "--adapt-lr", "0.001", "--note", "selected=epoch 3 of 3", "--out", str(out)])
     printed = capsys.readouterr().out
     assert "adapt_lr: 0.001" in printed and "selected: epoch 3 of 3" in printed
     model, payload = load_checkpoint(out, preset="tiny", kind="metaverse")
-    assert adaptation_lr(payload["train_config"]) == 0.001
+    assert inner_loop_of(payload["train_config"]).lr == 0.001
     assert OnlineConfig().resolved(payload["train_config"]).lr == 0.001
     assert payload["train_config"]["selected"] == "epoch 3 of 3"
     assert payload["train_config"]["config"] == before["train_config"]["config"]

@@ -8,6 +8,7 @@ from dataclasses import dataclass, field
 
 from .adapt import SCOPES
 from .labels import LabelConfig, VehicleGeometry
+from .train_config import TrainConfig
 
 MODES = ("thread", "sync")
 SIGMA_SOURCES = ("adapted", "meta")
@@ -34,8 +35,6 @@ def inner_loop_of(train_config: dict | None) -> InnerLoop:
     meta-training alpha. A setting the checkpoint lacks (it was trained before the option
     existed) takes :class:`~traversability.train_config.TrainConfig`'s default, the value such a
     run used."""
-    from .train_config import TrainConfig
-
     train_config = train_config or {}
     tc = train_config.get("config", {})
     return InnerLoop(steps=int(tc.get("inner_steps", TrainConfig.inner_steps)),
@@ -43,11 +42,6 @@ def inner_loop_of(train_config: dict | None) -> InnerLoop:
                      grad_clip=float(tc.get("inner_grad_clip", TrainConfig.inner_grad_clip)),
                      window_s=float(tc.get("window_s", TrainConfig.window_s)),
                      scope=str(tc.get("scope", TrainConfig.scope)))
-
-
-def adaptation_lr(train_config: dict) -> float:
-    """The SGD step a METAVerse checkpoint is adapted with after training (:func:`inner_loop_of`)."""
-    return inner_loop_of(train_config).lr
 
 
 @dataclass(frozen=True)
