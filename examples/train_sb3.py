@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import shutil
 from pathlib import Path
 
 import gymnasium as gym
@@ -127,7 +128,7 @@ def train(args: argparse.Namespace) -> tuple[Path, int]:
     end = run_dir / f"{args.algo}_{model.num_timesteps}_steps.zip"
     if not end.exists():
         with atomic_path(end) as tmp:
-            model.save(tmp)
+            shutil.copyfile(final, tmp)  # the same model: its file, not a second serialisation
     if args.algo == "sac" and model.num_timesteps < args.steps:  # stopped early: keep the buffer to go on with
         with atomic_path(run_dir / f"{args.algo}_replay_buffer_{model.num_timesteps}_steps.pkl") as tmp:
             model.save_replay_buffer(tmp)

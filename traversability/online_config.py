@@ -4,7 +4,7 @@ by the self-labelling queues (:mod:`.online_labels`) and the adaptation worker (
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 from .adapt import SCOPES
 from .labels import LabelConfig, VehicleGeometry
@@ -105,10 +105,8 @@ class OnlineConfig:
     def resolved(self, train_config: dict | None) -> "OnlineConfig":
         """Fill ``steps``/``lr``/``grad_clip``/``window_s`` from a checkpoint's meta-training settings
         (:func:`inner_loop_of`)."""
-        import dataclasses
-
         inner = inner_loop_of(train_config)
-        return dataclasses.replace(
+        return replace(
             self, steps=self.steps if self.steps is not None else inner.steps,
             lr=self.lr if self.lr is not None else inner.lr,
             grad_clip=self.grad_clip if self.grad_clip is not None else inner.grad_clip,
