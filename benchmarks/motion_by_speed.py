@@ -6,7 +6,7 @@
 Reads the trials a navigation run left on disk (``OUT/<row>/<seed>/trail.npz``, written by
 :mod:`experiments.attempt_outputs`) and prints, per row, the mean of each control period's max
 |vertical acceleration| [m/s^2] by the car's speed [m/s] over that period (from the path ``xy``
-and the control period), the share of periods in each speed bin, the row's mean speed, and the
+and the trial's control period, ``simulated_s / steps`` of its ``summary.json``), the share of periods in each speed bin, the row's mean speed, and the
 **speed-matched** mean: the row's per-bin means weighted by the pooled speed distribution of all
 rows read (``--rows``, default every row of the run), so that rows compare at the same speeds (a
 bin where a row drove fewer than 20 periods is left out of its weights). Speeds outside the bins
@@ -20,10 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
-CONTROL_PERIOD_S = 0.1  # s, the harness's control period (experiments.attempt)
 
-
-def trail_speeds(xy: np.ndarray, period_s: float = CONTROL_PERIOD_S) -> np.ndarray:
+def trail_speeds(xy: np.ndarray, period_s: float) -> np.ndarray:
     """Speed [m/s] over each control period of a path ``xy`` (N, 2) [m] -> (N,); the first
     period repeats the second's (the path holds the pose after each step)."""
     if len(xy) < 2:
@@ -36,12 +34,14 @@ def row_samples(row_dir: Path, laps_only: bool) -> tuple[np.ndarray, np.ndarray]
     """(speeds, |vertical acc|) of every control period of a row's trials."""
     speeds, accs = [], []
     for trial in sorted(p for p in row_dir.iterdir() if (p / "trail.npz").is_file()):
-        if laps_only:
-            summary = json.loads((trial / "summary.json").read_text())
-            if not summary.get("success"):
-                continue
+        summary = json.loads((trial / "summary.json").read_text())
+        if laps_only and not summary.get("success"):
+            continue
+        steps, simulated = summary.get("steps"), summary.get("simulated_s")
+        if not steps or not simulated:
+            raise ValueError(f"{trial / 'summary.json'}: needs steps and simulated_s (the control period)")
         with np.load(trial / "trail.npz") as tr:
-            speeds.append(trail_speeds(tr["xy"].astype(np.float64)))
+            speeds.append(trail_speeds(tr["xy"].astype(np.float64), simulated / steps))
             accs.append(np.abs(tr["vertical_acc"].astype(np.float64)))
     if not speeds:
         return np.zeros(0), np.zeros(0)

@@ -26,6 +26,7 @@ import argparse
 import json
 import re
 import shutil
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -104,8 +105,12 @@ def train(args: argparse.Namespace) -> tuple[Path, int]:
         print(f"resuming from {ckpt}")
         model = algo_cls.load(ckpt, env=venv, tensorboard_log=tb)
         buffer = ckpt.with_name(ckpt.name.replace(f"{args.algo}_", f"{args.algo}_replay_buffer_").replace(".zip", ".pkl"))
-        if args.algo == "sac" and buffer.exists():
-            model.load_replay_buffer(buffer)
+        if args.algo == "sac":
+            if buffer.exists():
+                model.load_replay_buffer(buffer)
+            else:
+                print(f"warning: no replay buffer {buffer.name} beside {ckpt.name}: SAC goes on from an empty buffer",
+                      file=sys.stderr)
     else:
         extra = {"n_steps": args.n_steps} if args.algo == "ppo" and args.n_steps else {}
         if args.algo == "sac":

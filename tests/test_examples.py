@@ -54,10 +54,11 @@ def test_train_sb3_sac_smoke_and_export_drives_alike(tmp_path) -> None:
     env.close()
 
 
-def test_train_sb3_time_box_resumes_where_it_stopped_and_the_curve_ends_at_the_final_policy(tmp_path) -> None:
+def test_train_sb3_time_box_resumes_where_it_stopped_and_the_curve_ends_at_the_final_policy(tmp_path, capsys) -> None:
     """A run ended by --max-minutes keeps its end point as a checkpoint (SAC: with its replay
     buffer), so --resume goes on from there rather than from the last periodic checkpoint, and the
-    learning curve's last point is the final policy's evaluation, not run twice."""
+    learning curve's last point is the final policy's evaluation, not run twice; a SAC checkpoint
+    without its buffer resumes with a warning."""
     import train_sb3
     from stable_baselines3 import SAC
 
@@ -77,6 +78,9 @@ def test_train_sb3_time_box_resumes_where_it_stopped_and_the_curve_ends_at_the_f
     ends = [s for s, _ in train_sb3.checkpoints(run, "sac")]
     assert ends[0] == steps and len(ends) == 2 and ends[1] > steps  # went on from the stop, not from 0
     assert SAC.load(run / "sac_final.zip").num_timesteps == ends[1]
+    (run / f"sac_replay_buffer_{ends[1]}_steps.pkl").unlink()  # a checkpoint without its buffer goes on, and says so
+    train_sb3.main(args + ["--max-minutes", "0.02", "--resume"])
+    assert f"no replay buffer sac_replay_buffer_{ends[1]}_steps.pkl" in capsys.readouterr().err
 
 
 def test_smppi_completes_an_easy_course_with_the_lidar_map(tmp_path) -> None:

@@ -24,7 +24,7 @@ def _trial(folder: Path, speed: float, steps: int, acc: float, success: bool = T
     x = np.arange(steps) * speed * 0.1
     np.savez(folder / "trail.npz", xy=np.stack([x, np.zeros(steps)], axis=1).astype(np.float32),
              vertical_acc=np.full(steps, acc, np.float32))
-    (folder / "summary.json").write_text(json.dumps({"success": success}))
+    (folder / "summary.json").write_text(json.dumps({"success": success, "steps": steps, "simulated_s": 0.1 * steps}))
 
 
 def test_a_row_that_is_rough_only_because_it_drives_fast_matches_a_slow_smooth_one(mod, tmp_path, capsys):
