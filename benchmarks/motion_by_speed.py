@@ -53,14 +53,22 @@ def by_speed(samples: dict[str, tuple[np.ndarray, np.ndarray]], edges: np.ndarra
     """Per row: per-bin mean |vertical acc| (NaN where the row drove fewer than ``min_periods``
     control periods in the bin) and share of periods, mean speed, and the mean weighted by the
     pooled speed distribution (``speed_matched``) over the bins the row has a mean for."""
+    n_bins = len(edges) - 1
+
+    def binned(v: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
+        """Per-bin count (or weight sum) of speeds ``v``; speeds outside the edges are left out."""
+        idx = np.digitize(v, edges) - 1
+        inside = (idx >= 0) & (idx < n_bins)
+        return np.bincount(idx[inside], None if weights is None else weights[inside], minlength=n_bins)
+
     pooled = np.concatenate([v for v, _ in samples.values()])
-    pooled_share = np.histogram(pooled, edges)[0] / max(len(pooled), 1)
+    pooled_share = binned(pooled) / max(len(pooled), 1)
     out = {}
     for name, (v, a) in samples.items():
-        idx = np.digitize(v, edges) - 1
-        means = np.array([a[idx == b].mean() if np.sum(idx == b) >= min_periods else np.nan
-                          for b in range(len(edges) - 1)])
-        share = np.histogram(v, edges)[0] / max(len(v), 1)
+        counts = binned(v)
+        sums = binned(v, a)
+        means = np.where(counts >= min_periods, sums / np.maximum(counts, 1), np.nan)
+        share = counts / max(len(v), 1)
         ok = np.isfinite(means)
         w = pooled_share * ok
         matched = float(np.sum(np.where(ok, means, 0.0) * w) / w.sum()) if w.sum() > 0 else float("nan")

@@ -87,6 +87,12 @@ def WallClockLimit(seconds: float):
     return _Limit()
 
 
+def replay_buffer_beside(checkpoint: Path, algo: str) -> Path:
+    """The replay buffer file that belongs to ``<algo>_<steps>_steps.zip`` (SB3's
+    ``CheckpointCallback`` naming): ``<algo>_replay_buffer_<steps>_steps.pkl`` in the same folder."""
+    return checkpoint.with_name(checkpoint.name.replace(f"{algo}_", f"{algo}_replay_buffer_", 1).replace(".zip", ".pkl"))
+
+
 def train(args: argparse.Namespace) -> tuple[Path, int]:
     """Train (or resume) one run; the final model's path and its environment steps."""
     import torch
@@ -104,7 +110,7 @@ def train(args: argparse.Namespace) -> tuple[Path, int]:
     if ckpt is not None:
         print(f"resuming from {ckpt}")
         model = algo_cls.load(ckpt, env=venv, tensorboard_log=tb)
-        buffer = ckpt.with_name(ckpt.name.replace(f"{args.algo}_", f"{args.algo}_replay_buffer_").replace(".zip", ".pkl"))
+        buffer = replay_buffer_beside(ckpt, args.algo)
         if args.algo == "sac":
             if buffer.exists():
                 model.load_replay_buffer(buffer)
@@ -135,7 +141,7 @@ def train(args: argparse.Namespace) -> tuple[Path, int]:
         with atomic_path(end) as tmp:
             shutil.copyfile(final, tmp)  # the same model: its file, not a second serialisation
     if args.algo == "sac" and model.num_timesteps < args.steps:  # stopped early: keep the buffer to go on with
-        with atomic_path(run_dir / f"{args.algo}_replay_buffer_{model.num_timesteps}_steps.pkl") as tmp:
+        with atomic_path(replay_buffer_beside(end, args.algo)) as tmp:
             model.save_replay_buffer(tmp)
     venv.close()
     return final, int(model.num_timesteps)
