@@ -17,6 +17,8 @@ redoes everything):
   controller settings (:func:`experiments.navigation.run_navigation`): elevation and slope (their
   tuned constants), point-wise, the non-meta baseline, METAVerse, METAVerse + online adaptation,
   the privileged map, and the shipped SB3 policies (PPO and SAC on the learned map, PPO on the privileged map).
+  Beside it the SMPPI rows' ride binned by speed and compared at equal speeds, with world-bootstrap
+  intervals (:mod:`experiments.motion_by_speed`).
 * ``table4`` -- Table IV / Fig. 6: with and without adaptation on the adaptation worlds
   (:func:`experiments.adaptation.run_adaptation`).
 
@@ -33,6 +35,8 @@ import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
+
+import numpy as np
 
 from traversability.atomic import atomic_write_json, atomic_write_text
 
@@ -115,7 +119,32 @@ def run_table3(cfg: ReproduceConfig) -> dict:
                         ray=cfg.ray, sample_budget_ms=cfg.sample_budget_ms)
     if cfg.quick:  # inline, two trials at a time: no deadline to meet on a busy machine
         run = replace(run.quick_form(), planner="inline", workers=2, sample_budget_ms=None)
-    return run_navigation(run)
+    result = run_navigation(run)
+    write_motion_by_speed(Path(run.out), laps_only=not cfg.quick)
+    return result
+
+
+def write_motion_by_speed(table3: Path, laps_only: bool = True) -> dict:
+    """The SMPPI rows' ride binned by speed and compared at equal speeds, against the adapted
+    METAVerse row (:mod:`experiments.motion_by_speed`, seed 0): ``motion_by_speed.md``, ``.json``
+    and ``.png`` beside Table III. ``laps_only`` keeps the lapped trials (the quick form's short
+    trials lap none, so it reads them all)."""
+    from . import motion_by_speed as mbs
+
+    edges = mbs.parse_edges("0,2,4,6,8,10,12")
+    smppi_rows = [r for r in TABLE3_ROWS if not r.startswith("sb3:") and (table3 / r).is_dir()]
+    rows = mbs.read_run(table3, smppi_rows, laps_only)
+    reference = "metaverse" if "metaverse" in rows else None
+    table = mbs.by_speed(rows, edges, boot=2000, rng=np.random.default_rng(0), reference=reference)
+    note = ("Each control period's max |vertical acceleration| [m/s^2] by the car's speed over it, "
+            + ("lapped trials only" if laps_only else "every trial")
+            + "; speed-matched: each row's bin means weighted by the pooled speed distribution; intervals: "
+            "a world bootstrap (2,000 draws, seed 0), the difference paired by world "
+            "(`python -m experiments.motion_by_speed`).")
+    atomic_write_text(table3 / "motion_by_speed.md", note + "\n\n" + mbs.markdown(table, edges, reference) + "\n")
+    atomic_write_json(table3 / "motion_by_speed.json", table)
+    mbs.plot(table, edges, table3 / "motion_by_speed.png")
+    return table
 
 
 def run_table4(cfg: ReproduceConfig) -> dict:
@@ -187,7 +216,7 @@ def write_report(cfg: ReproduceConfig, walls: dict[str, float], command: str) ->
              f"- command: `{command}`",
              "- wall time: " + ", ".join(f"{k} {v / 60:.1f} min" for k, v in walls.items()), ""]
     sources = {"table2": ("Table II (MSE of the normalised cost, before / after adaptation)", ["table2/table2.md"]),
-               "table3": ("Table III (navigation)", ["table3/table.md"]),
+               "table3": ("Table III (navigation)", ["table3/table.md", "table3/motion_by_speed.md"]),
                "table4": ("Table IV (adaptation)", ["table4/table.md", "table4/bump_types.md"])}
     for stage in STAGES:
         title, files = sources[stage]

@@ -44,6 +44,11 @@ def test_table3_rows_come_from_the_trials(quick) -> None:
         assert got == pytest.approx(_recomputed_row(trial_dirs), rel=1e-5)
         assert 1 <= json.loads((trial_dirs[0] / "summary.json").read_text())["steps"] <= NavigationRun().quick_form().max_steps
     assert (t3 / "trajectories.png").stat().st_size > 10_000
+    ride = json.loads((t3 / "motion_by_speed.json").read_text())  # the SMPPI rows' ride at equal speeds
+    assert list(ride) == [r for r in rep.TABLE3_ROWS if not r.startswith("sb3:")]
+    assert all(r["worlds"] == 1 and r["periods"] > 0 and len(r["matched_ci"]) == 2 for r in ride.values())
+    assert "minus metaverse, 95 % interval" in (t3 / "motion_by_speed.md").read_text()
+    assert (t3 / "motion_by_speed.png").stat().st_size > 10_000
 
 
 def test_the_lap_table_reads_the_policy_trials_too(quick) -> None:
@@ -117,6 +122,7 @@ def test_table2_has_the_pointwise_row_and_the_report_every_table(quick) -> None:
     report = Path(summary["report"]).read_text()
     for title in ("Table II", "Table III", "Table IV"):
         assert f"## {title}" in report
+    assert "speed-matched" in report  # Table III's ride at equal speeds
     assert "host: " in report and set(summary["wall_s"]) == set(rep.STAGES)
 
 
