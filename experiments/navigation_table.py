@@ -44,6 +44,7 @@ def rows(folders: list[Path]) -> list[dict]:
         ratio = [r["wall_s"] / r["simulated_s"] for r in laps if r.get("simulated_s")]
         maps = [r["map"] for r in runs if r.get("map")]
         acts = [r["act_ms_median"] for r in runs if "act_ms_median" in r]  # none for a policy's attempts
+        mses = [m["online_mse"] for m in maps if m.get("online_mse") is not None]  # none before a map scored a label
         out.append({
             "name": f"{provider} / {dynamics}" + (f", K = {samples}" if samples else "") + (", overlap" if overlap else ""),
             "k": k, "n": n, "ci": wilson(k, n), "fails": fails,
@@ -51,7 +52,7 @@ def rows(folders: list[Path]) -> list[dict]:
             "act_ms": float(np.median(acts)) if acts else math.nan,
             "acc_mean": float(np.nanmean([r["motion"]["vertical_acc_mean"] for r in runs])),
             "acc_max": float(np.nanmax([r["motion"]["vertical_acc_max"] for r in runs])),
-            "mse": float(np.mean([m["online_mse"] for m in maps if m.get("online_mse") is not None])) if maps else math.nan,
+            "mse": float(np.mean(mses)) if mses else math.nan,
             "updates": (float(np.mean([m.get("updates_applied", 0) for m in maps])),
                         float(np.mean([m.get("updates_rejected", 0) for m in maps]))) if maps else None,
         })
