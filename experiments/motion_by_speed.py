@@ -29,6 +29,7 @@ from pathlib import Path
 import numpy as np
 
 Trials = dict[str, tuple[np.ndarray, np.ndarray]]  # world seed (folder name) -> (speeds, |vertical acc|)
+DEFAULT_BINS = "0,2,4,6,8,10,12"  # speed bin edges [m/s]
 
 
 def trail_speeds(xy: np.ndarray, period_s: float) -> np.ndarray:
@@ -56,11 +57,10 @@ def row_trials(row_dir: Path, laps_only: bool) -> Trials:
     return out
 
 
-def _pool(trials: Trials, worlds: list[str] | None = None) -> tuple[np.ndarray, np.ndarray]:
-    keys = list(trials) if worlds is None else [w for w in worlds if w in trials]
-    if not keys:
+def _pool(trials: Trials) -> tuple[np.ndarray, np.ndarray]:
+    if not trials:
         return np.zeros(0), np.zeros(0)
-    return (np.concatenate([trials[k][0] for k in keys]), np.concatenate([trials[k][1] for k in keys]))
+    return (np.concatenate([v for v, _ in trials.values()]), np.concatenate([a for _, a in trials.values()]))
 
 
 def _binned(v: np.ndarray, edges: np.ndarray, weights: np.ndarray | None = None) -> np.ndarray:
@@ -71,10 +71,19 @@ def _binned(v: np.ndarray, edges: np.ndarray, weights: np.ndarray | None = None)
     return np.bincount(idx[inside], None if weights is None else weights[inside], minlength=n_bins)
 
 
-def _bin_means(v: np.ndarray, a: np.ndarray, edges: np.ndarray, min_periods: int) -> tuple[np.ndarray, np.ndarray]:
-    counts = _binned(v, edges)
-    means = np.where(counts >= min_periods, _binned(v, edges, a) / np.maximum(counts, 1), np.nan)
-    return means, counts
+def _per_world_bins(trials: Trials, edges: np.ndarray) -> tuple[list[str], np.ndarray, np.ndarray]:
+    """A row's worlds, and per world (rows) and speed bin (columns) the count of control periods
+    and the sum of their |vertical acc|: the point estimate sums every world, a bootstrap draw
+    weighs each world by how often it was drawn, so no draw bins a trial again."""
+    keys = list(trials)
+    shape = (len(keys), len(edges) - 1)
+    counts = np.array([_binned(trials[k][0], edges) for k in keys]).reshape(shape)
+    sums = np.array([_binned(trials[k][0], edges, trials[k][1]) for k in keys]).reshape(shape)
+    return keys, counts, sums
+
+
+def _bin_means(counts: np.ndarray, sums: np.ndarray, min_periods: int) -> np.ndarray:
+    return np.where(counts >= min_periods, sums / np.maximum(counts, 1), np.nan)
 
 
 def _matched(means: np.ndarray, pooled_share: np.ndarray) -> float:
@@ -92,13 +101,16 @@ def by_speed(rows: dict[str, Trials], edges: np.ndarray, min_periods: int = 20, 
     ``reference`` (``vs_reference_ci``), from ``rng``."""
     pooled_v = np.concatenate([_pool(t)[0] for t in rows.values()]) if rows else np.zeros(0)
     pooled_share = _binned(pooled_v, edges) / max(len(pooled_v), 1)
+    binned = {name: _per_world_bins(trials, edges) for name, trials in rows.items()}
     out = {}
     for name, trials in rows.items():
         v, a = _pool(trials)
-        means, counts = _bin_means(v, a, edges, min_periods)
+        _, counts, sums = binned[name]
+        total = counts.sum(axis=0)
+        means = _bin_means(total, sums.sum(axis=0), min_periods)
         out[name] = {"mean_acc": float(a.mean()) if len(a) else float("nan"),
                      "mean_speed": float(v.mean()) if len(v) else float("nan"),
-                     "bin_means": means.tolist(), "bin_share": (counts / max(len(v), 1)).tolist(),
+                     "bin_means": means.tolist(), "bin_share": (total / max(len(v), 1)).tolist(),
                      "speed_matched": _matched(means, pooled_share), "periods": int(len(v)), "worlds": len(trials)}
     if boot > 0 and rows:
         if rng is None:
@@ -106,12 +118,14 @@ def by_speed(rows: dict[str, Trials], edges: np.ndarray, min_periods: int = 20, 
         if reference is not None and reference not in rows:
             raise ValueError(f"by_speed: reference row {reference!r} is not among {sorted(rows)}")
         worlds = sorted(set().union(*(t.keys() for t in rows.values())))
+        index = {w: i for i, w in enumerate(worlds)}
+        per_row = [(np.array([index[k] for k in keys], dtype=np.int64), c, s) for keys, c, s in binned.values()]
         draws = np.full((boot, len(rows)), np.nan)
         for b in range(boot):
-            pick = list(rng.choice(worlds, size=len(worlds), replace=True))
-            for j, trials in enumerate(rows.values()):
-                v, a = _pool(trials, pick)
-                draws[b, j] = _matched(_bin_means(v, a, edges, min_periods)[0], pooled_share)
+            times_drawn = np.bincount(rng.choice(len(worlds), size=len(worlds), replace=True), minlength=len(worlds))
+            for j, (idx, counts, sums) in enumerate(per_row):
+                m = times_drawn[idx]
+                draws[b, j] = _matched(_bin_means(m @ counts, m @ sums, min_periods), pooled_share)
         ref = list(rows).index(reference) if reference is not None else None
         for j, name in enumerate(rows):
             out[name]["matched_ci"] = _percentiles(draws[:, j])
@@ -199,7 +213,7 @@ def parse_edges(text: str) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run", type=Path, help="a navigation run's output folder (OUT/<row>/<seed>/trail.npz)")
-    ap.add_argument("--bins", default="0,2,4,6,8,10,12", help="speed bin edges [m/s], comma-separated, increasing")
+    ap.add_argument("--bins", default=DEFAULT_BINS, help="speed bin edges [m/s], comma-separated, increasing")
     ap.add_argument("--rows", nargs="+", default=None, help="row folders to read (default: all)")
     ap.add_argument("--laps-only", action="store_true", help="only the trials that lapped")
     ap.add_argument("--reference", default=None, help="a row: each row's paired difference to it gets an interval")

@@ -131,7 +131,7 @@ def write_motion_by_speed(table3: Path, laps_only: bool = True) -> dict:
     trials lap none, so it reads them all)."""
     from . import motion_by_speed as mbs
 
-    edges = mbs.parse_edges("0,2,4,6,8,10,12")
+    edges = mbs.parse_edges(mbs.DEFAULT_BINS)
     smppi_rows = [r for r in TABLE3_ROWS if not r.startswith("sb3:") and (table3 / r).is_dir()]
     rows = mbs.read_run(table3, smppi_rows, laps_only)
     reference = "metaverse" if "metaverse" in rows else None
