@@ -127,7 +127,7 @@ def test_evaluate_writes_tables_and_figures(tiny_data, tmp_path):
     meta = train(TrainConfig.for_preset("meta", "tiny", workers=0), tiny_data, tmp_path / "m", progress=False)
     s = evaluate(tiny_data, base, meta, tmp_path / "eval", EvalConfig(max_steps=2, max_windows=2, nontrav_frames=3),
                  progress=False, split="val", extra={"META (copy)": meta})
-    for name in ("table2.md", "table2.csv", "fig4a.png", "nontrav.md", "nontrav.csv", "frame.png", "eval.json"):
+    for name in ("table2.md", "table2.csv", "fig4a.png", "nontrav.md", "nontrav.csv", "frame.png", "frame_models.png", "eval.json"):
         assert (tmp_path / "eval" / name).stat().st_size > 0
     rows = s["table2"]
     assert rows[0] == ["Method", "Adaptation", "unpaved", "grassland", "profiled_road", "rough", "all"]

@@ -24,6 +24,8 @@ episode of ``--data`` (a collection of another seed, which no checkpoint saw):
   non-traversable at probability >= ``threshold`` (the map's, ``NONTRAV_THRESHOLD``; and at 0.7 and
   0.9, to show the trade-off), obstacles under the rim rule of :mod:`.ground_truth`.
 * ``frame.png``: one frame's ground truth, predicted mean, sigma and non-traversability;
+  ``frame_models.png``: that frame's mean cost by every model on one colour scale, and each one's
+  non-traversability;
   ``training.png``: each run's validation curves against wall time (from its TensorBoard log).
 
 This module scores; the tables are formatted by :mod:`.evaluate_tables` and the figures drawn by
@@ -49,7 +51,7 @@ from .adapt import adapt, parameters_of
 from .atomic import atomic_write_text
 from .episode_format import EVAL_CATEGORIES, FOOTPRINT_ROLES
 from .episode_reader import Episode, open_dataset
-from .evaluate_plots import plot_fig4a, plot_frame, plot_training
+from .evaluate_plots import plot_fig4a, plot_frame, plot_frame_models, plot_training
 from .evaluate_intervals import contrast_interval, episode_bootstrap, write_intervals_table
 from .evaluate_tables import mse, write_contrast_table, write_nontrav_table, write_table2
 from .grid import BevGrid
@@ -308,6 +310,8 @@ def evaluate(data: str | os.PathLike, baseline: str | os.PathLike, meta: str | o
     write_nontrav_table(nt, ROLES, out / "nontrav")
     best = _showcase_frame(test, m_model.cfg.grid)
     plot_frame(m_model, best[0], best[1], m_pay["normaliser"], out / "frame.png")
+    plot_frame_models({name: (models[name][0], models[name][1]["normaliser"]) for name in ("metaverse", "baseline", *labels)},
+                      best[0], best[1], out / "frame_models.png")
     contrast = {name: scored[name][1] for name in ("metaverse", "baseline", *labels)}
     write_contrast_table(contrast, out / "contrast")
     # a checkpoint's run folder holds its TensorBoard log (train.py's OUT/final.pt, OUT/tb); a

@@ -1,4 +1,4 @@
-"""The evaluation's figures (metaverse.tex Fig. 4a analogue, one frame's maps, training curves),
+"""The evaluation's figures (metaverse.tex Fig. 4a analogue, one frame's maps by one model and by all, training curves),
 written through :func:`traversability.atomic.atomic_path` (matplotlib, Agg backend).
 """
 from __future__ import annotations
@@ -31,10 +31,7 @@ def plot_fig4a(res: dict, out: Path, extra: Sequence[str] = ()) -> None:
     ax.set_ylabel("MSE on tau(t, t+K) [normalised cost$^2$]")
     ax.grid(alpha=0.3)
     ax.legend()
-    fig.tight_layout()
-    with atomic_path(out / "fig4a.png") as tmp:
-        fig.savefig(tmp, dpi=120)
-    plt.close(fig)
+    _save(fig, out / "fig4a.png", dpi=120)
 
 
 def plot_training(runs: dict[str, Path], path: Path) -> bool:
@@ -79,6 +76,46 @@ def plot_training(runs: dict[str, Path], path: Path) -> bool:
     return drawn
 
 
+def _truth_panel(ax, ep: Episode, k: int, g) -> None:
+    """The world's bodies by role over the frame's LiDAR heights, and the cells then driven."""
+    from matplotlib.colors import ListedColormap
+
+    pts = ep.points(k)
+    roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], g)
+    hmax = np.full(g.H * g.W, np.nan)
+    i, j, v = g.cell_index(pts)
+    np.fmax.at(hmax, (i * g.W + j)[v], pts[v, 2])
+    lab = ep.label_points(k)
+    ext = (g.y_min, g.y_max, g.x_min, g.x_max)
+    ax.imshow(hmax.reshape(g.shape), origin="lower", extent=ext, cmap="Greys", interpolation="nearest")
+    ax.imshow(np.where(roles == GROUND, np.nan, roles), origin="lower", extent=ext, interpolation="nearest",
+              cmap=ListedColormap(["tab:blue", "tab:red", "tab:green", "gold"]), vmin=-0.5, vmax=3.5)
+    ax.plot(lab[:, 1], lab[:, 0], ",", color="black", alpha=0.3)
+    ax.set_title("truth: bump blue, vegetation red, obstacle green, puddle gold;\n"
+                 "grey: LiDAR height; black: driven (labels)", fontsize=8)
+
+
+def _bev_axes(axes, g) -> None:
+    for ax in axes:
+        ax.set_xlim(g.y_max, g.y_min)  # y (left) grows to the left
+        ax.set_ylim(g.x_min, g.x_max)
+        ax.set_xlabel("y [m] (left)")
+
+
+def _save(fig, path: Path, dpi: int = 110) -> None:
+    """Lay out, write atomically, close."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=dpi)
+    plt.close(fig)
+
+
+def _frame_title(ep: Episode, k: int) -> str:
+    return f"{ep.path.name} frame {k}, {ep.class_names[ep.terrain_class[k]]}, speed {ep.speed[k]:.1f} m/s"
+
+
 def plot_frame(model: MetaVerseNet, ep: Episode, k: int, norm: CostNormaliser, path: Path) -> None:
     """One frame, bird's-eye (x forward up, y left to the left): the world's bodies with the frame's
     LiDAR heights and the cells the vehicle then drove; the dense predicted mean and std [label
@@ -86,25 +123,13 @@ def plot_frame(model: MetaVerseNet, ep: Episode, k: int, norm: CostNormaliser, p
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from matplotlib.colors import ListedColormap
 
     g = model.cfg.grid
-    pts = ep.points(k)
-    pred = model.predict([pts], [float(ep.speed[k])])
-    roles = role_grid(ep.footprints, ep.footprint_role, ep.pose[k], g)
-    hmax = np.full(g.H * g.W, np.nan)
-    i, j, v = g.cell_index(pts)
-    np.fmax.at(hmax, (i * g.W + j)[v], pts[v, 2])
-    lab = ep.label_points(k)
+    pred = model.predict([ep.points(k)], [float(ep.speed[k])])
     obs = pred.occupied[0].numpy()
     ext = (g.y_min, g.y_max, g.x_min, g.x_max)
     fig, axes = plt.subplots(1, 4, figsize=(16, 4.4))
-    axes[0].imshow(hmax.reshape(g.shape), origin="lower", extent=ext, cmap="Greys", interpolation="nearest")
-    axes[0].imshow(np.where(roles == GROUND, np.nan, roles), origin="lower", extent=ext, interpolation="nearest",
-                   cmap=ListedColormap(["tab:blue", "tab:red", "tab:green", "gold"]), vmin=-0.5, vmax=3.5)
-    axes[0].plot(lab[:, 1], lab[:, 0], ",", color="black", alpha=0.3)
-    axes[0].set_title("truth: bump blue, vegetation red, obstacle green, puddle gold;\n"
-                      "grey: LiDAR height; black: driven (labels)", fontsize=8)
+    _truth_panel(axes[0], ep, k, g)
     panels = [(norm.inverse(pred.mu[0].numpy()), "predicted mean cost [label units]", "viridis", None),
               (pred.std[0].numpy(), "predicted std sqrt(sigma) [normalised]", "magma", None),
               (np.where(obs, pred.nontrav_prob[0].numpy(), np.nan), "non-traversability (observed cells)",
@@ -114,14 +139,43 @@ def plot_frame(model: MetaVerseNet, ep: Episode, k: int, norm: CostNormaliser, p
         h = ax.imshow(img, origin="lower", extent=ext, cmap=cmap, interpolation="nearest", **kw)
         ax.set_title(title, fontsize=9)
         fig.colorbar(h, ax=ax, fraction=0.046)
-    for ax in axes:
-        ax.set_xlim(g.y_max, g.y_min)  # y (left) grows to the left
-        ax.set_ylim(g.x_min, g.x_max)
-        ax.set_xlabel("y [m] (left)")
+    _bev_axes(axes, g)
     axes[0].set_ylabel("x [m] (forward)")
-    fig.suptitle(f"{ep.path.name} frame {k}, {ep.class_names[ep.terrain_class[k]]}, speed {ep.speed[k]:.1f} m/s",
-                 fontsize=10)
-    fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, dpi=110)
-    plt.close(fig)
+    fig.suptitle(_frame_title(ep, k), fontsize=10)
+    _save(fig, path)
+
+
+def plot_frame_models(models: dict[str, tuple[MetaVerseNet, CostNormaliser]], ep: Episode, k: int,
+                      path: Path) -> None:
+    """The same frame by every model: the truth, then per model its predicted mean cost on one
+    colour scale shared by all models [label units] (so a flat map looks flat) and its
+    non-traversability on the observed cells; one row per model."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    g = next(iter(models.values()))[0].cfg.grid
+    ext = (g.y_min, g.y_max, g.x_min, g.x_max)
+    preds = {name: model.predict([ep.points(k)], [float(ep.speed[k])]) for name, (model, _) in models.items()}
+    means = {name: models[name][1].inverse(p.mu[0].numpy()) for name, p in preds.items()}
+    lo = min(float(np.nanmin(m)) for m in means.values())
+    hi = max(float(np.nanmax(m)) for m in means.values())
+    fig, axes = plt.subplots(len(models), 3, figsize=(12, 4.2 * len(models)), squeeze=False)
+    for r, (name, pred) in enumerate(preds.items()):
+        if r == 0:
+            _truth_panel(axes[r, 0], ep, k, g)
+        else:
+            axes[r, 0].axis("off")
+        h = axes[r, 1].imshow(means[name], origin="lower", extent=ext, cmap="viridis", interpolation="nearest",
+                              vmin=lo, vmax=hi)
+        axes[r, 1].set_title(f"{name}: predicted mean cost [label units]", fontsize=9)
+        fig.colorbar(h, ax=axes[r, 1], fraction=0.046)
+        obs = pred.occupied[0].numpy()
+        h = axes[r, 2].imshow(np.where(obs, pred.nontrav_prob[0].numpy(), np.nan), origin="lower", extent=ext,
+                              cmap="inferno", interpolation="nearest", vmin=0, vmax=1)
+        axes[r, 2].set_title(f"{name}: non-traversability (observed cells)", fontsize=9)
+        fig.colorbar(h, ax=axes[r, 2], fraction=0.046)
+        _bev_axes(axes[r], g)
+        axes[r, 0].set_ylabel("x [m] (forward)")
+    fig.suptitle(_frame_title(ep, k) + "; mean cost on one scale for all models", fontsize=10)
+    _save(fig, path)
